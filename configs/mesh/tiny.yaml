@@ -1,0 +1,5 @@
+# tests: a few hundred nodes, seconds per trial
+name: tiny
+size: 90.0
+size_chamber: 45.0
+refine_distance: 20.0

@@ -1,0 +1,204 @@
+"""The ``eelrom`` command line: parses arguments, loads the plan, calls :mod:`eelrom.stages`.
+
+Every command works on a plan: the embedded quick plan unless ``--config`` names
+a plan file (``pipelines/*.yaml``) or a building block for that command's stage
+(``configs/<stage>/*.yaml``). ``--set key.path=value`` overrides one value; a key
+whose first part is not a plan section is relative to the command's stage.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from . import __version__
+from .config import Plan, load_plan, package_data_dir
+from .errors import EelromError
+from .parallel import Executor
+from .store import ArtifactStore
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="eelrom: FEM testbench, data-driven ROMs and reduced-order MPC for an eel-inspired soft robot.")
+console = Console(stderr=True)
+out = Console()
+
+ConfigOpt = Annotated[Optional[Path], typer.Option("--config", "-c", help="plan or stage config YAML file")]
+SetOpt = Annotated[Optional[list[str]], typer.Option("--set", "-s", help="override: key.path=value (repeatable)")]
+StoreOpt = Annotated[Path, typer.Option("--store", help="artifact store directory")]
+ForceOpt = Annotated[bool, typer.Option("--force", help="recompute artifacts that are already complete")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bars or logs")]
+SchedOpt = Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address, tcp://host:port")]
+ExecOpt = Annotated[Optional[str], typer.Option("--executor", help="sequential | local | distributed")]
+WorkersOpt = Annotated[Optional[int], typer.Option("--workers", help="local Dask worker processes")]
+
+DEFAULT_STORE = Path("eelrom-store")
+
+
+def _fail(exc: EelromError) -> None:
+    console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+    raise typer.Exit(exc.exit_code)
+
+
+def _executor(plan: Plan, executor: str | None, workers: int | None, scheduler: str | None, quiet: bool) -> Executor:
+    e = plan.execution
+    return Executor(executor or e.executor, workers or e.workers, scheduler or e.scheduler, quiet=quiet)
+
+
+def _stage_command(stage: str, config, sets, store, force, quiet, executor, workers, scheduler,
+                   plan: Plan | None = None) -> None:
+    from . import stages
+
+    try:
+        plan = plan or load_plan(config, sets, stage=stage)
+        st = ArtifactStore(store)
+        with _executor(plan, executor, workers, scheduler, quiet) as ex:
+            summaries = stages.run_stage(stage, plan, st, ex, force=force, quiet=quiet)
+    except EelromError as exc:
+        _fail(exc)
+    if not quiet:
+        for s in summaries:
+            out.print(str(s))
+    if stage == "mesh" and not quiet:
+        _print_mesh(plan, st)
+
+
+def _print_mesh(plan: Plan, st: ArtifactStore) -> None:
+    from . import stages
+
+    art = st.open(stages.mesh_jobs(plan)[0].ref)
+    s = art.attrs["summary"]
+    out.print(f"mesh {art.ref.key} ({plan.mesh.name}): {s['nodes']} nodes, {s['dof']} DOF, {s['tets']} tetrahedra "
+              f"({', '.join(f'{k} {v}' for k, v in s['tets_per_region'].items())}), "
+              f"{s['chamber_triangles']} chamber triangles; quality (min SICN) min {s['quality_min']:.3f} "
+              f"mean {s['quality_mean']:.3f}, {s['quality_below_0.1']} below 0.1")
+
+
+@app.command()
+def mesh(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
+         quiet: QuietOpt = False,
+         preset: Annotated[Optional[str], typer.Option(help="tiny | quick | desktop | paper (configs/mesh/)")] = None,
+         export: Annotated[Optional[Path], typer.Option(help="also write the mesh here (.vtu, .xdmf, .msh) via meshio")] = None):
+    """Build the parametric eel and mesh it with tetrahedra (gmsh)."""
+    sets = list(set or [])
+    if preset:
+        if not (package_data_dir("configs") / "mesh" / f"{preset}.yaml").is_file():
+            _fail(EelromError(f"mesh preset '{preset}' does not exist (tiny, quick, desktop, paper)"))
+        sets.insert(0, f"mesh.base=mesh/{preset}")
+    try:
+        plan = load_plan(config, sets, stage="mesh")
+    except EelromError as exc:
+        _fail(exc)
+    _stage_command("mesh", config, sets, store, force, quiet, "sequential", None, None, plan=plan)
+    if export:
+        try:
+            _export_mesh(plan, ArtifactStore(store), export)
+        except EelromError as exc:
+            _fail(exc)
+        if not quiet:
+            out.print(f"wrote {export}")
+
+
+def _export_mesh(plan: Plan, st: ArtifactStore, path: Path) -> None:
+    import meshio
+    import numpy as np
+
+    from . import stages
+
+    art = st.open(stages.mesh_jobs(plan)[0].ref)
+    m = meshio.Mesh(art.load("nodes"), [("tetra", art.load("tets")), ("triangle", art.load("tris"))],
+                    cell_data={"region": [art.load("region").astype(np.int32),
+                                          np.full(len(art.load("tris")), -1, np.int32)],
+                               "chamber": [np.full(len(art.load("tets")), -1, np.int32),
+                                           art.load("tri_chamber").astype(np.int32)]})
+    try:
+        m.write(path)
+    except Exception as exc:  # meshio raises several types for unknown formats
+        raise EelromError(f"cannot export the mesh to {path}: {exc}") from None
+
+
+@app.command()
+def simulate(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
+             quiet: QuietOpt = False, executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None,
+             trials: Annotated[Optional[str], typer.Option(help="comma-separated trial numbers (default: the plan's)")] = None):
+    """Simulate the dataset trials of Table I with the full-order model."""
+    sets = list(set or [])
+    if trials:
+        sets.append(f"simulate.run_trials=[{trials}]")
+    _stage_command("simulate", config, sets, store, force, quiet, executor, workers, scheduler)
+
+
+def _not_yet(stage: str):
+    def command(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+                force: ForceOpt = False, quiet: QuietOpt = False):
+        _fail(EelromError(f"stage '{stage}' is not available in eelrom {__version__} yet"))
+    command.__doc__ = {"train": "Train reduced-order models (LOpInf, DMDc, ERA/OKID) on the dataset.",
+                       "estimate": "Open- and closed-loop prediction error of every ROM on the test trials.",
+                       "control": "Reduced-order MPC of the full-order robot on reference trajectories.",
+                       "report": "Build the HTML report with the paper's figures from the store."}[stage]
+    return command
+
+
+for _stage in ("train", "estimate", "control", "report"):
+    app.command(name=_stage)(_not_yet(_stage))
+
+
+@app.command()
+def run(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML (default: the embedded quick plan)")] = None,
+        set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False, quiet: QuietOpt = False,
+        executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None):
+    """Run a whole plan, skipping artifacts that are already complete."""
+    from . import stages
+
+    try:
+        plan = load_plan(plan_file, set)
+        st = ArtifactStore(store)
+        with _executor(plan, executor, workers, scheduler, quiet) as ex:
+            summaries = stages.run_plan(plan, st, ex, force=force, quiet=quiet)
+    except EelromError as exc:
+        _fail(exc)
+    if not quiet:
+        for s in summaries:
+            out.print(str(s))
+        out.print(f"plan '{plan.name}' done; artifacts in {st.root}")
+
+
+@app.command()
+def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML (default: the embedded quick plan)")] = None,
+           set: SetOpt = None, store: StoreOpt = DEFAULT_STORE):
+    """Show, per stage, which artifacts of a plan are complete, partial or missing."""
+    from . import stages
+
+    try:
+        plan = load_plan(plan_file, set)
+        rows = stages.plan_status(plan, ArtifactStore(store))
+    except EelromError as exc:
+        _fail(exc)
+    table = Table(title=f"plan '{plan.name}' in {Path(store).resolve()}")
+    for col in ("stage", "key", "state"):
+        table.add_column(col)
+    colors = {"complete": "green", "partial": "yellow", "missing": "red"}
+    for stage, key, state in rows:
+        table.add_row(stage, key, f"[{colors[state]}]{state}[/]")
+    out.print(table)
+    counts = {s: sum(1 for r in rows if r[2] == s) for s in colors}
+    out.print(", ".join(f"{v} {k}" for k, v in counts.items()))
+
+
+@app.callback(invoke_without_command=True)
+def _main(version: Annotated[bool, typer.Option("--version", help="print the version and exit")] = False):
+    if version:
+        out.print(f"eelrom {__version__}")
+        raise typer.Exit(0)
+
+
+def main() -> None:  # pragma: no cover - entry point helper
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

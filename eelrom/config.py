@@ -1,0 +1,356 @@
+"""Configuration: pydantic models for every stage, YAML plans, ``--set`` overrides, hashing.
+
+A *plan* (``pipelines/*.yaml``) has one section per stage. A section may name a
+building block from ``configs/`` with ``base: <stage-dir>/<name>`` (for example
+``base: mesh/quick``); the block is loaded first and the section's other keys are
+merged on top. Every model forbids unknown keys, so a typo is an error that names
+the field.
+
+Units follow DESIGN.md: mm, s, kg, mN, kPa.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import ConfigError
+
+
+class Strict(BaseModel):
+    """Base model: unknown keys are errors, values are validated on assignment."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+# --------------------------------------------------------------------------- mesh
+
+
+class GeometryConfig(Strict):
+    """Parametric eel geometry (mm). Head tip at x = 0, body toward -x, y dorsal, z lateral."""
+
+    length: float = Field(1117.0, gt=0, description="head tip to tail tip along -x")
+    height: float = Field(166.6, gt=0, description="section extent in y (dorsal-ventral)")
+    width: float = Field(100.0, gt=0, description="section extent in z (lateral)")
+    corner_radius: float = Field(40.0, ge=0, description="rounding of the rectangular section")
+    tail_tip_scale: float = Field(0.4, gt=0, le=1, description="tail tip section / body section")
+    tail_taper_start: float = Field(-792.0, description="x where the tail starts to taper")
+    segments: list[tuple[float, float]] = Field(
+        default=[(-335.0, -135.0), (-549.0, -349.0), (-763.0, -563.0)],
+        description="actuated body segments as (x_min, x_max)",
+    )
+    couples: list[tuple[float, float]] = Field(
+        default=[(-364.0, -320.0), (-578.0, -534.0), (-792.0, -748.0)],
+        description="rigid couples as (x_min, x_max)",
+    )
+    chamber_length: float = Field(150.0, gt=0, description="chamber extent in x, centred in its segment")
+    chamber_z_min: float = Field(3.0, gt=0, description="chambers span |z| >= this (the layer side)")
+    wall: float = Field(4.0, gt=0, description="skin thickness: the chamber section is the body section "
+                        "inset by this (so a chamber spans |z| up to width/2 - wall, height - 2*wall in y)")
+    layer_half_thickness: float = Field(3.0, gt=0, description="strain-limiting layer is |z| < this")
+    pivot_x: float = Field(-142.0, description="x of the head base where the two pivot nodes sit")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "GeometryConfig":
+        if not (self.layer_half_thickness <= self.chamber_z_min < self.width / 2 - self.wall):
+            raise ValueError("need layer_half_thickness <= chamber_z_min < width/2 - wall")
+        if 2 * self.corner_radius > min(self.height, self.width):
+            raise ValueError("corner_radius must be at most half the smaller section extent")
+        for lo, hi in list(self.segments) + list(self.couples):
+            if not (-self.length < lo < hi < 0):
+                raise ValueError(f"part ({lo}, {hi}) must lie inside the body (-length, 0)")
+        for lo, hi in self.segments:
+            if hi - lo < self.chamber_length:
+                raise ValueError(f"segment ({lo}, {hi}) is shorter than chamber_length")
+        return self
+
+
+class MeshConfig(Strict):
+    """Mesh sizes (mm) and the output map."""
+
+    name: str = Field("custom", description="preset name, for display only")
+    geometry: GeometryConfig = GeometryConfig()
+    size: float = Field(40.0, gt=0, description="target element size away from the chambers")
+    size_chamber: float = Field(20.0, gt=0, description="target element size on the chamber walls")
+    refine_distance: float = Field(30.0, ge=0, description="distance over which size grows back")
+    n_control_points: int = Field(20, ge=2)
+    nodes_per_point: int = Field(20, ge=1, description="nearest nodes averaged per control point")
+    optimize: bool = Field(True, description="run gmsh's tetrahedral optimizer")
+
+
+# --------------------------------------------------------------------------- simulate
+
+
+class MaterialConfig(Strict):
+    """Linear elastic material per region (kPa) and mass (kg)."""
+
+    young_silicone: float = Field(2.0e3, gt=0)
+    young_layer: float = Field(25.0e3, gt=0)
+    young_couple: float = Field(400.0e3, gt=0)
+    poisson: float = Field(0.35, gt=-1.0, lt=0.5)
+    total_mass: float | None = Field(9.685, gt=0, description="lumped uniformly over the nodes")
+    density: float | None = Field(None, gt=0, description="kg/mm^3; used when total_mass is null")
+
+    @model_validator(mode="after")
+    def _mass(self) -> "MaterialConfig":
+        if (self.total_mass is None) == (self.density is None):
+            raise ValueError("give exactly one of total_mass and density")
+        return self
+
+
+class IntegratorConfig(Strict):
+    """Backward Euler with one linearized solve per step (SOFA's EulerImplicitSolver)."""
+
+    dt: float = Field(0.01, gt=0, le=0.1)
+    rayleigh_mass: float = Field(0.1, ge=0)
+    rayleigh_stiffness: float = Field(0.1, ge=0)
+    rotation: Literal["large", "polar"] = Field("polar", description="polar: rotation-invariant, moment-free (default); large: SOFA's edge frame")
+    newton_iterations: int = Field(1, ge=1, le=50, description="1 = one linearized solve per step")
+    newton_tol: float = Field(1e-6, gt=0)
+    linear_solver: Literal["direct", "pcg", "sofa_cg"] = Field(
+        "pcg", description="direct: factor every step; pcg: CG preconditioned by a reused factor; "
+        "sofa_cg: unpreconditioned CG truncated at cg_max_iterations (SOFA-like)"
+    )
+    tol: float = Field(1e-8, gt=0, lt=1, description="relative residual of each linear solve")
+    refactor_iterations: int = Field(25, ge=1, description="pcg: refactor when CG needed more")
+    cg_max_iterations: int = Field(25, ge=1, description="sofa_cg: iteration cap")
+    gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class TrialsConfig(Strict):
+    """Table I of the paper: 5 frequencies x 8 amplitude patterns."""
+
+    frequencies: list[float] = Field(default=[0.1, 0.3, 0.5, 1.0, 1.5])
+    phases_deg: tuple[float, float, float] = (0.0, 120.0, 240.0)
+    amplitude_high: float | Literal["auto"] = Field(
+        "auto", description="A_H in kPa, or 'auto' to calibrate it to target_bend_deg"
+    )
+    target_bend_deg: float = Field(30.0, gt=0, lt=120, description="steady bend of one segment at A_H")
+    low_ratio: float = Field(0.25, gt=0, le=1, description="A_L / A_H")
+    umax_ratio: float = Field(1.25, gt=0, description="u_max / A_H")
+    pressure_limit: float = Field(1000.0, gt=0, description="largest u_max (kPa) a run may use")
+
+    @field_validator("amplitude_high")
+    @classmethod
+    def _positive(cls, v: Any) -> Any:
+        if v != "auto" and v <= 0:
+            raise ValueError("must be a positive pressure in kPa or 'auto'")
+        return v
+
+    @model_validator(mode="after")
+    def _limit(self) -> "TrialsConfig":
+        if self.amplitude_high != "auto" and self.amplitude_high * self.umax_ratio > self.pressure_limit:
+            raise ValueError(f"u_max = umax_ratio * amplitude_high = {self.amplitude_high * self.umax_ratio:g} kPa "
+                             f"exceeds pressure_limit = {self.pressure_limit:g} kPa")
+        return self
+
+
+class SimulateConfig(Strict):
+    """Full-order simulation of the dataset trials."""
+
+    material: MaterialConfig = MaterialConfig()
+    integrator: IntegratorConfig = IntegratorConfig()
+    trials: TrialsConfig = TrialsConfig()
+    steps: int = Field(1000, ge=1)
+    run_trials: list[int] = Field(default=list(range(1, 41)), description="trial numbers (1..40) to simulate")
+
+    @field_validator("run_trials")
+    @classmethod
+    def _trial_numbers(cls, v: list[int]) -> list[int]:
+        bad = [t for t in v if not 1 <= t <= 40]
+        if bad:
+            raise ValueError(f"trial numbers must be in 1..40, got {bad}")
+        if len(set(v)) != len(v):
+            raise ValueError("trial numbers must be unique")
+        return v
+
+
+# --------------------------------------------------------------------------- plan
+
+
+class ExecutionConfig(Strict):
+    """How work is spread; not part of any artifact key."""
+
+    executor: Literal["sequential", "local", "distributed"] = "sequential"
+    workers: int = Field(2, ge=1)
+    scheduler: str | None = None
+
+
+class Plan(Strict):
+    """An experiment plan: one section per stage."""
+
+    name: str = "custom"
+    description: str = ""
+    execution: ExecutionConfig = ExecutionConfig()
+    mesh: MeshConfig = MeshConfig()
+    simulate: SimulateConfig = SimulateConfig()
+
+
+STAGE_SECTIONS = ("mesh", "simulate")
+PLAN_KEYS = set(Plan.model_fields)
+
+
+# --------------------------------------------------------------------------- files
+
+
+def package_data_dir(kind: str) -> Path:
+    """The ``configs`` or ``pipelines`` directory: bundled in a wheel, else the repo's."""
+    bundled = Path(__file__).parent / "_bundled" / kind
+    if bundled.is_dir():
+        return bundled
+    return Path(__file__).resolve().parent.parent / kind
+
+
+def load_yaml(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file {path} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a mapping at the top level")
+    return data
+
+
+def deep_merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def resolve_bases(section: dict) -> dict:
+    """Expand ``base: <dir>/<name>`` references to ``configs/<dir>/<name>.yaml`` (recursively)."""
+    section = dict(section)
+    base = section.pop("base", None)
+    if base is None:
+        return section
+    path = package_data_dir("configs") / f"{base}.yaml"
+    if not path.is_file():
+        available = sorted(p.relative_to(path.parent.parent).with_suffix("").as_posix()
+                           for p in package_data_dir("configs").glob("*/*.yaml"))
+        raise ConfigError(f"base '{base}' is not a config block; available: {', '.join(available)}")
+    return deep_merge(resolve_bases(load_yaml(path)), section)
+
+
+def parse_set(assignment: str) -> tuple[list[str], Any]:
+    """``a.b.c=value`` -> (["a", "b", "c"], value parsed as YAML)."""
+    if "=" not in assignment:
+        raise ConfigError(f"--set '{assignment}' must look like key.path=value")
+    key, raw = assignment.split("=", 1)
+    parts = [p for p in key.strip().split(".") if p]
+    if not parts:
+        raise ConfigError(f"--set '{assignment}' has an empty key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    return parts, value
+
+
+def apply_set(data: dict, parts: list[str], value: Any) -> None:
+    node = data
+    for p in parts[:-1]:
+        nxt = node.get(p)
+        if nxt is None:
+            nxt = node[p] = {}
+        if not isinstance(nxt, dict):
+            raise ConfigError(f"--set {'.'.join(parts)}: '{p}' is a value, not a section")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def format_validation_error(exc: ValidationError, prefix: str = "") -> str:
+    errs = exc.errors()
+    e = errs[0]
+    loc = ".".join(str(p) for p in (prefix.split(".") if prefix else []) + list(e["loc"]))
+    msg = e["msg"]
+    if e["type"] == "extra_forbidden":
+        text = f"unknown config key '{loc}'"
+        parent = _model_at(Plan, [str(p) for p in (prefix.split(".") if prefix else []) + list(e["loc"])][:-1])
+        if parent is not None:
+            text += f" (allowed: {', '.join(parent.model_fields)})"
+    elif e["loc"] == () or e["type"] == "value_error" and not e["loc"]:
+        text = f"invalid config{(' ' + loc) if loc else ''}: {msg}"
+    else:
+        text = f"invalid config value {loc} = {e.get('input')!r}: {msg}"
+    if len(errs) > 1:
+        text += f" (and {len(errs) - 1} more)"
+    return text
+
+
+def _model_at(model: type[BaseModel], path: list[str]) -> type[BaseModel] | None:
+    for p in path:
+        field = model.model_fields.get(p)
+        if field is None or not (isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)):
+            return None
+        model = field.annotation
+    return model
+
+
+def embedded_plan_path(name: str = "quick") -> Path:
+    return package_data_dir("pipelines") / f"{name}.yaml"
+
+
+def load_plan(path: str | Path | None = None, sets: list[str] | None = None,
+              stage: str | None = None) -> Plan:
+    """Load a plan (default: the embedded quick plan) and apply ``--set`` overrides.
+
+    ``path`` may be a plan or a building block for ``stage`` (a file whose keys are
+    not plan sections), which then replaces that stage's section. A ``--set`` key
+    whose first part is not a plan section is taken relative to ``stage``.
+    """
+    if path is not None and not Path(path).exists() and embedded_plan_path(str(path)).is_file():
+        path = embedded_plan_path(str(path))  # a plan name: `eelrom run paper`
+    data = load_yaml(embedded_plan_path() if path is None else path)
+    if path is not None and stage is not None and not (set(data) & PLAN_KEYS) and data:
+        base = load_yaml(embedded_plan_path())
+        base[stage] = data
+        data = base
+    # overrides first, bases second: `--set mesh.base=mesh/tiny --set mesh.size=9` works
+    for s in sets or []:
+        parts, value = parse_set(s)
+        if parts[0] not in PLAN_KEYS:
+            if stage is None:
+                raise ConfigError(f"--set {s}: '{parts[0]}' is not a plan section "
+                                  f"(sections: {', '.join(sorted(PLAN_KEYS))})")
+            parts = [stage] + parts
+        apply_set(data, parts, value)
+    data = {k: (resolve_bases(v) if isinstance(v, dict) and k in STAGE_SECTIONS + ("execution",) else v)
+            for k, v in data.items()}
+    try:
+        return Plan.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc)) from None
+
+
+# --------------------------------------------------------------------------- hashing
+
+
+def canonical_json(obj: Any) -> str:
+    """Deterministic JSON: sorted keys, no whitespace; pydantic models are dumped first."""
+    if isinstance(obj, BaseModel):
+        obj = obj.model_dump(mode="json")
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+
+
+def artifact_key(stage: str, schema_version: int, config: Any, upstream: dict[str, str] | None = None) -> str:
+    """Short content hash of a stage's identity: name, schema, config and upstream keys."""
+    payload = canonical_json({
+        "stage": stage,
+        "schema": schema_version,
+        "config": config.model_dump(mode="json") if isinstance(config, BaseModel) else config,
+        "upstream": dict(sorted((upstream or {}).items())),
+    })
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]

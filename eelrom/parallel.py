@@ -1,0 +1,115 @@
+"""One executor for trials, sweep points and control runs.
+
+``sequential`` runs in this process; ``local`` starts a Dask LocalCluster of
+processes on this machine; ``distributed`` connects to a running Dask scheduler
+(``tcp://host:port``). Work items are plain picklable callables with arguments;
+results come back in input order. Progress is a rich bar unless ``quiet``.
+"""
+
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Callable, Iterator, Sequence
+
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from .errors import EelromError
+
+
+@contextmanager
+def progress_bar(total: int, description: str, quiet: bool = False) -> Iterator[Callable[[int], None]]:
+    """Yields ``advance(n)``; draws nothing when ``quiet`` or ``total`` is 0."""
+    if quiet or total == 0:
+        yield lambda n=1: None
+        return
+    columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn()]
+    with Progress(*columns, transient=False) as prog:
+        task = prog.add_task(description, total=total)
+        yield lambda n=1: prog.advance(task, n)
+
+
+class Executor:
+    """Maps a function over items sequentially or on Dask workers."""
+
+    def __init__(self, kind: str = "sequential", workers: int = 2, scheduler: str | None = None,
+                 quiet: bool = False):
+        if scheduler:
+            kind = "distributed"
+        if kind not in ("sequential", "local", "distributed"):
+            raise EelromError(f"executor '{kind}' is not one of sequential, local, distributed")
+        if kind == "distributed" and not scheduler:
+            raise EelromError("the distributed executor needs --scheduler tcp://host:port")
+        self.kind, self.workers, self.scheduler, self.quiet = kind, workers, scheduler, quiet
+        self._client = None
+        self._cluster = None
+
+    def __enter__(self) -> "Executor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _get_client(self):
+        if self._client is None:
+            from distributed import Client, LocalCluster
+
+            if self.kind == "local":
+                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                             dashboard_address=None, silence_logs=40)
+                self._client = Client(self._cluster)
+            else:
+                try:
+                    self._client = Client(self.scheduler, timeout="10s")
+                except (OSError, TimeoutError) as exc:
+                    raise EelromError(f"cannot reach the Dask scheduler at {self.scheduler}: {exc}") from None
+        return self._client
+
+    def check_shared_path(self, path: str | Path) -> None:
+        """On a cluster, every worker must see the store directory."""
+        if self.kind != "distributed":
+            return
+        path = str(Path(path).resolve())
+        seen = self._get_client().run(os.path.isdir, path)
+        missing = [w for w, ok in seen.items() if not ok]
+        if missing:
+            raise EelromError(f"the store {path} is not visible on {len(missing)} worker(s) "
+                              f"(e.g. {missing[0]}); put it on a filesystem every worker mounts")
+
+    def map(self, fn: Callable[..., Any], items: Sequence[tuple], description: str = "working") -> list[Any]:
+        """``[fn(*args) for args in items]``, in order, with a progress bar."""
+        items = list(items)
+        if not items:
+            return []
+        with progress_bar(len(items), description, self.quiet) as advance:
+            if self.kind == "sequential" or len(items) == 1 and self.kind != "distributed":
+                out = []
+                for args in items:
+                    out.append(fn(*args))
+                    advance(1)
+                return out
+            from distributed import as_completed
+
+            client = self._get_client()
+            futures = [client.submit(fn, *args, pure=False) for args in items]
+            index = {f.key: i for i, f in enumerate(futures)}
+            results: list[Any] = [None] * len(items)
+            try:
+                for fut in as_completed(futures):
+                    results[index[fut.key]] = fut.result()
+                    advance(1)
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
+            return results
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+        if self._cluster is not None:
+            self._cluster.close()
+            self._cluster = None

@@ -1,0 +1,216 @@
+"""Corotational linear-tetrahedron elasticity: element kernels and sparse assembly.
+
+Each element keeps its rest-frame linear stiffness ``K0`` (12 x 12). At a
+configuration ``x`` it gets a rotation ``R`` (SOFA's 'large' edge frame, or the
+polar factor of the deformation gradient) and contributes
+
+    f_e = -R K0 (R^T x_e - X_e),      K_e = R K0 R^T
+
+(``R`` acting blockwise on the four nodes). ``K_e`` is the usual corotational
+tangent without the rotation-derivative term, as in SOFA's
+TetrahedronFEMForceField. Global vectors are node-major: ``[x0, y0, z0, x1, ...]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def shape_gradients(nodes: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gradients of the barycentric shape functions in the rest configuration.
+
+    Returns
+    -------
+    grads : (E, 4, 3)
+    volumes : (E,)
+    """
+    p = nodes[tets]
+    dm = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]], axis=2)  # (E,3,3) columns = edges
+    vol = np.linalg.det(dm) / 6.0
+    inv = np.linalg.inv(dm)  # rows: gradients of N1..N3
+    g = np.empty((len(tets), 4, 3))
+    g[:, 1:] = inv
+    g[:, 0] = -inv.sum(axis=1)
+    return g, vol
+
+
+def isotropic_elasticity(young: np.ndarray, poisson: float | np.ndarray) -> np.ndarray:
+    """Voigt elasticity matrices (E, 6, 6) for engineering shear strains."""
+    young = np.asarray(young, float)
+    nu = np.broadcast_to(np.asarray(poisson, float), young.shape)
+    lam = young * nu / ((1 + nu) * (1 - 2 * nu))
+    mu = young / (2 * (1 + nu))
+    d = np.zeros((len(young), 6, 6))
+    d[:, :3, :3] = lam[:, None, None]
+    idx = np.arange(3)
+    d[:, idx, idx] += 2 * mu[:, None]
+    d[:, idx + 3, idx + 3] = mu[:, None]
+    return d
+
+
+def element_stiffness(grads: np.ndarray, volumes: np.ndarray, elasticity: np.ndarray) -> np.ndarray:
+    """Linear element stiffness ``V B^T D B``, (E, 12, 12)."""
+    e = len(volumes)
+    b = np.zeros((e, 6, 12))
+    gx, gy, gz = grads[..., 0], grads[..., 1], grads[..., 2]
+    b[:, 0, 0::3] = gx
+    b[:, 1, 1::3] = gy
+    b[:, 2, 2::3] = gz
+    b[:, 3, 0::3] = gy
+    b[:, 3, 1::3] = gx
+    b[:, 4, 1::3] = gz
+    b[:, 4, 2::3] = gy
+    b[:, 5, 0::3] = gz
+    b[:, 5, 2::3] = gx
+    return volumes[:, None, None] * np.einsum("eki,ekl,elj->eij", b, elasticity, b, optimize=True)
+
+
+def _frames(p: np.ndarray) -> np.ndarray:
+    """Orthonormal edge frames (E, 3, 3), columns e1, e2, e3, from edges p1-p0 and p2-p0."""
+    a = p[:, 1] - p[:, 0]
+    b = p[:, 2] - p[:, 0]
+    e1 = a / np.linalg.norm(a, axis=1, keepdims=True)
+    e3 = np.cross(a, b)
+    e3 /= np.linalg.norm(e3, axis=1, keepdims=True)
+    e2 = np.cross(e3, e1)
+    return np.stack([e1, e2, e3], axis=2)
+
+
+def rotations(x: np.ndarray, rest_frames_or_dm_inv: np.ndarray, tets: np.ndarray, method: str) -> np.ndarray:
+    """Per-element rotations (E, 3, 3) at the configuration ``x`` (N, 3).
+
+    ``rest_frames_or_dm_inv`` is the rest edge frame ('large') or the inverse rest
+    edge matrix ``Dm^{-1}`` ('polar'), as returned by :func:`rest_data`.
+    """
+    p = x[tets]
+    if method == "large":
+        return _frames(p) @ np.swapaxes(rest_frames_or_dm_inv, 1, 2)
+    ds = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]], axis=2)
+    f = ds @ rest_frames_or_dm_inv
+    u, _, vt = np.linalg.svd(f)
+    r = u @ vt
+    neg = np.linalg.det(r) < 0
+    if neg.any():
+        u[neg, :, 2] *= -1
+        r[neg] = u[neg] @ vt[neg]
+    return r
+
+
+def rest_data(nodes: np.ndarray, tets: np.ndarray, method: str) -> np.ndarray:
+    p = nodes[tets]
+    if method == "large":
+        return _frames(p)
+    dm = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]], axis=2)
+    return np.linalg.inv(dm)
+
+
+def block_rotate(r: np.ndarray, k0: np.ndarray) -> np.ndarray:
+    """``R K0 R^T`` with R block-diagonal over the 4 nodes: (E,3,3), (E,12,12) -> (E,12,12)."""
+    e = len(r)
+    kt = k0.reshape(e, 4, 3, 4, 3).transpose(0, 1, 3, 2, 4)  # (E,4,4,3,3) node blocks
+    out = r[:, None, None] @ kt @ np.swapaxes(r, 1, 2)[:, None, None]
+    return out.transpose(0, 1, 3, 2, 4).reshape(e, 12, 12)
+
+
+class Assembler:
+    """Sums element matrices (E, 12, 12) into a fixed CSR pattern over the free DOFs.
+
+    The pattern and the scatter map are built once; each assembly is one
+    ``bincount``. Rows/columns of fixed DOFs are dropped.
+    """
+
+    def __init__(self, tets: np.ndarray, n_dof: int, fixed_dofs: np.ndarray):
+        edof = (3 * tets[:, :, None] + np.arange(3)).reshape(len(tets), 12)
+        free = np.ones(n_dof, bool)
+        free[np.asarray(fixed_dofs, int)] = False
+        self.free = np.flatnonzero(free)
+        newidx = -np.ones(n_dof, np.int64)
+        newidx[self.free] = np.arange(len(self.free))
+        le = newidx[edof]
+        rows = np.repeat(le, 12, axis=1).ravel()
+        cols = np.tile(le, (1, 12)).ravel()
+        keep = (rows >= 0) & (cols >= 0)
+        nf = len(self.free)
+        key = rows[keep] * nf + cols[keep]
+        uniq, inv = np.unique(key, return_inverse=True)
+        self.keep = keep
+        self.scatter = inv
+        self.nnz = len(uniq)
+        r, c = np.divmod(uniq, nf)
+        indptr = np.zeros(nf + 1, np.int64)
+        np.add.at(indptr, r + 1, 1)
+        self.indptr = np.cumsum(indptr)
+        self.indices = c.astype(np.int32)
+        self.n = nf
+
+    def matrix(self, ke: np.ndarray) -> sp.csr_matrix:
+        data = np.bincount(self.scatter, weights=ke.reshape(-1)[self.keep], minlength=self.nnz)
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
+    def diagonal_matrix(self, diag_free: np.ndarray) -> sp.csr_matrix:
+        """A diagonal matrix (e.g. lumped mass) on the same pattern."""
+        data = np.zeros(self.nnz)
+        rows = np.repeat(np.arange(self.n), np.diff(self.indptr))
+        on_diag = rows == self.indices
+        data[on_diag] = diag_free[rows[on_diag]]
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
+
+class CorotationalModel:
+    """Corotational linear elasticity on a tetrahedral mesh.
+
+    Parameters
+    ----------
+    nodes : (N, 3) rest positions
+    tets : (E, 4) positively oriented elements
+    young : (E,) Young's modulus per element (kPa)
+    poisson : float or (E,)
+    mass : (N,) lumped nodal masses (kg)
+    fixed_nodes : (F,) nodes with all three DOFs fixed
+    rotation : 'large' or 'polar'
+    """
+
+    def __init__(self, nodes, tets, young, poisson, mass, fixed_nodes, rotation: str = "large"):
+        self.nodes = np.asarray(nodes, float)
+        self.tets = np.asarray(tets, np.int64)
+        self.rotation = rotation
+        self.n_nodes = len(self.nodes)
+        self.n_dof = 3 * self.n_nodes
+        grads, self.volumes = shape_gradients(self.nodes, self.tets)
+        if (self.volumes <= 0).any():
+            raise ValueError("elements must be positively oriented with nonzero volume")
+        self.k0 = element_stiffness(grads, self.volumes, isotropic_elasticity(young, poisson))
+        self.rest = rest_data(self.nodes, self.tets, rotation)
+        self.mass = np.asarray(mass, float)
+        self.fixed_nodes = np.asarray(fixed_nodes, np.int64)
+        self.fixed_dofs = (3 * self.fixed_nodes[:, None] + np.arange(3)).ravel()
+        self.assembler = Assembler(self.tets, self.n_dof, self.fixed_dofs)
+        self.free = self.assembler.free
+        self.mass_dof = np.repeat(self.mass, 3)
+        self._edof = (3 * self.tets[:, :, None] + np.arange(3)).reshape(len(self.tets), 12)
+
+    def element_rotations(self, x: np.ndarray) -> np.ndarray:
+        return rotations(x.reshape(-1, 3), self.rest, self.tets, self.rotation)
+
+    def internal_force(self, x: np.ndarray, r: np.ndarray | None = None) -> np.ndarray:
+        """Elastic force (3N,) at positions ``x`` (3N,)."""
+        xn = x.reshape(-1, 3)
+        if r is None:
+            r = self.element_rotations(x)
+        xe = xn[self.tets]  # (E,4,3)
+        local = np.einsum("eji,eaj->eai", r, xe) - self.nodes[self.tets]  # R^T x - X
+        fl = -np.einsum("eij,ej->ei", self.k0, local.reshape(len(self.tets), 12)).reshape(-1, 4, 3)
+        fe = np.einsum("eij,eaj->eai", r, fl)
+        return np.bincount(self._edof.ravel(), weights=fe.ravel(), minlength=self.n_dof)
+
+    def tangent(self, x: np.ndarray, r: np.ndarray | None = None) -> sp.csr_matrix:
+        """Corotational stiffness over the free DOFs at ``x``."""
+        if r is None:
+            r = self.element_rotations(x)
+        return self.assembler.matrix(block_rotate(r, self.k0))
+
+    def min_volume_ratio(self, x: np.ndarray) -> float:
+        p = x.reshape(-1, 3)[self.tets]
+        v = np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6.0
+        return float((v / self.volumes).min())

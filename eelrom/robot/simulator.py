@@ -1,0 +1,248 @@
+"""Time stepping and statics for the corotational model.
+
+Backward Euler as SOFA's EulerImplicitSolver, with Rayleigh damping
+``C = a M + b K`` and one linearized solve per step::
+
+    [(1 + h a) M + (h b + h^2) K(x_n)] v_{n+1} = M v_n + h (f(x_n) + f_ext(x_n, u_n))
+    x_{n+1} = x_n + h v_{n+1}
+
+``newton_iterations > 1`` re-linearizes about the latest iterate until the
+residual of the implicit equation drops below ``newton_tol``. Fixed DOFs keep
+zero velocity. Linear systems are solved to a relative residual ``tol``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..config import IntegratorConfig
+from ..errors import SimulationDiverged
+from .fem import CorotationalModel
+from .pressure import pressure_force, pressure_stiffness
+
+
+def factorize(a: sp.spmatrix):
+    """Sparse LU of a symmetric positive definite matrix with a symmetric fill-reducing order."""
+    return spla.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                     options={"SymmetricMode": True})
+
+
+@dataclass
+class SolverStats:
+    """Counters of the linear solver over a run."""
+
+    solves: int = 0
+    factorizations: int = 0
+    cg_iterations: int = 0
+    max_relative_residual: float = 0.0
+    seconds: float = 0.0
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+class LinearSolver:
+    """Solves ``A v = b`` for a slowly changing SPD ``A``.
+
+    ``direct`` factors every call; ``pcg`` runs CG preconditioned by the last
+    factorization and refactors when CG needs more than ``refactor_iterations``;
+    ``sofa_cg`` is plain CG capped at ``cg_max_iterations`` (like SOFA's CGLinearSolver,
+    it may stop before reaching ``tol``).
+    """
+
+    def __init__(self, kind: str = "pcg", tol: float = 1e-8, refactor_iterations: int = 25,
+                 cg_max_iterations: int = 25):
+        self.kind, self.tol = kind, tol
+        self.refactor_iterations, self.cg_max_iterations = refactor_iterations, cg_max_iterations
+        self.factor = None
+        self.stats = SolverStats()
+
+    def _refactor(self, a):
+        self.factor = factorize(a)
+        self.stats.factorizations += 1
+
+    def solve(self, a: sp.csr_matrix, b: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
+        t0 = time.perf_counter()
+        self.stats.solves += 1
+        nb = np.linalg.norm(b)
+        if nb == 0:
+            return np.zeros_like(b)
+        if self.kind == "direct":
+            self._refactor(a)
+            x = self.factor.solve(b)
+        elif self.kind == "sofa_cg":
+            x, _ = self._cg(a, b, guess, None, self.cg_max_iterations)
+        else:
+            x = None
+            if self.factor is not None:
+                x, ok = self._cg(a, b, guess, self.factor, self.refactor_iterations)
+                if not ok:
+                    x = None
+            if x is None:
+                self._refactor(a)
+                x = self.factor.solve(b)
+                # polish with a few CG steps so the residual meets tol even for ill-conditioned A
+                x, _ = self._cg(a, b, x, self.factor, self.refactor_iterations)
+        res = np.linalg.norm(a @ x - b) / nb
+        self.stats.max_relative_residual = max(self.stats.max_relative_residual, float(res))
+        self.stats.seconds += time.perf_counter() - t0
+        return x
+
+    def _cg(self, a, b, guess, factor, maxiter):
+        count = [0]
+
+        def cb(_):
+            count[0] += 1
+
+        m = None if factor is None else spla.LinearOperator(a.shape, matvec=factor.solve, dtype=float)
+        with np.errstate(all="ignore"):
+            x, info = spla.cg(a, b, x0=guess, rtol=self.tol, atol=0.0, maxiter=maxiter, M=m, callback=cb)
+        self.stats.cg_iterations += count[0]
+        ok = info == 0 and bool(np.isfinite(x).all())
+        return (x if ok or factor is None else guess), ok
+
+
+@dataclass
+class State:
+    """Positions and velocities, (3N,) each."""
+
+    x: np.ndarray
+    v: np.ndarray
+    time: float = 0.0
+    step: int = 0
+
+
+@dataclass
+class Simulator:
+    """Integrates a :class:`CorotationalModel` under chamber pressures.
+
+    Parameters
+    ----------
+    model : CorotationalModel
+    tris : (T, 3) chamber wall triangles (normals out of the cavity)
+    tri_chamber : (T,) chamber index of each triangle
+    integrator : IntegratorConfig
+    """
+
+    model: CorotationalModel
+    tris: np.ndarray
+    tri_chamber: np.ndarray
+    integrator: IntegratorConfig = field(default_factory=IntegratorConfig)
+
+    def __post_init__(self):
+        c = self.integrator
+        m = self.model
+        self.solver = LinearSolver(c.linear_solver, c.tol, c.refactor_iterations, c.cg_max_iterations)
+        self.mass_free = m.mass_dof[m.free]
+        self.gravity_force = (m.mass[:, None] * np.asarray(c.gravity)[None, :]).ravel()
+        self.state = State(x=m.nodes.ravel().copy(), v=np.zeros(m.n_dof))
+
+    def external_force(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        f = pressure_force(x, self.tris, np.asarray(u, float)[self.tri_chamber], self.model.n_dof)
+        return f + self.gravity_force
+
+    def reset(self) -> None:
+        self.state = State(x=self.model.nodes.ravel().copy(), v=np.zeros(self.model.n_dof))
+
+    def step(self, u: np.ndarray) -> State:
+        """Advance one time step with input ``u`` (m,) held over the step."""
+        c, m, s = self.integrator, self.model, self.state
+        h, a, b = c.dt, c.rayleigh_mass, c.rayleigh_stiffness
+        free = m.free
+        mv = self.mass_free * s.v[free]
+        v_new = s.v.copy()
+        x_lin = s.x
+        for it in range(c.newton_iterations):
+            r = m.element_rotations(x_lin)
+            k = m.tangent(x_lin, r)
+            f = (m.internal_force(x_lin, r) + self.external_force(x_lin, u))[free]
+            lhs = k * (h * b + h * h) + sp.diags((1 + h * a) * self.mass_free)
+            if it == 0:
+                rhs = mv + h * f
+                # SOFA's linearization about x_n uses f(x_n) and K(x_n)
+                v_free = self.solver.solve(lhs.tocsr(), rhs, guess=s.v[free])
+            else:
+                # Newton on g(v) = (1+ha) M v - M v_n - h (f(x_n + h v) - b K v) = 0
+                g = (1 + h * a) * self.mass_free * v_free - mv - h * (f - b * (k @ v_free))
+                if np.linalg.norm(g) <= c.newton_tol * max(np.linalg.norm(mv + h * f), 1e-30):
+                    break
+                v_free = v_free - self.solver.solve(lhs.tocsr(), g)
+            v_new[free] = v_free
+            x_lin = s.x + h * v_new
+        x_new = s.x + h * v_new
+        self.state = State(x=x_new, v=v_new, time=s.time + h, step=s.step + 1)
+        self._check(self.state)
+        return self.state
+
+    def _check(self, s: State) -> None:
+        if not np.isfinite(s.x).all():
+            raise SimulationDiverged(f"step {s.step}: the state is not finite")
+        ratio = self.model.min_volume_ratio(s.x)
+        if ratio <= 0:
+            raise SimulationDiverged(f"step {s.step}: an element inverted (volume ratio {ratio:.3g})")
+
+    def static_solve(self, u: np.ndarray, x0: np.ndarray | None = None, load_steps: int = 1,
+                     tol: float = 1e-8, max_iterations: int = 300, shift: float = 1e-6) -> np.ndarray:
+        """Equilibrium ``f_int(x) + f_ext(x, u) = 0`` (follower loads) by corotational Newton.
+
+        The tangent is ``K(x) - dF_p/dx + shift * k_scale/m_scale * M`` (elastic
+        corotational stiffness, follower-load stiffness, and a small mass shift that
+        only regularizes rigid modes the constraints leave free, e.g. rotation about
+        the pivot line, without moving the equilibrium). The corotational tangent
+        omits the rotation derivative, so convergence is fast but not quadratic;
+        iteration stops when the residual or the increment falls below ``tol``.
+        """
+        m = self.model
+        free = m.free
+        x = m.nodes.ravel().copy() if x0 is None else np.array(x0, float)
+        scale = shift * m.tangent(x).diagonal().mean() / self.mass_free.mean()
+        reg = sp.diags(scale * self.mass_free)
+        u = np.asarray(u, float)
+
+        def residual(xx, ul):
+            return (m.internal_force(xx) + self.external_force(xx, ul))[free]
+
+        for ls in range(1, load_steps + 1):
+            ul = u * ls / load_steps
+            ref = max(np.linalg.norm(self.external_force(x, ul)[free]), 1e-30)
+            res = residual(x, ul)
+            for it in range(max_iterations):
+                norm = np.linalg.norm(res)
+                if norm <= tol * ref:
+                    break
+                kp = pressure_stiffness(x, self.tris, ul[self.tri_chamber], m.n_dof)[free][:, free]
+                dx = spla.spsolve((m.tangent(x) - kp + reg).tocsc(), res, permc_spec="MMD_AT_PLUS_A")
+                # backtracking: the corotational tangent misses the rotation derivative,
+                # so a full step can overshoot on thin pressurized walls
+                step = 1.0
+                for _ in range(8):
+                    trial = x.copy()
+                    trial[free] += step * dx
+                    if m.min_volume_ratio(trial) > 0:
+                        res_t = residual(trial, ul)
+                        if np.linalg.norm(res_t) < norm:
+                            break
+                    step *= 0.5
+                else:
+                    raise SimulationDiverged(f"the static solve stalled at load {ls}/{load_steps} "
+                                             f"(residual {norm / ref:.2e}); the load may exceed what the structure carries")
+                x, res = trial, res_t
+                if step * np.linalg.norm(dx) <= tol * max(np.linalg.norm(x - m.nodes.ravel()), 1e-30):
+                    break
+            else:
+                raise SimulationDiverged(f"the static solve did not converge in {max_iterations} iterations "
+                                         f"(residual {np.linalg.norm(res) / ref:.2e}); use more load steps")
+        return x
+
+
+def output_matrix(control_nodes: np.ndarray, n_dof: int) -> sp.csr_matrix:
+    """Sparse output map (2P, 3N): row 2j = mean x, row 2j+1 = mean z of point j's nodes."""
+    p, k = control_nodes.shape
+    rows = np.concatenate([np.repeat(2 * np.arange(p), k), np.repeat(2 * np.arange(p) + 1, k)])
+    cols = np.concatenate([3 * control_nodes.ravel(), 3 * control_nodes.ravel() + 2])
+    return sp.csr_matrix((np.full(len(rows), 1.0 / k), (rows, cols)), shape=(2 * p, n_dof))

@@ -1,0 +1,126 @@
+"""The dataset of Table I, the robot assembled from a mesh, and the A_H calibration.
+
+Trial ``n`` (1..40) is row ``(n-1) // 5`` (amplitude pattern) and column
+``(n-1) % 5`` (frequency) of Table I. Inputs are
+``u_{2i}(t) = A_i sin(2 pi f t + phi_i)``, ``u_{2i+1} = -u_{2i}``, sampled at
+``t_k = k dt`` for ``k = 0..steps``; ``u_k`` is held over step ``k -> k+1``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+from ..config import MaterialConfig, SimulateConfig, TrialsConfig
+from ..errors import EelromError
+from .fem import CorotationalModel
+from .geometry import COUPLE, LAYER, SILICONE, EelMesh
+from .simulator import Simulator
+
+#: amplitude patterns (A_1, A_2, A_3) of Table I's rows: 'L' low, 'H' high, 0 off
+AMPLITUDE_PATTERNS = (("L", 0, 0), (0, "L", 0), (0, 0, "L"), ("L", "L", "L"),
+                      ("H", 0, 0), (0, "H", 0), (0, 0, "H"), ("H", "H", "H"))
+
+
+def trial_parameters(trial: int, cfg: TrialsConfig) -> tuple[float, tuple]:
+    """Frequency (Hz) and amplitude pattern of a trial number (1..40)."""
+    if not 1 <= trial <= len(AMPLITUDE_PATTERNS) * len(cfg.frequencies):
+        raise EelromError(f"trial {trial} is not in Table I (1..{len(AMPLITUDE_PATTERNS) * len(cfg.frequencies)})")
+    row, col = divmod(trial - 1, len(cfg.frequencies))
+    return cfg.frequencies[col], AMPLITUDE_PATTERNS[row]
+
+
+def trial_inputs(trial: int, a_high: float, cfg: TrialsConfig, steps: int, dt: float) -> np.ndarray:
+    """Chamber pressures (6, steps + 1) in kPa for one trial."""
+    f, pattern = trial_parameters(trial, cfg)
+    levels = {0: 0.0, "L": cfg.low_ratio * a_high, "H": a_high}
+    t = np.arange(steps + 1) * dt
+    u = np.zeros((6, steps + 1))
+    for i, (level, phase) in enumerate(zip(pattern, cfg.phases_deg)):
+        u[2 * i] = levels[level] * np.sin(2 * np.pi * f * t + math.radians(phase))
+        u[2 * i + 1] = -u[2 * i]
+    return u
+
+
+def build_model(mesh: EelMesh, material: MaterialConfig, rotation: str = "large") -> CorotationalModel:
+    """The corotational model of the robot: moduli per region, lumped mass, pivots fixed."""
+    young = np.empty(len(mesh.tets))
+    young[mesh.region == SILICONE] = material.young_silicone
+    young[mesh.region == LAYER] = material.young_layer
+    young[mesh.region == COUPLE] = material.young_couple
+    n = len(mesh.nodes)
+    if material.total_mass is not None:
+        mass = np.full(n, material.total_mass / n)
+    else:
+        from .geometry import tet_volumes
+
+        vol = tet_volumes(mesh.nodes, mesh.tets)
+        mass = np.bincount(mesh.tets.ravel(), weights=np.repeat(vol * material.density / 4, 4), minlength=n)
+    return CorotationalModel(mesh.nodes, mesh.tets, young, material.poisson, mass, mesh.pivots, rotation)
+
+
+def build_simulator(mesh: EelMesh, cfg: SimulateConfig) -> Simulator:
+    model = build_model(mesh, cfg.material, cfg.integrator.rotation)
+    return Simulator(model, mesh.tris, mesh.tri_chamber.astype(np.int64), cfg.integrator)
+
+
+def _planar_angle(ref: np.ndarray, cur: np.ndarray) -> float:
+    """Best-fit rotation angle (rad) in the x-z plane taking point set ``ref`` to ``cur`` (k, 3)."""
+    a = ref[:, [0, 2]] - ref[:, [0, 2]].mean(0)
+    b = cur[:, [0, 2]] - cur[:, [0, 2]].mean(0)
+    return math.atan2(float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])), float(np.sum(a * b)))
+
+
+def segment_bend_deg(x: np.ndarray, mesh: EelMesh, segment: int, geometry) -> float:
+    """Bend of an actuated segment (deg): rotation of its posterior couple relative to its anterior end.
+
+    Positive toward +z at the posterior end.
+    """
+    lo, hi = geometry.segments[segment]
+    xn = x.reshape(-1, 3)
+    rest = mesh.nodes
+    front = (rest[:, 0] > hi - 10.0) & (rest[:, 0] <= hi)
+    clo, chi = geometry.couples[segment]
+    back = (rest[:, 0] >= clo) & (rest[:, 0] <= chi)
+    if front.sum() < 3 or back.sum() < 3:
+        raise EelromError(f"mesh too coarse to measure the bend of segment {segment}")
+    return math.degrees(_planar_angle(rest[back], xn[back]) - _planar_angle(rest[front], xn[front]))
+
+
+def calibrate_high_amplitude(sim: Simulator, mesh: EelMesh, geometry, target_deg: float,
+                             segment: int = 0, tol_deg: float = 0.25,
+                             log: Callable[[str], None] = lambda s: None) -> dict:
+    """Find A_H (kPa) whose static antagonistic load bends ``segment`` by ``target_deg``.
+
+    Starts from a small-load (linear) estimate and corrects with nonlinear static
+    solves by secant steps. Returns the pressure, the bend reached and the history.
+    """
+    def bend(p, steps=1):
+        u = np.zeros(6)
+        u[2 * segment], u[2 * segment + 1] = p, -p
+        x = sim.static_solve(u, load_steps=steps, tol=1e-6)
+        # pressurizing the +z chamber bends the segment toward -z: report magnitude
+        return abs(segment_bend_deg(x, mesh, segment, geometry)), x
+
+    p0 = 1.0
+    b0, _ = bend(p0)
+    if b0 <= 0:
+        raise EelromError("calibration failed: a chamber pressure does not bend the segment")
+    history = [(p0, b0)]
+    p = p0 * target_deg / b0
+    x = None
+    for _ in range(12):
+        b, x = bend(p, steps=max(1, math.ceil(target_deg / 3.0)))
+        history.append((p, b))
+        log(f"calibration: A_H = {p:.4g} kPa bends segment {segment + 1} by {b:.2f} deg")
+        if abs(b - target_deg) <= tol_deg:
+            break
+        (pa, ba), (pb, bb) = history[-2], history[-1]
+        slope = (bb - ba) / (pb - pa) if pb != pa else bb / pb
+        p = pb + (target_deg - bb) / slope if slope > 0 else pb * target_deg / bb
+    else:
+        raise EelromError(f"calibration did not reach {target_deg} deg (last {history[-1][1]:.2f} deg)")
+    return {"amplitude_high": float(p), "bend_deg": float(b), "target_deg": target_deg,
+            "segment": segment + 1, "history": [[float(a), float(c)] for a, c in history]}

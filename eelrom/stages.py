@@ -1,0 +1,288 @@
+"""Wiring: each stage as "plan section + upstream artifacts -> artifacts".
+
+Keys are computed from configs alone (a stage's key hashes its config and its
+upstream keys), so ``status`` knows every artifact of a plan before anything
+runs, and a rerun skips what is complete. The numerical packages never see the
+store; this module loads their inputs and writes their outputs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from .config import MeshConfig, Plan, SimulateConfig, artifact_key
+from .errors import EelromError, SimulationDiverged
+from .parallel import Executor
+from .store import Artifact, ArtifactRef, ArtifactStore
+
+SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1}
+STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One artifact to make: where it goes, its config, and its upstream refs."""
+
+    ref: ArtifactRef
+    config: dict
+    upstream: dict[str, ArtifactRef] = field(default_factory=dict)
+
+
+@dataclass
+class RunSummary:
+    stage: str
+    computed: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+
+    def __str__(self) -> str:
+        return f"{self.stage}: {len(self.computed)} computed, {len(self.skipped)} already complete"
+
+
+# --------------------------------------------------------------------------- jobs per stage
+
+
+def _job(stage: str, config: dict, upstream: dict[str, ArtifactRef], command: str) -> Job:
+    key = artifact_key(stage, SCHEMA[stage], config, {k: r.key for k, r in upstream.items()})
+    return Job(ArtifactRef(stage, key, command), config, upstream)
+
+
+def mesh_jobs(plan: Plan) -> list[Job]:
+    return [_job("mesh", plan.mesh.model_dump(mode="json"), {}, "eelrom mesh")]
+
+
+def calibration_job(plan: Plan) -> Job | None:
+    sim = plan.simulate
+    if sim.trials.amplitude_high != "auto":
+        return None
+    cfg = {"material": sim.material.model_dump(mode="json"), "target_bend_deg": sim.trials.target_bend_deg}
+    return _job("calibration", cfg, {"mesh": mesh_jobs(plan)[0].ref}, "eelrom simulate")
+
+
+def trial_job(plan: Plan, trial: int) -> Job:
+    """The artifact of one trial; its key does not depend on which other trials run."""
+    sim = plan.simulate.model_dump(mode="json")
+    sim.pop("run_trials")
+    upstream = {"mesh": mesh_jobs(plan)[0].ref}
+    cal = calibration_job(plan)
+    if cal is not None:
+        upstream["calibration"] = cal.ref
+    return _job("simulate", {**sim, "trial": trial}, upstream, "eelrom simulate")
+
+
+def simulate_jobs(plan: Plan) -> list[Job]:
+    return [trial_job(plan, t) for t in plan.simulate.run_trials]
+
+
+def plan_jobs(plan: Plan) -> dict[str, list[Job]]:
+    """Every artifact of a plan, by stage (in pipeline order)."""
+    cal = calibration_job(plan)
+    return {"mesh": mesh_jobs(plan), "calibration": [cal] if cal else [], "simulate": simulate_jobs(plan)}
+
+
+# --------------------------------------------------------------------------- runners
+
+
+def _run_mesh(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    from .robot.geometry import build_mesh
+
+    cfg = MeshConfig.model_validate(job.config)
+    t0 = time.perf_counter()
+    mesh = build_mesh(cfg)
+    with store.writer(job.ref, config=job.config, force=force) as w:
+        write_mesh(w, mesh)
+        w.attrs["summary"] = mesh_summary(mesh)
+        w.attrs["meta"] = {"mesh_seconds": time.perf_counter() - t0}
+
+
+def write_mesh(w, mesh) -> None:
+    w.write("nodes", mesh.nodes, ("node", "xyz"))
+    w.write("tets", mesh.tets, ("tet", "vertex"))
+    w.write("region", mesh.region, ("tet",))
+    w.write("quality", mesh.quality, ("tet",))
+    w.write("tris", mesh.tris, ("tri", "corner"))
+    w.write("tri_chamber", mesh.tri_chamber, ("tri",))
+    w.write("pivots", mesh.pivots, ("pivot",))
+    w.write("control_points", mesh.control_points, ("point", "xyz"))
+    w.write("control_nodes", mesh.control_nodes, ("point", "neighbor"))
+
+
+def mesh_summary(mesh) -> dict:
+    from .robot.geometry import REGIONS
+
+    q = mesh.quality
+    return {"nodes": len(mesh.nodes), "dof": mesh.n_dof, "tets": len(mesh.tets),
+            "chamber_triangles": len(mesh.tris),
+            "tets_per_region": {name: int((mesh.region == i).sum()) for i, name in enumerate(REGIONS)},
+            "quality_min": float(q.min()) if len(q) else None,
+            "quality_mean": float(q.mean()) if len(q) else None,
+            "quality_below_0.1": int((q < 0.1).sum()) if len(q) else None}
+
+
+def load_mesh(art: Artifact):
+    from .robot.geometry import EelMesh
+
+    return EelMesh(**{k: art.load(k) for k in ("nodes", "tets", "region", "tris", "tri_chamber", "pivots",
+                                                "control_points", "control_nodes", "quality")})
+
+
+def _run_calibration(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    from .config import IntegratorConfig
+    from .robot.trials import build_simulator, calibrate_high_amplitude
+
+    mesh_art = store.open(job.upstream["mesh"])
+    mesh = load_mesh(mesh_art)
+    geometry = MeshConfig.model_validate(mesh_art.config).geometry
+    sim_cfg = SimulateConfig(material=job.config["material"], integrator=IntegratorConfig(rotation="polar"))
+    sim = build_simulator(mesh, sim_cfg)
+    try:
+        result = calibrate_high_amplitude(sim, mesh, geometry, job.config["target_bend_deg"], log=log)
+    except SimulationDiverged as exc:
+        raise EelromError(f"calibration failed: {exc}") from None
+    with store.writer(job.ref, config=job.config, upstream={"mesh": mesh_art.ref.key}, force=force) as w:
+        w.write("history", np.array(result.pop("history")), ("iteration", "pressure_bend"))
+        w.attrs["calibration"] = result
+
+
+def amplitude_high(store: ArtifactStore, plan_or_job_config: dict, upstream: dict[str, ArtifactRef]) -> tuple[float, str]:
+    """A_H (kPa) and where it came from."""
+    a = plan_or_job_config["trials"]["amplitude_high"]
+    if a != "auto":
+        return float(a), "config"
+    cal = store.open(upstream["calibration"])
+    return float(cal.attrs["calibration"]["amplitude_high"]), f"calibration/{cal.ref.key}"
+
+
+def _run_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    from .robot.simulator import output_matrix
+    from .robot.trials import build_simulator, trial_inputs, trial_parameters
+
+    cfg = SimulateConfig.model_validate({k: v for k, v in job.config.items() if k != "trial"})
+    trial = job.config["trial"]
+    mesh_art = store.open(job.upstream["mesh"])
+    mesh = load_mesh(mesh_art)
+    a_high, source = amplitude_high(store, job.config, job.upstream)
+    u_max = cfg.trials.umax_ratio * a_high
+    if u_max > cfg.trials.pressure_limit:
+        raise EelromError(f"u_max = {u_max:.4g} kPa (from A_H = {a_high:.4g} kPa) exceeds "
+                          f"trials.pressure_limit = {cfg.trials.pressure_limit:g} kPa")
+    steps, dt = cfg.steps, cfg.integrator.dt
+    u = trial_inputs(trial, a_high, cfg.trials, steps, dt)
+    sim = build_simulator(mesh, cfg)
+    c_out = output_matrix(mesh.control_nodes, sim.model.n_dof)
+    n = sim.model.n_dof
+    x_neutral = sim.state.x.copy()
+    chunk = 50
+    t0 = time.perf_counter()
+    with store.writer(job.ref, config=job.config,
+                      upstream={k: r.key for k, r in job.upstream.items()}, force=force) as w:
+        states = w.create("states", (n, steps + 1), np.float64, ("dof", "time"), chunks=(n, chunk))
+        outputs = np.empty((c_out.shape[0], steps + 1))
+        buf = np.empty((n, chunk))
+        buf[:, 0] = x_neutral
+        outputs[:, 0] = c_out @ x_neutral
+        step_seconds = np.empty(steps)
+        for k in range(steps):
+            ts = time.perf_counter()
+            try:
+                s = sim.step(u[:, k])
+            except SimulationDiverged as exc:
+                raise SimulationDiverged(
+                    f"trial {trial} diverged at {exc}; lower simulate.integrator.dt, refine the mesh "
+                    f"or lower the amplitude (A_H = {a_high:.4g} kPa)") from None
+            step_seconds[k] = time.perf_counter() - ts
+            j = (k + 1) % chunk
+            buf[:, j] = s.x
+            outputs[:, k + 1] = c_out @ s.x
+            if j == chunk - 1 or k + 1 == steps:
+                start = (k + 1) - j
+                states[:, start:k + 2] = buf[:, : j + 1]
+        f, pattern = trial_parameters(trial, cfg.trials)
+        w.write("inputs", u, ("input", "time"))
+        w.write("outputs", outputs, ("output", "time"))
+        w.write("time", np.arange(steps + 1) * dt, ("time",))
+        w.write("neutral_state", x_neutral, ("dof",))
+        w.write("neutral_output", outputs[:, 0], ("output",))
+        w.write("step_seconds", step_seconds, ("step",))
+        w.attrs.update({
+            "trial": trial, "frequency": f, "pattern": [str(p) for p in pattern],
+            "amplitude_high": a_high, "amplitude_high_source": source, "u_max": u_max,
+            "solver": sim.solver.stats.as_dict(),
+            "meta": {"simulate_seconds": time.perf_counter() - t0, "n_dof": n},
+        })
+
+
+RUNNERS = {"mesh": _run_mesh, "calibration": _run_calibration, "simulate": _run_trial}
+
+
+def execute_job(store_root: str, job: Job, force: bool, quiet: bool = True) -> str:
+    """Make one artifact unless it is complete; returns 'computed' or 'skipped'. Runs on workers."""
+    store = ArtifactStore(store_root)
+    if store.exists(job.ref) and not force:
+        return "skipped"
+    for name, ref in job.upstream.items():
+        if not store.exists(ref):
+            store.open(ref)  # raises a MissingArtifactError naming the command
+    RUNNERS[job.ref.stage](store, job, force, (lambda s: None) if quiet else print)
+    return "computed"
+
+
+def run_jobs(store: ArtifactStore, jobs: list[Job], executor: Executor, force: bool, description: str,
+             quiet: bool) -> RunSummary:
+    summary = RunSummary(jobs[0].ref.stage if jobs else description)
+    todo = [j for j in jobs if force or not store.exists(j.ref)]
+    summary.skipped = [j.ref.key for j in jobs if j not in todo]
+    if todo:
+        executor.check_shared_path(store.root)
+        results = executor.map(execute_job, [(str(store.root), j, force, quiet or executor.kind != "sequential")
+                                             for j in todo], description)
+        summary.computed = [j.ref.key for j, r in zip(todo, results) if r == "computed"]
+        summary.skipped += [j.ref.key for j, r in zip(todo, results) if r == "skipped"]
+    return summary
+
+
+def run_stage(stage: str, plan: Plan, store: ArtifactStore, executor: Executor, force: bool = False,
+              quiet: bool = False) -> list[RunSummary]:
+    """Run one CLI stage (its upstream artifacts must exist)."""
+    jobs = plan_jobs(plan)
+    if stage == "mesh":
+        return [run_jobs(store, jobs["mesh"], executor, force, "mesh", quiet)]
+    if stage == "simulate":
+        _require(store, jobs["mesh"])
+        out = []
+        if jobs["calibration"]:
+            out.append(run_jobs(store, jobs["calibration"], executor, force, "calibration", quiet))
+        out.append(run_jobs(store, jobs["simulate"], executor, force, "trials", quiet))
+        return out
+    raise EelromError(f"stage '{stage}' is not available in this version of eelrom yet")
+
+
+def _require(store: ArtifactStore, jobs: list[Job]) -> None:
+    for j in jobs:
+        store.open(j.ref)
+
+
+def available_stages() -> tuple[str, ...]:
+    return ("mesh", "simulate")
+
+
+def run_plan(plan: Plan, store: ArtifactStore, executor: Executor, force: bool = False,
+             quiet: bool = False) -> list[RunSummary]:
+    out = []
+    for stage in available_stages():
+        out += run_stage(stage, plan, store, executor, force, quiet)
+    return out
+
+
+def plan_status(plan: Plan, store: ArtifactStore) -> list[tuple[str, str, str]]:
+    """(stage, key, state) for every artifact of the plan; state: complete | partial | missing."""
+    rows = []
+    for stage, jobs in plan_jobs(plan).items():
+        for j in jobs:
+            state = "complete" if store.exists(j.ref) else ("partial" if store.partial(j.ref) else "missing")
+            rows.append((stage, j.ref.key, state))
+    return rows

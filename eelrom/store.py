@@ -1,0 +1,218 @@
+"""Content-addressed artifact store on zarr.
+
+An artifact lives at ``<root>/<stage>/<key>/`` and is a zarr group whose arrays
+carry dimension names (``xarray.open_zarr`` opens it). It is written whole into
+``<root>/<stage>/.tmp-<key>-<host>-<pid>-<n>/``; the group attribute ``complete``
+is written last and the directory is then renamed into place, so a reader never
+sees a partial artifact: a directory at the final path is complete by
+construction, and the attribute is checked as a second guard.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import socket
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+import zarr
+
+from . import __version__
+from .errors import MissingArtifactError
+
+_counter = 0
+
+
+def machine_info() -> dict[str, Any]:
+    return {
+        "host": socket.gethostname(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+    }
+
+
+@dataclass(frozen=True)
+class ArtifactRef:
+    """Where an artifact is: stage name and key (and the command that makes it)."""
+
+    stage: str
+    key: str
+    command: str = ""
+
+    def __str__(self) -> str:
+        return f"{self.stage}/{self.key}"
+
+
+class Artifact:
+    """A complete artifact opened for reading; arrays are read lazily."""
+
+    def __init__(self, path: Path, ref: ArtifactRef):
+        self.path = path
+        self.ref = ref
+        self.group = zarr.open_group(str(path), mode="r")
+        self.attrs: dict[str, Any] = dict(self.group.attrs)
+
+    @property
+    def config(self) -> dict:
+        return self.attrs.get("config", {})
+
+    @property
+    def meta(self) -> dict:
+        return self.attrs.get("meta", {})
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.group
+
+    def array(self, name: str) -> zarr.Array:
+        return self.group[name]
+
+    def load(self, name: str) -> np.ndarray:
+        return self.group[name][...]
+
+    def dask(self, name: str):
+        import dask.array as da
+
+        return da.from_zarr(self.group[name])
+
+
+class ArtifactWriter:
+    """Collects arrays and attributes of one artifact in its temporary location."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.group = zarr.open_group(str(path), mode="w", zarr_format=3)
+        self.attrs: dict[str, Any] = {}
+
+    def write(self, name: str, data: np.ndarray, dims: Sequence[str], chunks: Sequence[int] | None = None) -> None:
+        data = np.asarray(data)
+        if data.ndim != len(dims):
+            raise ValueError(f"array {name} has {data.ndim} dims but {len(dims)} names")
+        self.group.create_array(name, data=data, chunks=tuple(chunks) if chunks else "auto",
+                                dimension_names=list(dims), overwrite=True)
+
+    def create(self, name: str, shape: Sequence[int], dtype: Any, dims: Sequence[str],
+               chunks: Sequence[int] | None = None) -> zarr.Array:
+        """An empty array to fill piecewise (e.g. states by time chunks)."""
+        return self.group.create_array(name, shape=tuple(shape), dtype=dtype,
+                                       chunks=tuple(chunks) if chunks else "auto",
+                                       dimension_names=list(dims), fill_value=np.nan, overwrite=True)
+
+
+class ArtifactStore:
+    """The artifact store rooted at a directory every worker can reach."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root).resolve()
+
+    def path(self, ref: ArtifactRef) -> Path:
+        return self.root / ref.stage / ref.key
+
+    def exists(self, ref: ArtifactRef) -> bool:
+        """True when a complete artifact is at ``ref``."""
+        p = self.path(ref)
+        if not (p / "zarr.json").is_file():
+            return False
+        try:
+            meta = json.loads((p / "zarr.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            return False
+        return bool(meta.get("attributes", {}).get("complete"))
+
+    def partial(self, ref: ArtifactRef) -> list[Path]:
+        d = self.root / ref.stage
+        return sorted(d.glob(f".tmp-{ref.key}-*")) if d.is_dir() else []
+
+    def open(self, ref: ArtifactRef) -> Artifact:
+        if not self.exists(ref):
+            how = f"; make it with `{ref.command}`" if ref.command else ""
+            state = "is incomplete" if self.partial(ref) else "does not exist"
+            raise MissingArtifactError(f"{ref.stage} artifact {ref.key} {state} in {self.root}{how}")
+        return Artifact(self.path(ref), ref)
+
+    @contextmanager
+    def writer(self, ref: ArtifactRef, *, config: Any, upstream: dict[str, str] | None = None,
+               force: bool = False) -> Iterator[ArtifactWriter]:
+        """Write an artifact atomically; on any exception nothing complete is left behind."""
+        global _counter
+        _counter += 1
+        final = self.path(ref)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = final.parent / f".tmp-{ref.key}-{socket.gethostname()}-{os.getpid()}-{_counter}"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        w = ArtifactWriter(tmp)
+        t0 = time.time()
+        try:
+            yield w
+            w.group.attrs.update(_jsonable({
+                **w.attrs,
+                "config": config,
+                "upstream": upstream or {},
+                "meta": {"eelrom_version": __version__, "stage": ref.stage, "key": ref.key,
+                         "started": t0, "seconds": time.time() - t0, "machine": machine_info(),
+                         **w.attrs.get("meta", {})},
+            }))
+            w.group.attrs["complete"] = True  # written last
+            if final.exists():
+                if not force and self.exists(ref):
+                    shutil.rmtree(tmp)  # someone else completed it first: identical content
+                    return
+                trash = final.parent / f".trash-{ref.key}-{os.getpid()}-{_counter}"
+                final.rename(trash)
+                shutil.rmtree(trash, ignore_errors=True)
+            tmp.rename(final)
+            self._clean_stale(ref)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+
+    def _clean_stale(self, ref: ArtifactRef) -> None:
+        """Remove temporaries of ``ref`` left by dead processes on this host."""
+        host = socket.gethostname()
+        for p in self.partial(ref):
+            parts = p.name.split("-")
+            try:
+                pid = int(parts[-2])
+            except (ValueError, IndexError):
+                continue
+            if "-".join(parts[2:-2]) == host and not _pid_alive(pid):
+                shutil.rmtree(p, ignore_errors=True)
+
+    def list(self, stage: str) -> list[str]:
+        d = self.root / stage
+        if not d.is_dir():
+            return []
+        return sorted(p.name for p in d.iterdir() if not p.name.startswith("."))
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _jsonable(obj: Any) -> Any:
+    """Attributes must be JSON: convert numpy scalars/arrays and tuples."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if hasattr(obj, "model_dump"):
+        return obj.model_dump(mode="json")
+    return obj

@@ -1,0 +1,6 @@
+# The full study (`make reproduce`): desktop mesh, all 40 trials.
+name: paper
+description: the study on the desktop mesh
+execution: {executor: local, workers: 2}
+mesh: {base: mesh/desktop}
+simulate: {base: sim/paper}

@@ -1,0 +1,45 @@
+"""Shared fixtures: a tiny plan and a store in a temporary directory."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).parent))
+
+
+@pytest.fixture
+def store_dir(tmp_path):
+    return tmp_path / "store"
+
+
+@pytest.fixture(scope="session")
+def tiny_plan():
+    from eelrom.config import load_plan
+
+    return load_plan(ROOT / "pipelines" / "tiny.yaml")
+
+
+@pytest.fixture(scope="session")
+def tiny_mesh_store(tmp_path_factory, tiny_plan):
+    """A store holding the tiny mesh (built once per session)."""
+    from eelrom import stages
+    from eelrom.parallel import Executor
+    from eelrom.store import ArtifactStore
+
+    root = tmp_path_factory.mktemp("meshstore")
+    with Executor(quiet=True) as ex:
+        stages.run_stage("mesh", tiny_plan, ArtifactStore(root), ex, quiet=True)
+    return root
+
+
+def run_cli(*args, cwd=None, env=None, timeout=600):
+    """Run the real CLI in a subprocess; returns CompletedProcess."""
+    e = dict(os.environ)
+    e["PYTHONPATH"] = str(ROOT) + os.pathsep + e.get("PYTHONPATH", "")
+    e.update(env or {})
+    return subprocess.run([sys.executable, "-m", "eelrom.cli", *args], capture_output=True, text=True,
+                          cwd=cwd, env=e, timeout=timeout)

@@ -1,0 +1,81 @@
+"""Configs: keys are stable content hashes; bad input is one line and exit code 2."""
+
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT, run_cli
+from eelrom.config import ConfigError, artifact_key, load_plan
+
+
+def test_key_is_independent_of_key_order_and_process():
+    a = {"b": 1, "a": {"y": 2.5, "x": [1, 2]}}
+    b = {"a": {"x": [1, 2], "y": 2.5}, "b": 1}
+    k = artifact_key("mesh", 1, a, {"up": "123"})
+    assert k == artifact_key("mesh", 1, b, {"up": "123"})
+    code = ("from eelrom.config import artifact_key;"
+            "print(artifact_key('mesh', 1, {'a': {'x': [1, 2], 'y': 2.5}, 'b': 1}, {'up': '123'}))")
+    other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           env={"PYTHONPATH": str(ROOT), "PYTHONHASHSEED": "12345"}, check=True)
+    assert other.stdout.strip() == k
+
+
+def test_key_changes_with_value_upstream_and_schema():
+    base = artifact_key("mesh", 1, {"a": 1}, {"up": "123"})
+    assert artifact_key("mesh", 1, {"a": 2}, {"up": "123"}) != base
+    assert artifact_key("mesh", 1, {"a": 1}, {"up": "124"}) != base
+    assert artifact_key("mesh", 2, {"a": 1}, {"up": "123"}) != base
+    assert artifact_key("simulate", 1, {"a": 1}, {"up": "123"}) != base
+
+
+def test_plan_keys_follow_config(tiny_plan):
+    from eelrom import stages
+
+    p2 = load_plan(ROOT / "pipelines" / "tiny.yaml", ["simulate.integrator.dt=0.005"])
+    j1, j2 = stages.plan_jobs(tiny_plan), stages.plan_jobs(p2)
+    assert j1["mesh"][0].ref == j2["mesh"][0].ref
+    assert j1["simulate"][0].ref.key != j2["simulate"][0].ref.key
+    # a changed mesh changes every downstream key
+    p3 = load_plan(ROOT / "pipelines" / "tiny.yaml", ["mesh.size=70"])
+    assert stages.plan_jobs(p3)["simulate"][0].ref.key != j1["simulate"][0].ref.key
+    # a trial's key does not depend on which other trials run
+    p4 = load_plan(ROOT / "pipelines" / "tiny.yaml", ["simulate.run_trials=[17]"])
+    assert stages.plan_jobs(p4)["simulate"][0].ref == j1["simulate"][1].ref
+
+
+def test_base_and_set_compose():
+    plan = load_plan(None, ["mesh.base=mesh/tiny", "mesh.size=77"])
+    assert plan.mesh.name == "tiny" and plan.mesh.size == 77
+
+
+@pytest.mark.parametrize("sets, fragment", [
+    (["mesh.sizee=3"], "unknown config key 'mesh.sizee'"),
+    (["mesh.size=abc"], "mesh.size = 'abc'"),
+    (["simulate.integrator.dt=-1"], "simulate.integrator.dt = -1"),
+    (["simulate.material.young_silicone=-2000"], "young_silicone"),
+    (["simulate.run_trials=[41]"], "1..40"),
+    (["nosuchsection.a=1"], "not a plan section"),
+    (["mesh.size"], "key.path=value"),
+])
+def test_bad_config_raises_one_line(sets, fragment):
+    with pytest.raises(ConfigError) as exc:
+        load_plan(None, sets)
+    assert fragment in str(exc.value)
+    assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["mesh", "--set", "mesh.sizee=3"], "unknown config key"),
+    (["simulate", "--set", "integrator.dt=0"], "simulate.integrator.dt = 0"),
+    (["simulate", "--set", "trials.amplitude_high=5000"], "pressure_limit"),
+    (["mesh", "--set", "geometry.wall"], "key.path=value"),
+    (["run", "--set", "mesh.size=-1"], "mesh.size = -1"),
+])
+def test_cli_bad_config_exits_2_without_traceback(tmp_path, args, fragment):
+    r = run_cli(*args, "--store", str(tmp_path / "s"), cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr + r.stdout
+    lines = [l for l in r.stderr.strip().splitlines() if l.strip()]
+    assert len(lines) == 1 and fragment in " ".join(lines), r.stderr
+    assert not (tmp_path / "s").exists() or not any((tmp_path / "s").rglob("zarr.json"))

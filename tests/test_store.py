@@ -1,0 +1,157 @@
+"""Artifact store: atomic completion, resume, parallel equivalence, xarray compatibility."""
+
+import os
+import shutil
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, run_cli
+from eelrom import stages
+from eelrom.config import load_plan
+from eelrom.errors import MissingArtifactError
+from eelrom.parallel import Executor
+from eelrom.store import ArtifactRef, ArtifactStore
+
+TINY = str(ROOT / "pipelines" / "tiny.yaml")
+
+
+def _plan(*sets):
+    return load_plan(TINY, list(sets))
+
+
+def _copy_store(src, dst):
+    shutil.copytree(src, dst)
+    return ArtifactStore(dst)
+
+
+def test_writer_is_atomic_and_exception_leaves_nothing(tmp_path):
+    store = ArtifactStore(tmp_path)
+    ref = ArtifactRef("demo", "abc", "eelrom demo")
+    with pytest.raises(RuntimeError):
+        with store.writer(ref, config={"a": 1}) as w:
+            w.write("x", np.arange(5.0), ("i",))
+            raise RuntimeError("boom")
+    assert not store.exists(ref) and not store.partial(ref) and not store.path(ref).exists()
+    with store.writer(ref, config={"a": 1}) as w:
+        w.write("x", np.arange(5.0), ("i",))
+    art = store.open(ref)
+    assert np.array_equal(art.load("x"), np.arange(5.0))
+    assert art.meta["eelrom_version"] and art.meta["machine"]["host"] and art.config == {"a": 1}
+
+
+def test_missing_artifact_names_stage_and_command(tmp_path):
+    with pytest.raises(MissingArtifactError, match="mesh artifact .* does not exist.*eelrom mesh"):
+        ArtifactStore(tmp_path).open(ArtifactRef("mesh", "0123", "eelrom mesh"))
+
+
+def test_simulate_without_mesh_is_a_clear_error(tmp_path):
+    r = run_cli("simulate", "--config", TINY, "--store", str(tmp_path / "s"), "--quiet")
+    assert r.returncode == 1
+    assert "mesh artifact" in r.stderr and "eelrom mesh" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_sigkill_mid_write_leaves_nothing_complete_and_rerun_completes(tmp_path, tiny_mesh_store):
+    root = tmp_path / "s"
+    store = _copy_store(tiny_mesh_store, root)
+    sets = ["--set", "simulate.steps=2000", "--set", "simulate.run_trials=[40]"]
+    plan = _plan("simulate.steps=2000", "simulate.run_trials=[40]")
+    ref = stages.plan_jobs(plan)["simulate"][0].ref
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "eelrom.cli", "simulate", "--config", TINY, *sets,
+                             "--store", str(root), "--quiet"], env=env)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (store.partial(ref) and any(store.partial(ref)[0].rglob("c/*"))):
+        time.sleep(0.2)  # wait until state chunks are being written
+    assert store.partial(ref), "the simulation never started writing"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not store.exists(ref)
+    assert stages.plan_status(plan, store)[-1][2] == "partial"
+    with pytest.raises(MissingArtifactError, match="incomplete"):
+        store.open(ref)
+    # rerun with a short trial of the same identity is not possible (the key differs), so rerun the same
+    r = run_cli("simulate", "--config", TINY, "--set", "simulate.steps=30", "--store", str(root), "--quiet")
+    assert r.returncode == 0, r.stderr
+    with Executor(quiet=True) as ex:
+        s = stages.run_stage("simulate", plan, store, ex, quiet=True)
+    assert store.exists(ref) and s[-1].computed == [ref.key]
+    assert not store.partial(ref), "stale temporaries of dead writers are removed"
+    assert np.isfinite(store.open(ref).load("states")).all()
+
+
+def test_interrupted_sweep_computes_only_the_rest(tmp_path, tiny_mesh_store, monkeypatch):
+    store = _copy_store(tiny_mesh_store, tmp_path / "s")
+    plan = _plan("simulate.steps=3", "simulate.run_trials=[1,2,3,4,5]")
+    real = stages.RUNNERS["simulate"]
+    calls = []
+
+    def flaky(store_, job, force, log):
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # the user hits ctrl-c during the third point
+        calls.append(job.config["trial"])
+        real(store_, job, force, log)
+
+    monkeypatch.setitem(stages.RUNNERS, "simulate", flaky)
+    with Executor(quiet=True) as ex, pytest.raises(KeyboardInterrupt):
+        stages.run_stage("simulate", plan, store, ex, quiet=True)
+    assert calls == [1, 2]
+    monkeypatch.setitem(stages.RUNNERS, "simulate", lambda s, j, f, l: (calls.append(j.config["trial"]), real(s, j, f, l)))
+    with Executor(quiet=True) as ex:
+        summary = stages.run_stage("simulate", plan, store, ex, quiet=True)[-1]
+    assert calls == [1, 2, 3, 4, 5]
+    assert len(summary.computed) == 3 and len(summary.skipped) == 2
+    with Executor(quiet=True) as ex:
+        again = stages.run_stage("simulate", plan, store, ex, quiet=True)[-1]
+    assert again.computed == [] and len(again.skipped) == 5
+    with Executor(quiet=True) as ex:
+        forced = stages.run_stage("simulate", plan, store, ex, force=True, quiet=True)[-1]
+    assert len(forced.computed) == 5
+
+
+def test_sequential_and_dask_local_cluster_give_identical_artifacts(tmp_path, tiny_mesh_store):
+    plan = _plan("simulate.steps=4", "simulate.run_trials=[40,17,36]")
+    a = _copy_store(tiny_mesh_store, tmp_path / "a")
+    b = _copy_store(tiny_mesh_store, tmp_path / "b")
+    with Executor("sequential", quiet=True) as ex:
+        stages.run_stage("simulate", plan, a, ex, quiet=True)
+    with Executor("local", workers=2, quiet=True) as ex:
+        stages.run_stage("simulate", plan, b, ex, quiet=True)
+    for job in stages.plan_jobs(plan)["simulate"]:
+        ra, rb = a.open(job.ref), b.open(job.ref)
+        for name in ("states", "inputs", "outputs", "neutral_state"):
+            assert np.array_equal(ra.load(name), rb.load(name)), name
+        assert ra.config == rb.config
+
+
+def test_artifacts_open_in_xarray(tmp_path, tiny_mesh_store):
+    xr = pytest.importorskip("xarray")
+    store = _copy_store(tiny_mesh_store, tmp_path / "s")
+    plan = _plan("simulate.steps=2", "simulate.run_trials=[40]")
+    with Executor(quiet=True) as ex:
+        stages.run_stage("simulate", plan, store, ex, quiet=True)
+    ref = stages.plan_jobs(plan)["simulate"][0].ref
+    ds = xr.open_zarr(store.path(ref), consolidated=False)
+    assert ds["states"].dims == ("dof", "time") and ds["outputs"].dims == ("output", "time")
+    assert ds.sizes["time"] == 3 and ds.sizes["output"] == 40
+    mesh = xr.open_zarr(store.path(stages.plan_jobs(plan)["mesh"][0].ref), consolidated=False)
+    assert mesh["tets"].dims == ("tet", "vertex")
+
+
+def test_status_lists_every_artifact(tmp_path, tiny_mesh_store):
+    store = _copy_store(tiny_mesh_store, tmp_path / "s")
+    r = run_cli("status", TINY, "--store", str(store.root))
+    assert r.returncode == 0, r.stderr
+    assert "mesh" in r.stdout and "complete" in r.stdout and "missing" in r.stdout
+
+
+def test_distributed_needs_a_reachable_scheduler():
+    from eelrom.errors import EelromError
+
+    with pytest.raises(EelromError, match="needs --scheduler"):
+        Executor("distributed")
