@@ -2,4 +2,4 @@
 name: tiny
 size: 90.0
 size_chamber: 45.0
-refine_distance: 20.0
+refine_distance: 30.0

@@ -9,6 +9,11 @@ polar factor of the deformation gradient) and contributes
 (``R`` acting blockwise on the four nodes). ``K_e`` is the usual corotational
 tangent without the rotation-derivative term, as in SOFA's
 TetrahedronFEMForceField. Global vectors are node-major: ``[x0, y0, z0, x1, ...]``.
+
+The model evaluates forces and tangents with the compiled element loop of
+:mod:`eelrom.robot.kernels`; the numpy functions here (:func:`rotations`,
+:func:`block_rotate`, :func:`reference_force`) are the readable reference it is
+tested against.
 """
 
 from __future__ import annotations
@@ -136,6 +141,9 @@ class Assembler:
         uniq, inv = np.unique(key, return_inverse=True)
         self.keep = keep
         self.scatter = inv
+        slots = -np.ones(len(tets) * 144, np.int64)
+        slots[keep] = inv
+        self.slots = slots.reshape(len(tets), 144)
         self.nnz = len(uniq)
         r, c = np.divmod(uniq, nf)
         indptr = np.zeros(nf + 1, np.int64)
@@ -168,10 +176,10 @@ class CorotationalModel:
     poisson : float or (E,)
     mass : (N,) lumped nodal masses (kg)
     fixed_nodes : (F,) nodes with all three DOFs fixed
-    rotation : 'large' or 'polar'
+    rotation : 'polar' (default) or 'large'
     """
 
-    def __init__(self, nodes, tets, young, poisson, mass, fixed_nodes, rotation: str = "large"):
+    def __init__(self, nodes, tets, young, poisson, mass, fixed_nodes, rotation: str = "polar"):
         self.nodes = np.asarray(nodes, float)
         self.tets = np.asarray(tets, np.int64)
         self.rotation = rotation
@@ -188,29 +196,39 @@ class CorotationalModel:
         self.assembler = Assembler(self.tets, self.n_dof, self.fixed_dofs)
         self.free = self.assembler.free
         self.mass_dof = np.repeat(self.mass, 3)
-        self._edof = (3 * self.tets[:, :, None] + np.arange(3)).reshape(len(self.tets), 12)
 
-    def element_rotations(self, x: np.ndarray) -> np.ndarray:
-        return rotations(x.reshape(-1, 3), self.rest, self.tets, self.rotation)
+    def force_and_tangent(self, x: np.ndarray, want_matrix: bool = True) -> tuple[np.ndarray, sp.csr_matrix | None]:
+        """Elastic force (3N,) and corotational stiffness over the free DOFs at ``x`` (3N,)."""
+        from .kernels import corotational_pass
 
-    def internal_force(self, x: np.ndarray, r: np.ndarray | None = None) -> np.ndarray:
-        """Elastic force (3N,) at positions ``x`` (3N,)."""
-        xn = x.reshape(-1, 3)
-        if r is None:
-            r = self.element_rotations(x)
-        xe = xn[self.tets]  # (E,4,3)
-        local = np.einsum("eji,eaj->eai", r, xe) - self.nodes[self.tets]  # R^T x - X
-        fl = -np.einsum("eij,ej->ei", self.k0, local.reshape(len(self.tets), 12)).reshape(-1, 4, 3)
-        fe = np.einsum("eij,eaj->eai", r, fl)
-        return np.bincount(self._edof.ravel(), weights=fe.ravel(), minlength=self.n_dof)
+        f, data, ok = corotational_pass(x.reshape(-1, 3), self.tets, self.rest, self.rotation == "polar",
+                                        self.k0, self.nodes, self.assembler.slots, self.assembler.nnz, want_matrix)
+        if not ok:
+            f[:] = np.nan  # an element inverted: the caller's finiteness check reports it
+        if not want_matrix:
+            return f, None
+        a = self.assembler
+        return f, sp.csr_matrix((data, a.indices, a.indptr), shape=(a.n, a.n))
 
-    def tangent(self, x: np.ndarray, r: np.ndarray | None = None) -> sp.csr_matrix:
-        """Corotational stiffness over the free DOFs at ``x``."""
-        if r is None:
-            r = self.element_rotations(x)
-        return self.assembler.matrix(block_rotate(r, self.k0))
+    def internal_force(self, x: np.ndarray) -> np.ndarray:
+        return self.force_and_tangent(x, want_matrix=False)[0]
+
+    def tangent(self, x: np.ndarray) -> sp.csr_matrix:
+        return self.force_and_tangent(x)[1]
 
     def min_volume_ratio(self, x: np.ndarray) -> float:
         p = x.reshape(-1, 3)[self.tets]
         v = np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6.0
         return float((v / self.volumes).min())
+
+
+def reference_force(model: CorotationalModel, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
+    """The same force and tangent as :meth:`CorotationalModel.force_and_tangent`, in batched numpy."""
+    xn = x.reshape(-1, 3)
+    r = rotations(xn, model.rest, model.tets, model.rotation)
+    local = np.einsum("eji,eaj->eai", r, xn[model.tets]) - model.nodes[model.tets]  # R^T x - X
+    fl = -np.einsum("eij,ej->ei", model.k0, local.reshape(len(model.tets), 12)).reshape(-1, 4, 3)
+    fe = np.einsum("eij,eaj->eai", r, fl)
+    edof = (3 * model.tets[:, :, None] + np.arange(3)).ravel()
+    f = np.bincount(edof, weights=fe.ravel(), minlength=model.n_dof)
+    return f, model.assembler.matrix(block_rotate(r, model.k0))

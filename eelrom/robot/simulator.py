@@ -141,6 +141,7 @@ class Simulator:
         self.mass_free = m.mass_dof[m.free]
         self.gravity_force = (m.mass[:, None] * np.asarray(c.gravity)[None, :]).ravel()
         self.state = State(x=m.nodes.ravel().copy(), v=np.zeros(m.n_dof))
+        self._v_prev = self.state.v
 
     def external_force(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         f = pressure_force(x, self.tris, np.asarray(u, float)[self.tri_chamber], self.model.n_dof)
@@ -148,6 +149,7 @@ class Simulator:
 
     def reset(self) -> None:
         self.state = State(x=self.model.nodes.ravel().copy(), v=np.zeros(self.model.n_dof))
+        self._v_prev = self.state.v
 
     def step(self, u: np.ndarray) -> State:
         """Advance one time step with input ``u`` (m,) held over the step."""
@@ -158,14 +160,15 @@ class Simulator:
         v_new = s.v.copy()
         x_lin = s.x
         for it in range(c.newton_iterations):
-            r = m.element_rotations(x_lin)
-            k = m.tangent(x_lin, r)
-            f = (m.internal_force(x_lin, r) + self.external_force(x_lin, u))[free]
+            f_int, k = m.force_and_tangent(x_lin)
+            f = (f_int + self.external_force(x_lin, u))[free]
             lhs = k * (h * b + h * h) + sp.diags((1 + h * a) * self.mass_free)
             if it == 0:
                 rhs = mv + h * f
                 # SOFA's linearization about x_n uses f(x_n) and K(x_n)
-                v_free = self.solver.solve(lhs.tocsr(), rhs, guess=s.v[free])
+                # linear extrapolation of the velocity is a better start than v_n
+                guess = 2 * s.v[free] - self._v_prev[free] if s.step > 0 else s.v[free]
+                v_free = self.solver.solve(lhs.tocsr(), rhs, guess=guess)
             else:
                 # Newton on g(v) = (1+ha) M v - M v_n - h (f(x_n + h v) - b K v) = 0
                 g = (1 + h * a) * self.mass_free * v_free - mv - h * (f - b * (k @ v_free))
@@ -175,6 +178,7 @@ class Simulator:
             v_new[free] = v_free
             x_lin = s.x + h * v_new
         x_new = s.x + h * v_new
+        self._v_prev = s.v
         self.state = State(x=x_new, v=v_new, time=s.time + h, step=s.step + 1)
         self._check(self.state)
         return self.state
@@ -211,33 +215,51 @@ class Simulator:
             ul = u * ls / load_steps
             ref = max(np.linalg.norm(self.external_force(x, ul)[free]), 1e-30)
             res = residual(x, ul)
+            lu, last = None, None
             for it in range(max_iterations):
                 norm = np.linalg.norm(res)
                 if norm <= tol * ref:
                     break
-                kp = pressure_stiffness(x, self.tris, ul[self.tri_chamber], m.n_dof)[free][:, free]
-                dx = spla.spsolve((m.tangent(x) - kp + reg).tocsc(), res, permc_spec="MMD_AT_PLUS_A")
+                # modified Newton: keep the factorization while it still contracts well
+                fresh = lu is None or it % 10 == 0 or (last is not None and norm > 0.5 * last)
+                if fresh:
+                    kp = pressure_stiffness(x, self.tris, ul[self.tri_chamber], m.n_dof)[free][:, free]
+                    lu = spla.splu((m.tangent(x) - kp + reg).tocsc(), permc_spec="MMD_AT_PLUS_A")
+                last = norm
+                dx = lu.solve(res)
                 # backtracking: the corotational tangent misses the rotation derivative,
                 # so a full step can overshoot on thin pressurized walls
-                step = 1.0
-                for _ in range(8):
-                    trial = x.copy()
-                    trial[free] += step * dx
-                    if m.min_volume_ratio(trial) > 0:
-                        res_t = residual(trial, ul)
-                        if np.linalg.norm(res_t) < norm:
-                            break
-                    step *= 0.5
-                else:
-                    raise SimulationDiverged(f"the static solve stalled at load {ls}/{load_steps} "
-                                             f"(residual {norm / ref:.2e}); the load may exceed what the structure carries")
+                trial, res_t = self._backtrack(x, dx, ul, norm, residual)
+                if trial is None and not fresh:
+                    lu, last = None, None  # the reused factorization went stale: refactor and retry
+                    continue
+                if trial is None:
+                    if norm <= 1e-6 * ref:
+                        break  # at the round-off floor of the approximate tangent: converged
+                    raise SimulationDiverged(f"the static solve stalled at load {ls}/{load_steps} (residual "
+                                             f"{norm / ref:.2e}); the load may exceed what the structure carries")
+                step = np.linalg.norm(trial - x)
                 x, res = trial, res_t
-                if step * np.linalg.norm(dx) <= tol * max(np.linalg.norm(x - m.nodes.ravel()), 1e-30):
+                if step <= tol * max(np.linalg.norm(x - m.nodes.ravel()), 1e-30):
                     break
             else:
                 raise SimulationDiverged(f"the static solve did not converge in {max_iterations} iterations "
                                          f"(residual {np.linalg.norm(res) / ref:.2e}); use more load steps")
         return x
+
+    def _backtrack(self, x, dx, ul, norm, residual, halvings: int = 8):
+        """First of x + dx, x + dx/2, ... that keeps elements positive and lowers the residual."""
+        free = self.model.free
+        step = 1.0
+        for _ in range(halvings):
+            trial = x.copy()
+            trial[free] += step * dx
+            if self.model.min_volume_ratio(trial) > 0:
+                res_t = residual(trial, ul)
+                if np.linalg.norm(res_t) < norm:
+                    return trial, res_t
+            step *= 0.5
+        return None, None
 
 
 def output_matrix(control_nodes: np.ndarray, n_dof: int) -> sp.csr_matrix:

@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 
 from ..config import MaterialConfig, SimulateConfig, TrialsConfig
-from ..errors import EelromError
+from ..errors import EelromError, SimulationDiverged
 from .fem import CorotationalModel
 from .geometry import COUPLE, LAYER, SILICONE, EelMesh
 from .simulator import Simulator
@@ -44,7 +44,7 @@ def trial_inputs(trial: int, a_high: float, cfg: TrialsConfig, steps: int, dt: f
     return u
 
 
-def build_model(mesh: EelMesh, material: MaterialConfig, rotation: str = "large") -> CorotationalModel:
+def build_model(mesh: EelMesh, material: MaterialConfig, rotation: str = "polar") -> CorotationalModel:
     """The corotational model of the robot: moduli per region, lumped mass, pivots fixed."""
     young = np.empty(len(mesh.tets))
     young[mesh.region == SILICONE] = material.young_silicone
@@ -76,7 +76,8 @@ def _planar_angle(ref: np.ndarray, cur: np.ndarray) -> float:
 def segment_bend_deg(x: np.ndarray, mesh: EelMesh, segment: int, geometry) -> float:
     """Bend of an actuated segment (deg): rotation of its posterior couple relative to its anterior end.
 
-    Positive toward +z at the posterior end.
+    The angle is counter-clockwise from +x toward +z; since the body runs toward -x,
+    a positive bend turns the posterior end toward -z.
     """
     lo, hi = geometry.segments[segment]
     xn = x.reshape(-1, 3)
@@ -90,37 +91,54 @@ def segment_bend_deg(x: np.ndarray, mesh: EelMesh, segment: int, geometry) -> fl
 
 
 def calibrate_high_amplitude(sim: Simulator, mesh: EelMesh, geometry, target_deg: float,
-                             segment: int = 0, tol_deg: float = 0.25,
+                             segment: int = 0, step_deg: float = 2.0,
                              log: Callable[[str], None] = lambda s: None) -> dict:
-    """Find A_H (kPa) whose static antagonistic load bends ``segment`` by ``target_deg``.
+    """Find A_H (kPa) whose static antagonistic load (+A_H, -A_H) bends ``segment`` by ``target_deg``.
 
-    Starts from a small-load (linear) estimate and corrects with nonlinear static
-    solves by secant steps. Returns the pressure, the bend reached and the history.
+    Continuation in pressure: static solves at increasing pressure, each from the
+    previous equilibrium, in increments of about ``step_deg`` of bend, until the
+    target is bracketed; then a last solve at the interpolated pressure. The bend
+    is the magnitude of :func:`segment_bend_deg`. Raises if the structure fails
+    (the suction chamber collapses) before the target is reached.
     """
-    def bend(p, steps=1):
+    def u_of(p):
         u = np.zeros(6)
         u[2 * segment], u[2 * segment + 1] = p, -p
-        x = sim.static_solve(u, load_steps=steps, tol=1e-6)
-        # pressurizing the +z chamber bends the segment toward -z: report magnitude
-        return abs(segment_bend_deg(x, mesh, segment, geometry)), x
+        return u
 
-    p0 = 1.0
-    b0, _ = bend(p0)
-    if b0 <= 0:
+    def bend(x):
+        return abs(segment_bend_deg(x, mesh, segment, geometry))
+
+    x_small = sim.static_solve(u_of(1.0), tol=1e-6)
+    gain = bend(x_small)  # deg per kPa at small load
+    if not gain > 0:
         raise EelromError("calibration failed: a chamber pressure does not bend the segment")
-    history = [(p0, b0)]
-    p = p0 * target_deg / b0
-    x = None
-    for _ in range(12):
-        b, x = bend(p, steps=max(1, math.ceil(target_deg / 3.0)))
+    dp = step_deg / gain
+    history = [(1.0, gain)]
+    p_prev, b_prev, x_prev = 0.0, 0.0, sim.model.nodes.ravel().copy()
+    halvings = 0
+    while True:
+        p = p_prev + dp
+        try:
+            x = sim.static_solve(u_of(p), x0=x_prev, tol=1e-6)
+        except SimulationDiverged:
+            if halvings < 4:  # a smaller continuation step
+                dp, halvings = dp / 2, halvings + 1
+                continue
+            raise EelromError(
+                f"calibration failed: segment {segment + 1} reaches at most {b_prev:.1f} deg (at {p_prev:.3g} kPa) "
+                f"before the structure fails at {p:.3g} kPa; lower simulate.trials.target_bend_deg") from None
+        b = bend(x)
         history.append((p, b))
-        log(f"calibration: A_H = {p:.4g} kPa bends segment {segment + 1} by {b:.2f} deg")
-        if abs(b - target_deg) <= tol_deg:
+        log(f"calibration: {p:.4g} kPa bends segment {segment + 1} by {b:.2f} deg")
+        if b >= target_deg:
             break
-        (pa, ba), (pb, bb) = history[-2], history[-1]
-        slope = (bb - ba) / (pb - pa) if pb != pa else bb / pb
-        p = pb + (target_deg - bb) / slope if slope > 0 else pb * target_deg / bb
-    else:
-        raise EelromError(f"calibration did not reach {target_deg} deg (last {history[-1][1]:.2f} deg)")
-    return {"amplitude_high": float(p), "bend_deg": float(b), "target_deg": target_deg,
-            "segment": segment + 1, "history": [[float(a), float(c)] for a, c in history]}
+        p_prev, b_prev, x_prev = p, b, x
+    p_star = p_prev + (target_deg - b_prev) / (b - b_prev) * (p - p_prev)
+    x = sim.static_solve(u_of(p_star), x0=x_prev, tol=1e-6)
+    b_star = bend(x)
+    history.append((p_star, b_star))
+    log(f"calibration: A_H = {p_star:.4g} kPa bends segment {segment + 1} by {b_star:.2f} deg")
+    return {"amplitude_high": float(p_star), "bend_deg": float(b_star), "target_deg": target_deg,
+            "segment": segment + 1, "small_load_gain_deg_per_kPa": float(gain),
+            "history": [[float(a), float(c)] for a, c in history]}

@@ -1,0 +1,178 @@
+"""Corotational FEM against closed-form answers: beam theory, rigid motions, vibration, cavities."""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.sparse.linalg as spla
+from scipy.spatial.transform import Rotation
+
+from eelrom.config import IntegratorConfig
+from eelrom.robot.fem import CorotationalModel, reference_force
+from eelrom.robot.pressure import cavity_volumes, pressure_force, pressure_stiffness
+from eelrom.robot.simulator import Simulator
+from meshes import box_mesh
+
+E, NU = 1.0e4, 0.3
+
+
+def cantilever(nx, ny, nz, length=4.0, height=1.0, width=0.5, rotation="polar", density=1e-6):
+    nodes, tets = box_mesh(nx, ny, nz, length, height, width)
+    vol = length * height * width
+    mass = np.full(len(nodes), density * vol / len(nodes))
+    fixed = np.flatnonzero(np.isclose(nodes[:, 0], 0.0))
+    model = CorotationalModel(nodes, tets, np.full(len(tets), E), NU, mass, fixed, rotation)
+    tip = np.flatnonzero(np.isclose(nodes[:, 0], length))
+    return model, tip
+
+
+def timoshenko_tip(p, length=4.0, height=1.0, width=0.5, nu=NU):
+    inertia = width * height**3 / 12
+    shear = E / (2 * (1 + nu))
+    kappa = 10 * (1 + nu) / (12 + 11 * nu)
+    return p * length**3 / (3 * E * inertia) + p * length / (kappa * shear * width * height)
+
+
+def linear_tip_deflection(model, tip, p):
+    f = np.zeros(model.n_dof)
+    f[3 * tip + 1] = -p / len(tip)
+    u = np.zeros(model.n_dof)
+    u[model.free] = spla.spsolve(model.tangent(model.nodes.ravel()).tocsc(), f[model.free])
+    return -u[3 * tip + 1].mean()
+
+
+def test_kernel_matches_numpy_reference():
+    model, _ = cantilever(4, 2, 2)
+    rng = np.random.default_rng(1)
+    q = Rotation.from_rotvec([0.4, -0.9, 0.3]).as_matrix()
+    x = (model.nodes @ q.T + 0.01 * rng.standard_normal(model.nodes.shape)).ravel()
+    for rot in ("polar", "large"):
+        m = CorotationalModel(model.nodes, model.tets, np.full(len(model.tets), E), NU, model.mass,
+                              model.fixed_nodes, rot)
+        f, k = m.force_and_tangent(x)
+        f_ref, k_ref = reference_force(m, x)
+        assert np.allclose(f, f_ref, rtol=1e-10, atol=1e-12 * np.abs(f_ref).max())
+        assert abs(k - k_ref).max() <= 1e-10 * abs(k_ref).max()
+
+
+def test_cantilever_converges_to_timoshenko():
+    p = 1e-3
+    exact = timoshenko_tip(p)
+    levels = [4, 8, 12, 16, 24]
+    ratios = np.array([linear_tip_deflection(*cantilever(4 * n, n, 2), p) / exact for n in levels])
+    errors = 1 - ratios
+    assert np.all(np.diff(ratios) > 0), ratios  # monotone from below (linear tets are stiff)
+    rates = np.log(errors[:-1] / errors[1:]) / np.log(np.array(levels[1:]) / np.array(levels[:-1]))
+    print("tip / Timoshenko:", np.round(ratios, 4), "observed rates:", np.round(rates, 2))
+    assert rates[:2].min() > 0.9  # close to the expected O(h) in displacement for locking tets
+    assert abs(errors[-1]) < 0.03
+
+
+@pytest.mark.parametrize("rotation", ["polar", "large"])
+def test_rigid_motion_gives_zero_internal_force(rotation):
+    model, _ = cantilever(6, 2, 2, rotation=rotation)
+    q = Rotation.from_rotvec([1.1, -2.0, 0.7]).as_matrix()
+    x = (model.nodes @ q.T + np.array([50.0, -20.0, 3.0])).ravel()
+    f = model.internal_force(x)
+    scale = E * 1.0  # force scale: modulus times a unit area
+    assert np.abs(f).max() <= 1e-10 * scale
+
+
+def test_rotated_loaded_beam_gives_rotated_static_solution():
+    model, tip = cantilever(12, 3, 2)
+    sim = Simulator(model, np.zeros((0, 3), int), np.zeros(0, int))
+    p = 10.0  # tip deflection ~ 0.4 of the length: geometrically nonlinear
+    f_tip = np.zeros(model.n_dof)
+    f_tip[3 * tip + 1] = -p / len(tip)
+    sim.gravity_force = f_tip  # a dead load through the constant-force slot
+    x_ref = sim.static_solve(np.zeros(0), tol=1e-11)
+    q = Rotation.from_rotvec([0.3, 1.4, -0.8]).as_matrix()
+    nodes_r = model.nodes @ q.T
+    model_r = CorotationalModel(nodes_r, model.tets, np.full(len(model.tets), E), NU, model.mass, model.fixed_nodes)
+    sim_r = Simulator(model_r, np.zeros((0, 3), int), np.zeros(0, int))
+    sim_r.gravity_force = (f_tip.reshape(-1, 3) @ q.T).ravel()
+    x_rot = sim_r.static_solve(np.zeros(0), tol=1e-11)
+    expected = x_ref.reshape(-1, 3) @ q.T
+    disp = np.abs(x_ref.reshape(-1, 3) - model.nodes).max()
+    assert disp > 0.3  # about a tenth of the length: geometrically nonlinear
+    assert np.abs(x_rot.reshape(-1, 3) - expected).max() <= 1e-6 * disp
+
+
+def test_first_bending_frequency_from_free_vibration():
+    length, height, width, rho = 4.0, 1.0, 0.5, 1e-6
+    model, tip = cantilever(32, 8, 2, density=rho)
+    sim = Simulator(model, np.zeros((0, 3), int), np.zeros(0, int))
+    # release from the static shape under a small tip load
+    f_tip = np.zeros(model.n_dof)
+    f_tip[3 * tip + 1] = -0.05 / len(tip)  # tip deflection ~1% of the length
+    sim.gravity_force = f_tip
+    x0 = sim.static_solve(np.zeros(0), tol=1e-10)
+    sim.gravity_force = np.zeros(model.n_dof)
+    inertia = width * height**3 / 12
+    area = width * height
+    f_beam = 1.875104**2 / (2 * np.pi) * math.sqrt(E * inertia / (rho * area * length**4))
+    dt = 1 / (f_beam * 400)
+    sim.integrator = IntegratorConfig(dt=dt, rayleigh_mass=0.0, rayleigh_stiffness=0.0, linear_solver="direct")
+    sim.solver.kind = "direct"
+    sim.state.x = x0.copy()
+    ys = []
+    for _ in range(900):
+        ys.append(sim.step(np.zeros(0)).x[3 * tip + 1].mean() - model.nodes[tip, 1].mean())
+    ys = np.array(ys)
+    crossings = np.flatnonzero(np.diff(np.sign(ys)) > 0)  # upward zero crossings
+    period = np.mean(np.diff(crossings)) * dt
+    f_fem = 1 / period
+    # the mesh is stiff by the same factor as in statics; compare the frequency to beam theory
+    print(f"f_fem = {f_fem:.5g}, f_beam = {f_beam:.5g}, ratio {f_fem / f_beam:.4f}")
+    assert abs(f_fem / f_beam - 1) < 0.05
+
+
+def closed_cavity_block():
+    """A 3x3x3 block of unit hexes with the centre hex removed: a closed internal cavity."""
+    nodes, tets = box_mesh(3, 3, 3, 3.0, 3.0, 3.0)
+    centre = nodes[tets].mean(axis=1)
+    inside = np.all((centre > 1.0) & (centre < 2.0), axis=1)
+    cav_tets = tets[inside]
+    tets = tets[~inside]
+    faces = np.concatenate([cav_tets[:, [1, 2, 3]], cav_tets[:, [0, 3, 2]], cav_tets[:, [0, 1, 3]], cav_tets[:, [0, 2, 1]]])
+    key = np.sort(faces, axis=1)
+    _, idx, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
+    boundary = faces[idx[counts == 1]]
+    from eelrom.robot.geometry import orient_tris_out_of_cavity
+
+    return nodes, tets, orient_tris_out_of_cavity(nodes, tets, boundary)
+
+
+def test_pressurized_cavity_is_self_equilibrated_and_grows():
+    nodes, tets, tris = closed_cavity_block()
+    x = nodes.ravel()
+    f = pressure_force(x, tris, np.full(len(tris), 5.0), x.size).reshape(-1, 3)
+    assert np.abs(f.sum(axis=0)).max() < 1e-12
+    assert np.abs(np.cross(nodes, f).sum(axis=0)).max() < 1e-12
+    v0 = cavity_volumes(x, tris, np.zeros(len(tris), int), 1)[0]
+    assert v0 == pytest.approx(1.0, rel=1e-12)
+    k = pressure_stiffness(x, tris, np.full(len(tris), 5.0), x.size)
+    assert abs(k - k.T).max() < 1e-12  # symmetric on a closed surface
+    # free body (no constraints): the static solve under internal pressure
+    model = CorotationalModel(nodes, tets, np.full(len(tets), 1000.0), 0.3, np.full(len(nodes), 1e-3), [])
+    sim = Simulator(model, tris, np.zeros(len(tris), int))
+    xs = sim.static_solve(np.array([20.0]), tol=1e-10)
+    v1 = cavity_volumes(xs, tris, np.zeros(len(tris), int), 1)[0]
+    assert v1 > v0 * 1.001
+    disp = xs.reshape(-1, 3) - nodes
+    assert np.abs(disp.mean(axis=0)).max() < 1e-8 * np.abs(disp).max() + 1e-14  # no net drift
+
+
+def test_pressure_stiffness_matches_finite_differences():
+    nodes, tets, tris = closed_cavity_block()
+    rng = np.random.default_rng(0)
+    x = (nodes + 0.05 * rng.standard_normal(nodes.shape)).ravel()
+    pr = np.full(len(tris), 3.0)
+    k = pressure_stiffness(x, tris, pr, x.size).toarray()
+    eps = 1e-6
+    cols = rng.choice(x.size, 12, replace=False)
+    for j in cols:
+        d = np.zeros(x.size)
+        d[j] = eps
+        fd = (pressure_force(x + d, tris, pr, x.size) - pressure_force(x - d, tris, pr, x.size)) / (2 * eps)
+        assert np.allclose(k[:, j], fd, atol=1e-8)

@@ -1,0 +1,126 @@
+"""The eel testbench: mesh artifact contents, chamber bending, calibration, trial inputs."""
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, run_cli
+from eelrom import stages
+from eelrom.config import MeshConfig, SimulateConfig, TrialsConfig, load_plan
+from eelrom.robot.geometry import COUPLE, LAYER, chamber_boxes, tet_volumes
+from eelrom.robot.pressure import cavity_volumes
+from eelrom.robot.trials import (build_simulator, calibrate_high_amplitude, segment_bend_deg, trial_inputs,
+                                 trial_parameters)
+from eelrom.store import ArtifactStore
+
+TINY = ROOT / "pipelines" / "tiny.yaml"
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_mesh_store, tiny_plan):
+    art = ArtifactStore(tiny_mesh_store).open(stages.mesh_jobs(tiny_plan)[0].ref)
+    return stages.load_mesh(art), tiny_plan
+
+
+def test_mesh_artifact_has_regions_chambers_pivots_and_output_map(tiny):
+    mesh, plan = tiny
+    g = plan.mesh.geometry
+    assert (tet_volumes(mesh.nodes, mesh.tets) > 0).all()
+    assert set(np.unique(mesh.region)) == {0, 1, 2}
+    cx = mesh.nodes[mesh.tets].mean(axis=1)
+    assert all(any(lo - 1 <= c <= hi + 1 for lo, hi in g.couples) for c in cx[mesh.region == COUPLE, 0])
+    assert np.abs(cx[mesh.region == LAYER, 2]).max() < g.layer_half_thickness + 1e-6
+    # six closed cavities, each inside its chamber box, with outward (out-of-cavity) normals: positive volume
+    vols = cavity_volumes(mesh.nodes.ravel(), mesh.tris, mesh.tri_chamber.astype(int), 6)
+    assert (vols > 0).all()
+    box = chamber_boxes(g)[0]
+    box_volume = (box[1] - box[0]) * (box[3] - box[2]) * (box[5] - box[4])
+    assert np.allclose(vols, vols[0], rtol=0.05) and 0.6 * box_volume < vols[0] < box_volume
+    p = mesh.nodes[mesh.pivots]
+    assert p[0, 1] > 0.9 * g.height / 2 and p[1, 1] < -0.9 * g.height / 2
+    assert mesh.control_nodes.shape == (20, 20)
+    assert mesh.control_points[0, 0] == 0 and mesh.control_points[-1, 0] == pytest.approx(-g.length)
+
+
+def test_antagonistic_pressure_bends_toward_the_depressurized_side(tiny):
+    mesh, plan = tiny
+    sim = build_simulator(mesh, plan.simulate)
+    for seg in (0, 2):
+        u = np.zeros(6)
+        u[2 * seg], u[2 * seg + 1] = 5.0, -5.0  # chamber 2i is on +z: +z side pushed, -z side pulled
+        x = sim.static_solve(u, tol=1e-6)
+        bend = segment_bend_deg(x, mesh, seg, plan.mesh.geometry)
+        assert bend > 0.1, (seg, bend)  # positive: the posterior end turns toward -z, the depressurized side
+        vols = cavity_volumes(x, mesh.tris, mesh.tri_chamber.astype(int), 6)
+        vols0 = cavity_volumes(mesh.nodes.ravel(), mesh.tris, mesh.tri_chamber.astype(int), 6)
+        assert vols[2 * seg] > vols0[2 * seg] and vols[2 * seg + 1] < vols0[2 * seg + 1]
+        if seg == 0:  # the opposite sign bends the other way by about as much (small load)
+            x_m = sim.static_solve(-u, tol=1e-6)
+            assert segment_bend_deg(x_m, mesh, seg, plan.mesh.geometry) == pytest.approx(-bend, rel=0.15)
+
+
+def test_calibration_reaches_the_target_bend(tiny):
+    mesh, plan = tiny
+    sim = build_simulator(mesh, plan.simulate)
+    out = calibrate_high_amplitude(sim, mesh, plan.mesh.geometry, 3.0, step_deg=1.5)
+    assert out["bend_deg"] == pytest.approx(3.0, abs=0.15)
+    u = np.zeros(6)
+    u[0], u[1] = out["amplitude_high"], -out["amplitude_high"]
+    x = sim.static_solve(u, tol=1e-6)
+    assert abs(segment_bend_deg(x, mesh, 0, plan.mesh.geometry)) == pytest.approx(out["bend_deg"], abs=0.05)
+
+
+def test_table_one_inputs():
+    cfg = TrialsConfig(amplitude_high=40.0)
+    assert trial_parameters(1, cfg) == (0.1, ("L", 0, 0))
+    assert trial_parameters(40, cfg) == (1.5, ("H", "H", "H"))
+    assert trial_parameters(17, cfg) == (0.3, ("L", "L", "L"))
+    assert trial_parameters(36, cfg) == (0.1, ("H", "H", "H"))
+    u = trial_inputs(39, 40.0, cfg, 1000, 0.01)
+    assert u.shape == (6, 1001)
+    assert np.allclose(u[1::2], -u[0::2])
+    t = np.arange(1001) * 0.01
+    assert np.allclose(u[2], 40.0 * np.sin(2 * np.pi * 1.0 * t + 2 * np.pi / 3))
+    assert np.abs(u).max() <= 40.0 + 1e-12
+    low = trial_inputs(4, 40.0, cfg, 100, 0.01)
+    assert np.abs(low[0]).max() == pytest.approx(10.0, rel=1e-3) and not low[2:].any()
+
+
+def test_tiny_trial_writes_a_complete_artifact(tmp_path, tiny_mesh_store):
+    import shutil
+
+    root = tmp_path / "s"
+    shutil.copytree(tiny_mesh_store, root)
+    r = run_cli("simulate", "--config", str(TINY), "--store", str(root), "--trials", "40", "--quiet")
+    assert r.returncode == 0, r.stderr
+    plan = load_plan(TINY, ["simulate.run_trials=[40]"])
+    art = ArtifactStore(root).open(stages.plan_jobs(plan)["simulate"][0].ref)
+    n = art.load("neutral_state").size
+    assert art.array("states").shape == (n, 21) and art.array("inputs").shape == (6, 21)
+    assert art.array("outputs").shape == (40, 21)
+    assert np.allclose(art.load("states")[:, 0], art.load("neutral_state"))
+    assert art.attrs["trial"] == 40 and art.attrs["amplitude_high"] == 10.0
+    assert art.attrs["solver"]["max_relative_residual"] <= 1e-8
+    assert np.abs(art.load("outputs")[1::2, -1]).max() > 0  # it moved laterally
+
+
+@pytest.mark.parametrize("override, fragment", [
+    ("simulate.material.young_layer=-5", "young_layer"),
+    ("simulate.integrator.dt=0", "dt"),
+    ("simulate.material.poisson=0.5", "poisson"),
+    ("simulate.trials.amplitude_high=900", "pressure_limit"),
+])
+def test_impossible_simulation_values_are_refused(tmp_path, override, fragment):
+    r = run_cli("simulate", "--config", str(TINY), "--set", override, "--store", str(tmp_path / "s"))
+    assert r.returncode == 2 and fragment in r.stderr and "Traceback" not in r.stderr
+
+
+def test_diverging_trial_names_trial_step_and_remedy(tmp_path, tiny_mesh_store):
+    import shutil
+
+    root = tmp_path / "s"
+    shutil.copytree(tiny_mesh_store, root)
+    r = run_cli("simulate", "--config", str(TINY), "--store", str(root), "--trials", "40", "--quiet",
+                "--set", "trials.amplitude_high=400", "--set", "steps=60")
+    assert r.returncode == 1
+    assert "trial 40 diverged at step" in r.stderr and "lower" in r.stderr and "Traceback" not in r.stderr
+    assert not any(p.name.startswith(".tmp") for p in (root / "simulate").iterdir())
