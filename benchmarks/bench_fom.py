@@ -1,0 +1,126 @@
+"""Full-order model step time: eelrom's simulator against a plain baseline, in the same run.
+
+eelrom:   compiled element loop + CG preconditioned by a reused sparse factorization
+          (refactored only when CG needs more than `refactor_iterations`).
+baseline: the numpy reference assembly of the same tangent and scipy's `spsolve`
+          (SuperLU, default ordering) every step.
+
+Both integrate trial 40's inputs (all segments, 1.5 Hz) from rest with the same
+backward Euler step, so their states agree to the solver tolerance (printed).
+
+    python benchmarks/bench_fom.py                 # tiny, quick, desktop
+    python benchmarks/bench_fom.py --paper         # also one step at paper scale (slow)
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import time
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from eelrom.config import MeshConfig, SimulateConfig, load_yaml, package_data_dir
+from eelrom.robot.fem import reference_force
+from eelrom.robot.geometry import build_mesh
+from eelrom.robot.trials import build_simulator, trial_inputs
+
+
+def preset(name: str) -> MeshConfig:
+    return MeshConfig.model_validate(load_yaml(package_data_dir("configs") / "mesh" / f"{name}.yaml"))
+
+
+def baseline_step(sim, u):
+    """One backward Euler step: numpy assembly, spsolve from scratch."""
+    c, m, s = sim.integrator, sim.model, sim.state
+    h, a, b = c.dt, c.rayleigh_mass, c.rayleigh_stiffness
+    f_int, k = reference_force(m, s.x)
+    f = (f_int + sim.external_force(s.x, u))[m.free]
+    lhs = (k * (h * b + h * h) + sp.diags((1 + h * a) * sim.mass_free)).tocsc()
+    v = s.v.copy()
+    v[m.free] = spla.spsolve(lhs, sim.mass_free * s.v[m.free] + h * f)
+    s.x = s.x + h * v
+    s.v = v
+
+
+def time_steps(step, n):
+    times = []
+    for k in range(n):
+        t0 = time.perf_counter()
+        step(k)
+        times.append(time.perf_counter() - t0)
+    return np.array(times)
+
+
+def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float = 20.0) -> dict:
+    t0 = time.perf_counter()
+    mesh = build_mesh(preset(name))
+    t_mesh = time.perf_counter() - t0
+    cfg = SimulateConfig()
+    u = trial_inputs(40, a_high, cfg.trials, max(n_eelrom, n_base) + 1, cfg.integrator.dt)
+    sim = build_simulator(mesh, cfg)
+    sim.step(u[:, 0])  # compile the kernels, first factorization
+    ts = time_steps(lambda k: sim.step(u[:, k + 1]), n_eelrom)
+    x_e = sim.state.x.copy()
+    base = build_simulator(mesh, cfg)
+    base.step(u[:, 0])
+    tb = time_steps(lambda k: baseline_step(base, u[:, k + 1]), n_base)
+    # same steps -> same state (up to the linear tolerance) where both ran equally far
+    check = build_simulator(mesh, cfg)
+    check.step(u[:, 0])
+    for k in range(n_base):
+        check.step(u[:, k + 1])
+    err = np.abs(check.state.x - base.state.x).max() / max(np.abs(base.state.x - mesh.nodes.ravel()).max(), 1e-30)
+    return {"mesh": name, "dof": mesh.n_dof, "tets": len(mesh.tets), "mesh_s": t_mesh,
+            "eelrom_ms": 1e3 * np.median(ts), "baseline_ms": 1e3 * np.median(tb),
+            "cg_per_step": sim.solver.stats.cg_iterations / sim.solver.stats.solves,
+            "factorizations": sim.solver.stats.factorizations, "steps": n_eelrom, "rel_diff": err,
+            "moved_mm": float(np.abs(x_e - mesh.nodes.ravel()).max())}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--paper", action="store_true", help="also time one step on the paper-scale mesh")
+    ap.add_argument("--meshes", default="tiny,quick,desktop")
+    args = ap.parse_args()
+    print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"python {platform.python_version()}")
+    rows = []
+    plan = {"tiny": (200, 20), "quick": (200, 10), "desktop": (60, 2)}
+    for name in args.meshes.split(","):
+        n_e, n_b = plan.get(name, (30, 2))
+        rows.append(bench_mesh(name, n_e, n_b))
+        r = rows[-1]
+        print(f"{r['mesh']:8s} {r['dof']:7d} DOF {r['tets']:7d} tets | eelrom {r['eelrom_ms']:8.1f} ms/step "
+              f"(CG {r['cg_per_step']:.1f}/step, {r['factorizations']} factorizations in {r['steps']} steps) | "
+              f"baseline {r['baseline_ms']:9.1f} ms/step | speed-up {r['baseline_ms'] / r['eelrom_ms']:6.1f}x | "
+              f"state diff {r['rel_diff']:.1e} | mesh {r['mesh_s']:.1f} s", flush=True)
+    if len(rows) >= 3:
+        dof = np.log([r["dof"] for r in rows])
+        ee = np.polyfit(dof, np.log([r["eelrom_ms"] for r in rows]), 1)[0]
+        bb = np.polyfit(dof, np.log([r["baseline_ms"] for r in rows]), 1)[0]
+        print(f"time-per-step scaling exponent (vs DOF): eelrom {ee:.2f}, baseline {bb:.2f}")
+    if args.paper:
+        t0 = time.perf_counter()
+        mesh = build_mesh(preset("paper"))
+        print(f"paper mesh: {mesh.n_dof} DOF, {len(mesh.tets)} tets, meshed in {time.perf_counter() - t0:.0f} s",
+              flush=True)
+        cfg = SimulateConfig()
+        sim = build_simulator(mesh, cfg)
+        u = trial_inputs(40, 20.0, cfg.trials, 3, cfg.integrator.dt)
+        t0 = time.perf_counter()
+        sim.step(u[:, 0])
+        t1 = time.perf_counter()
+        sim.step(u[:, 1])
+        t2 = time.perf_counter()
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+        print(f"paper scale: first step (with factorization) {t1 - t0:.1f} s, next step {t2 - t1:.2f} s, "
+              f"peak RSS {peak:.2f} GiB (goal: <= 3 s per step)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,120 @@
+"""The linear reduced-order model shared by every method, and zero-order-hold discretization.
+
+Convention everywhere (DESIGN.md §3): ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_k + D u_k``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import expm
+
+
+def zero_order_hold(ac: np.ndarray, bc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact discretization of ``x' = Ac x + Bc u`` with ``u`` held over each step.
+
+    Uses the block exponential ``expm([[Ac, Bc], [0, 0]] dt) = [[Ad, Bd], [0, I]]``,
+    which is valid for singular ``Ac`` (unlike ``Ac^{-1} (Ad - I) Bc``).
+
+    Parameters
+    ----------
+    ac : (r, r)
+    bc : (r, m)
+    dt : float
+
+    Returns
+    -------
+    ad : (r, r)
+    bd : (r, m)
+    """
+    ac = np.atleast_2d(np.asarray(ac, float))
+    bc = np.asarray(bc, float).reshape(ac.shape[0], -1)
+    r, m = bc.shape
+    block = np.zeros((r + m, r + m))
+    block[:r, :r] = ac
+    block[:r, r:] = bc
+    e = expm(block * dt)
+    return e[:r, :r], e[:r, r:]
+
+
+@dataclass
+class LinearROM:
+    """A discrete-time linear state-space model.
+
+    Attributes
+    ----------
+    A : (r, r)
+    B : (r, m)
+    C : (p, r)
+    D : (p, m)
+    dt : float
+        Sampling time (s).
+    method : str
+        'lopinf', 'dmdc' or 'era'.
+    metadata : dict
+        Training details (trials, basis size, solver residuals, ...).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float
+    method: str = ""
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.A = np.atleast_2d(np.asarray(self.A, float))
+        r = self.A.shape[0]
+        self.B = np.asarray(self.B, float).reshape(r, -1)
+        self.C = np.asarray(self.C, float).reshape(-1, r)
+        self.D = np.asarray(self.D, float).reshape(self.C.shape[0], self.B.shape[1])
+
+    @property
+    def r(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def p(self) -> int:
+        return self.C.shape[0]
+
+    def simulate(self, inputs: np.ndarray, x0: np.ndarray | None = None, return_states: bool = False):
+        """Open-loop response.
+
+        Parameters
+        ----------
+        inputs : (m, K)
+        x0 : (r,), default zeros
+
+        Returns
+        -------
+        outputs : (p, K)
+        states : (r, K), only when ``return_states``
+        """
+        u = np.asarray(inputs, float).reshape(self.m, -1)
+        k = u.shape[1]
+        x = np.zeros((self.r, k))
+        if x0 is not None:
+            x[:, 0] = x0
+        for i in range(k - 1):
+            x[:, i + 1] = self.A @ x[:, i] + self.B @ u[:, i]
+        y = self.C @ x + self.D @ u
+        return (y, x) if return_states else y
+
+    def markov_parameters(self, n: int) -> np.ndarray:
+        """``[D, CB, CAB, ..., CA^{n-2}B]`` as an array (n, p, m)."""
+        out = np.empty((n, self.p, self.m))
+        out[0] = self.D
+        ab = self.B.copy()
+        for i in range(1, n):
+            out[i] = self.C @ ab
+            ab = self.A @ ab
+        return out
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"A": self.A, "B": self.B, "C": self.C, "D": self.D}

@@ -1,0 +1,151 @@
+"""ERA (Juang & Pappa 1985) on Markov parameters from OKID (Juang, Phan, Horta & Longman 1993).
+
+OKID fits an ARX (observer) model of order ``l`` by least squares,
+
+    y_k = D u_k + sum_{i=1..l} (Mu_i u_{k-i} + My_i y_{k-i}),
+
+pooling the rows of every trial (no window crosses a trial), and recovers the
+system Markov parameters ``Y_0 = D``, ``Y_k = C A^{k-1} B`` by
+
+    Y_k = Mu_k + sum_{i=1..min(k,l)} My_i Y_{k-i}       (Mu_k = 0 for k > l).
+
+ERA then factors the Hankel matrices of ``Y_1 .. Y_{2 T_H}``. Inputs confined
+to a subspace (the antagonistic pairs ``u_{2i+1} = -u_{2i}`` have rank 3) are
+identified on an orthonormal basis ``W`` of their span and mapped back exactly:
+``B = B_w W^T``, ``D = D_w W^T``. The paper's direct estimate ``Y U^+`` (one
+trial, block-Toeplitz input matrix) is available as ``markov="direct"``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import LinearROM
+
+
+def input_basis(inputs: list[np.ndarray], rtol: float = 1e-9) -> np.ndarray:
+    """Orthonormal basis (m, k) of the span of the input data."""
+    u = np.hstack(inputs)
+    uu, s, _ = np.linalg.svd(u, full_matrices=False)
+    return uu[:, s > rtol * s[0]]
+
+
+def okid_markov(inputs: list[np.ndarray], outputs: list[np.ndarray], n_markov: int, order: int,
+                ridge: float = 0.0) -> np.ndarray:
+    """System Markov parameters (n_markov, p, m) from input-output data by OKID.
+
+    Parameters
+    ----------
+    inputs : list of (m, K_i)
+    outputs : list of (p, K_i)
+    n_markov : how many parameters, ``Y_0 .. Y_{n_markov-1}``
+    order : observer (ARX) order l
+    ridge : optional Tikhonov weight on the ARX coefficients (relative to the data scale)
+    """
+    m, p = inputs[0].shape[0], outputs[0].shape[0]
+    rows_phi, rows_y = [], []
+    for u, y in zip(inputs, outputs):
+        k = u.shape[1]
+        if k <= order:
+            raise ValueError(f"a trial of {k} samples is too short for observer order {order}")
+        v = np.vstack([u, y])  # (m+p, K)
+        cols = [u[:, order:]]
+        for i in range(1, order + 1):
+            cols.append(v[:, order - i: k - i])
+        rows_phi.append(np.vstack(cols))  # (m + l(m+p), K-l)
+        rows_y.append(y[:, order:])
+    phi = np.hstack(rows_phi)
+    yy = np.hstack(rows_y)
+    g = phi @ phi.T
+    if ridge > 0:
+        g = g + ridge * np.trace(g) / g.shape[0] * np.eye(g.shape[0])
+    coef = np.linalg.lstsq(g, phi @ yy.T, rcond=None)[0].T  # (p, m + l(m+p))
+    d = coef[:, :m]
+    mu = [coef[:, m + (i - 1) * (m + p): m + (i - 1) * (m + p) + m] for i in range(1, order + 1)]
+    my = [coef[:, m + (i - 1) * (m + p) + m: m + i * (m + p)] for i in range(1, order + 1)]
+    out = np.empty((n_markov, p, m))
+    out[0] = d
+    for k in range(1, n_markov):
+        acc = mu[k - 1].copy() if k <= order else np.zeros((p, m))
+        for i in range(1, min(k, order) + 1):
+            acc += my[i - 1] @ out[k - i]
+        out[k] = acc
+    return out
+
+
+def direct_markov(u: np.ndarray, y: np.ndarray, n_markov: int) -> np.ndarray:
+    """The paper's estimate ``Y U^+`` with the block-Toeplitz input matrix (one trial)."""
+    m, k = u.shape
+    n = min(n_markov, k)
+    toe = np.zeros((m * n, k))
+    for i in range(n):
+        toe[i * m:(i + 1) * m, i:] = u[:, : k - i]
+    mk = y @ np.linalg.pinv(toe)  # (p, m n)
+    out = np.zeros((n_markov, y.shape[0], m))
+    out[:n] = mk.reshape(y.shape[0], n, m).transpose(1, 0, 2)
+    return out
+
+
+def era(markov: np.ndarray, r: int, hankel_size: int, dt: float) -> LinearROM:
+    """Eigensystem realization of order r from Markov parameters (N, p, m), ``N >= 2 T_H + 1``."""
+    n, p, m = markov.shape
+    th = hankel_size
+    if n < 2 * th + 1:
+        raise ValueError(f"Hankel size {th} needs {2 * th + 1} Markov parameters, got {n}")
+    h = np.empty((th * p, th * m))
+    h2 = np.empty((th * p, th * m))
+    for i in range(th):
+        for j in range(th):
+            h[i * p:(i + 1) * p, j * m:(j + 1) * m] = markov[1 + i + j]
+            h2[i * p:(i + 1) * p, j * m:(j + 1) * m] = markov[2 + i + j]
+    uu, s, vt = np.linalg.svd(h, full_matrices=False)
+    rank = int((s > 1e-12 * s[0]).sum())
+    if r > rank:
+        raise ValueError(f"r = {r} exceeds the rank of the Hankel matrix ({rank})")
+    ur, sr, vr = uu[:, :r], s[:r], vt[:r].T
+    sq = np.sqrt(sr)
+    a = (ur / sq).T @ h2 @ (vr / sq)
+    b = (sq[:, None] * vr.T)[:, :m]
+    c = (ur * sq)[:p]
+    return LinearROM(a, b, c, markov[0], dt, "era", {"hankel_size": th, "hankel_singular_values": s[: r + 1].tolist()})
+
+
+def fit_era(inputs, outputs, *, r: int, dt: float, hankel_size: int | None = None, order: int | None = None,
+            markov: str = "okid", ridge: float = 0.0, rtol: float = 1e-9) -> LinearROM:
+    """ERA/OKID ROM of dimension ``r`` from input-output data (one or several trials).
+
+    Parameters
+    ----------
+    inputs : (m, K) or list of (m, K_i)
+    outputs : (p, K) or list of (p, K_i), centered
+    r : ROM dimension
+    dt : sampling time
+    hankel_size : T_H, default ``floor(K/2) - 1`` with K the shortest trial
+    order : OKID observer order, default ``max(2 r, 10)`` clipped to the data
+    markov : 'okid' or 'direct' (the paper's ``Y U^+``, one trial only)
+    """
+    us = [inputs] if isinstance(inputs, np.ndarray) and inputs.ndim == 2 else [np.asarray(a, float) for a in inputs]
+    ys = [outputs] if isinstance(outputs, np.ndarray) and outputs.ndim == 2 else [np.asarray(a, float) for a in outputs]
+    w = input_basis(us, rtol)  # (m, k)
+    uw = [w.T @ u for u in us]
+    kmin = min(u.shape[1] for u in us)
+    th = kmin // 2 - 1 if hankel_size is None else hankel_size
+    if th < 1:
+        raise ValueError("the trials are too short for a Hankel matrix")
+    if r > th * min(w.shape[1], ys[0].shape[0]):
+        raise ValueError(f"r = {r} exceeds what a Hankel size of {th} can realize")
+    n_markov = 2 * th + 1
+    if markov == "direct":
+        if len(us) != 1:
+            raise ValueError("the direct Markov estimate uses one trial; use markov='okid' to pool trials")
+        mk = direct_markov(uw[0], ys[0], n_markov)
+        order_used = None
+    else:
+        order_used = order if order is not None else max(2 * r, 10)
+        mk = okid_markov(uw, ys, n_markov, order_used, ridge)
+    rom = era(mk, r, th, dt)
+    rom.B = rom.B @ w.T
+    rom.D = rom.D @ w.T
+    rom.metadata.update({"markov": markov, "observer_order": order_used, "input_rank": int(w.shape[1]),
+                         "trials": len(us)})
+    return rom

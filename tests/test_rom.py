@@ -1,0 +1,276 @@
+"""Reduced-order models against independent references: scipy, cvxpy, PyDMD, python-control, known systems."""
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+from scipy.signal import cont2discrete
+
+from eelrom.rom import LinearROM, fit_dmdc, fit_era, fit_lopinf, pod_basis, zero_order_hold
+from eelrom.rom.ddt import derivative
+from eelrom.rom.era import era, okid_markov
+from eelrom.rom.lopinf import fit_second_order
+
+RNG = np.random.default_rng(42)
+
+
+# --------------------------------------------------------------------------- ZOH and basics
+
+
+@pytest.mark.parametrize("singular", [False, True])
+def test_zero_order_hold_matches_scipy(singular):
+    a = RNG.standard_normal((5, 5)) - 2 * np.eye(5)
+    if singular:
+        a = np.zeros((4, 4))
+        a[0, 1] = a[2, 3] = 1.0  # two double integrators: singular
+    b = RNG.standard_normal((a.shape[0], 2))
+    ad, bd = zero_order_hold(a, b, 0.05)
+    ref = cont2discrete((a, b, np.eye(a.shape[0]), 0), 0.05, method="zoh")
+    assert np.allclose(ad, ref[0], atol=1e-12) and np.allclose(bd, ref[1], atol=1e-12)
+
+
+def test_simulate_follows_the_difference_equation():
+    rom = LinearROM(np.diag([0.5, -0.2]), [[1.0], [2.0]], [[1.0, 1.0]], [[0.5]], 0.1)
+    u = np.array([[1.0, 0.0, 0.0, 2.0]])
+    y = rom.simulate(u)
+    x = np.zeros(2)
+    for k in range(4):
+        assert y[0, k] == pytest.approx(x.sum() + 0.5 * u[0, k])
+        x = rom.A @ x + rom.B[:, 0] * u[0, k]
+    mk = rom.markov_parameters(3)
+    assert np.allclose(mk[0], rom.D) and np.allclose(mk[2], rom.C @ rom.A @ rom.B)
+
+
+def test_finite_differences_are_eighth_order():
+    errs = []
+    for dt in (0.04, 0.02):
+        t = np.arange(0, 3, dt)
+        q = np.sin(2 * t)[None]
+        errs.append(np.abs(derivative(q, dt, 1) - 2 * np.cos(2 * t)).max())
+    assert np.log2(errs[0] / errs[1]) > 7.0
+    t = np.arange(0, 3, 0.04)
+    assert np.abs(derivative(np.sin(2 * t)[None], 0.04, 2) + 4 * np.sin(2 * t)).max() < 1e-6
+
+
+def test_streamed_pod_equals_dense_svd():
+    trials = [RNG.standard_normal((60, 7)) @ RNG.standard_normal((7, 40)) for _ in range(3)]
+    basis = pod_basis([lambda t=t: t for t in trials], rank=5, per_trial_rank=40)
+    u, s, _ = np.linalg.svd(np.hstack(trials), full_matrices=False)
+    assert np.allclose(basis.values, s[:5], rtol=1e-9)
+    assert np.allclose(np.abs(np.sum(basis.vectors * u[:, :5], axis=0)), 1.0, atol=1e-9)
+
+
+# --------------------------------------------------------------------------- LOpInf
+
+
+def chain(n=4, k=(40.0, 30.0, 20.0, 25.0), c=(0.4, 0.3, 0.2, 0.3)):
+    """A fixed-free chain of unit masses: SPD stiffness and damping (tridiagonal)."""
+    def tri(v):
+        mat = np.zeros((n, n))
+        for i in range(n):
+            mat[i, i] += v[i]
+            if i + 1 < n:
+                mat[i, i] += v[i + 1]
+                mat[i, i + 1] = mat[i + 1, i] = -v[i + 1]
+        return mat
+
+    return tri(k), tri(c)
+
+
+def chain_data(kmat, dmat, bmat, t_end=20.0, dt=0.005, seed=0, substeps=40):
+    """Trajectories of q'' + D q' + K q = B u under smooth random inputs, sampled every dt.
+
+    Integrated exactly (matrix exponential) over ``substeps`` sub-intervals per sample
+    with the input at each sub-interval's midpoint, so the samples are those of the
+    smooth-input system to O((dt/substeps)^2).
+    """
+    rng = np.random.default_rng(seed)
+    n, m = bmat.shape
+    t = np.arange(0, t_end, dt)
+    freqs = rng.uniform(0.2, 2.0, (m, 3))
+    phases = rng.uniform(0, 2 * np.pi, (m, 3))
+
+    def u_of(tt):
+        return np.sum(np.sin(2 * np.pi * freqs[:, :, None] * np.atleast_1d(tt) + phases[:, :, None]), axis=1)
+
+    ac = np.block([[np.zeros((n, n)), np.eye(n)], [-kmat, -dmat]])
+    bc = np.vstack([np.zeros((n, m)), bmat])
+    h = dt / substeps
+    ad, bd = zero_order_hold(ac, bc, h)
+    x = np.zeros((2 * n, len(t)))
+    state = np.zeros(2 * n)
+    for i in range(len(t) - 1):
+        mids = u_of(t[i] + h * (np.arange(substeps) + 0.5))
+        for j in range(substeps):
+            state = ad @ state + bd @ mids[:, j]
+        x[:, i + 1] = state
+    return t, u_of(t), x[:n], (ac, bc)
+
+
+def test_lopinf_recovers_a_mass_spring_damper_chain():
+    kmat, dmat = chain()
+    bmat = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+    dt = 0.01
+    t, u, q, (ac, bc) = chain_data(kmat, dmat, bmat, dt=dt)
+    y = q[[0, 3]]  # observe two masses
+    rom = fit_lopinf(q, u, y, dt=dt, r=8, tol=1e-12)
+    assert rom.metadata["optimality_residual"] < 1e-9
+    # continuous spectrum of the identified model
+    ev_true = np.sort_complex(np.linalg.eigvals(ac))
+    ev_id = np.sort_complex(np.log(np.linalg.eigvals(rom.A)) / dt)
+    assert np.allclose(ev_id, ev_true, rtol=1e-4, atol=1e-4), (ev_id, ev_true)
+    # Markov parameters of the discrete ROM against the true system's
+    ad, bd = zero_order_hold(ac, bc, dt)
+    c_true = np.zeros((2, 8))
+    c_true[0, 0] = c_true[1, 3] = 1.0
+    true = LinearROM(ad, bd, c_true, np.zeros((2, 2)), dt)
+    mk_id, mk_true = rom.markov_parameters(300), true.markov_parameters(300)
+    assert np.abs(mk_id - mk_true).max() < 1e-3 * np.abs(mk_true).max()
+
+
+def test_lopinf_keeps_operators_spd_on_noisy_data():
+    kmat, dmat = chain(c=(0.02, 0.01, 0.01, 0.02))  # lightly damped
+    bmat = np.array([[0.0], [1.0], [0.0], [0.0]])
+    t, u, q, _ = chain_data(kmat, dmat, bmat, t_end=10.0, dt=0.01, seed=3)
+    noisy = q + 2e-3 * np.abs(q).max() * np.random.default_rng(1).standard_normal(q.shape)
+    qd, qdd = derivative(noisy, 0.01, 1), derivative(noisy, 0.01, 2)
+    free = fit_second_order(noisy, qd, qdd, u, constrained=False)
+    spd = fit_second_order(noisy, qd, qdd, u, eps=1e-6, tol=1e-10)
+    eig_free = np.concatenate([np.linalg.eigvalsh(free.K), np.linalg.eigvalsh(free.D)])
+    assert eig_free.min() < 0  # the plain least-squares fit is not a mechanical system
+    assert np.linalg.eigvalsh(spd.K).min() >= 1e-6 * (1 - 1e-6)
+    assert np.linalg.eigvalsh(spd.D).min() >= 1e-6 * (1 - 1e-6)
+    ac = np.block([[np.zeros((4, 4)), np.eye(4)], [-spd.K, -spd.D]])
+    assert np.linalg.eigvals(ac).real.max() <= 1e-9  # non-expanding
+    assert spd.objective >= free.objective * (1 - 1e-9)
+
+
+def test_spd_fit_agrees_with_cvxpy():
+    cp = pytest.importorskip("cvxpy")
+    rng = np.random.default_rng(5)
+    k, m, n = 3, 2, 200
+    q, qd, u = rng.standard_normal((k, n)), rng.standard_normal((k, n)), rng.standard_normal((m, n))
+    kt = np.array([[1.0, 2.5, 0], [2.5, 1.0, 0], [0, 0, 0.5]])  # indefinite: the constraint binds
+    bt = rng.standard_normal((k, m))
+    qdd = -kt @ q - 0.1 * qd + bt @ u + 0.3 * rng.standard_normal((k, n))
+    eps = 1e-3
+    ours = fit_second_order(q, qd, qdd, u, eps=eps, tol=1e-12)
+    kv, dv, bv = cp.Variable((k, k), symmetric=True), cp.Variable((k, k), symmetric=True), cp.Variable((k, m))
+    obj = cp.sum_squares(qdd + dv @ qd + kv @ q - bv @ u)
+    prob = cp.Problem(cp.Minimize(obj), [kv - eps * np.eye(k) >> 0, dv - eps * np.eye(k) >> 0])
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert ours.objective == pytest.approx(prob.value, rel=1e-6)
+    assert np.allclose(ours.K, kv.value, atol=1e-4) and np.allclose(ours.B, bv.value, atol=1e-4)
+    assert np.linalg.eigvalsh(ours.K).min() == pytest.approx(eps, abs=1e-6)  # active constraint
+
+
+# --------------------------------------------------------------------------- DMDc
+
+
+def test_dmdc_agrees_with_pydmd():
+    pydmd = pytest.importorskip("pydmd")
+    rng = np.random.default_rng(0)
+    n, m, kk, r = 12, 2, 300, 6
+    a = np.linalg.qr(rng.standard_normal((n, n)))[0] * 0.95
+    b = rng.standard_normal((n, m))
+    u = rng.standard_normal((m, kk))
+    x = np.zeros((n, kk))
+    for i in range(kk - 1):
+        x[:, i + 1] = a @ x[:, i] + b @ u[:, i]
+    rom = fit_dmdc(x, u, x, r=r, q=n + m)
+    ref = pydmd.DMDc(svd_rank=r, svd_rank_omega=n + m).fit(x, u[:, :-1])
+    assert np.allclose(np.sort_complex(np.linalg.eigvals(rom.A)), np.sort_complex(ref.eigs), atol=1e-8)
+    # full-space Markov parameters: ours C A^k B with outputs = states (C = Uh); PyDMD's Uh Atilde^k Uh^T B
+    uh = ref._svd_modes if hasattr(ref, "_svd_modes") else ref.basis
+    at = ref.operator.as_numpy_array
+    for k in range(5):
+        ours = rom.C @ np.linalg.matrix_power(rom.A, k) @ rom.B
+        theirs = uh @ np.linalg.matrix_power(at, k) @ uh.T @ ref.B
+        assert np.allclose(ours, theirs, atol=1e-8 * np.abs(theirs).max())
+
+
+def test_dmdc_clips_q_to_the_rank_of_antagonistic_inputs():
+    rng = np.random.default_rng(1)
+    n, kk = 10, 200
+    w = rng.standard_normal((3, kk))
+    u = np.repeat(w, 2, axis=0) * np.tile([1, -1], 3)[:, None]  # rank 3 of 6
+    a = np.linalg.qr(rng.standard_normal((n, n)))[0] * 0.9
+    b = rng.standard_normal((n, 6))
+    x = np.zeros((n, kk))
+    for i in range(kk - 1):
+        x[:, i + 1] = a @ x[:, i] + b @ u[:, i]
+    rom = fit_dmdc(x, u, x[:4], r=4)
+    assert rom.metadata["q_requested"] == kk - 1
+    assert rom.metadata["q"] == rom.metadata["omega_rank"] == n + 3  # 6 inputs of rank 3
+    assert np.isfinite(rom.A).all() and np.abs(rom.B).max() < 1e6
+
+
+def test_dmdc_refuses_impossible_r():
+    x = np.random.default_rng(0).standard_normal((3, 50))
+    with pytest.raises(ValueError, match="exceeds the rank"):
+        fit_dmdc(x, np.ones((1, 50)), x, r=5)
+
+
+# --------------------------------------------------------------------------- ERA / OKID
+
+
+def random_system(r=4, m=3, p=4, seed=2):
+    rng = np.random.default_rng(seed)
+    poles = rng.uniform(0.5, 0.95, r // 2) * np.exp(1j * rng.uniform(0.2, 1.2, r // 2))
+    blocks = [np.array([[z.real, -z.imag], [z.imag, z.real]]) for z in poles]
+    t = rng.standard_normal((r, r))
+    a = t @ np.block([[blocks[0], np.zeros((2, 2))], [np.zeros((2, 2)), blocks[1]]]) @ np.linalg.inv(t)
+    return LinearROM(a, rng.standard_normal((r, m)), rng.standard_normal((p, r)), 0.1 * rng.standard_normal((p, m)), 0.01)
+
+
+def test_era_matches_python_control_on_exact_markov_parameters():
+    control = pytest.importorskip("control")
+    sys = random_system()
+    mk = sys.markov_parameters(41)  # (N, p, m)
+    ours = era(mk, 4, 20, 0.01)
+    # dt=True: no unit-area impulse scaling (python-control would scale B by dt otherwise)
+    ref, _ = control.eigensys_realization(mk.transpose(1, 2, 0), 4, m=20, n=20, dt=True)
+    ev_ref = np.sort_complex(np.linalg.eigvals(ref.A))
+    assert np.allclose(np.sort_complex(np.linalg.eigvals(ours.A)), ev_ref, atol=1e-8)
+    ref_rom = LinearROM(ref.A, ref.B, ref.C, ref.D, 0.01)
+    assert np.allclose(ours.markov_parameters(30), ref_rom.markov_parameters(30), atol=1e-8)
+    assert np.allclose(ours.markov_parameters(30), sys.markov_parameters(30), atol=1e-8)
+
+
+def test_okid_era_recovers_a_mimo_system_from_random_inputs():
+    sys = random_system()
+    rng = np.random.default_rng(7)
+    trials_u = [rng.standard_normal((3, 400)) for _ in range(2)]
+    trials_y = [sys.simulate(u) for u in trials_u]
+    mk = okid_markov(trials_u, trials_y, 60, order=8)
+    assert np.allclose(mk, sys.markov_parameters(60), atol=1e-8)
+    rom = fit_era(trials_u, trials_y, r=4, dt=0.01, hankel_size=20, order=8)
+    assert np.allclose(np.sort_complex(np.linalg.eigvals(rom.A)), np.sort_complex(np.linalg.eigvals(sys.A)), atol=1e-7)
+    u_new = rng.standard_normal((3, 200))
+    assert np.allclose(rom.simulate(u_new), sys.simulate(u_new), atol=1e-7)
+
+
+def test_era_with_six_antagonistic_inputs_reproduces_the_outputs():
+    sys3 = random_system(seed=4)
+    t6 = np.zeros((6, 3))
+    for j in range(3):
+        t6[2 * j, j], t6[2 * j + 1, j] = 1.0, -1.0
+    rng = np.random.default_rng(3)
+    w = rng.standard_normal((3, 500))
+    u6 = t6 @ w
+    y = sys3.simulate(w)
+    rom = fit_era(u6, y, r=4, dt=0.01, hankel_size=30, order=8)
+    assert rom.B.shape == (4, 6) and rom.D.shape == (4, 6)
+    w_new = rng.standard_normal((3, 300))
+    assert np.allclose(rom.simulate(t6 @ w_new), sys3.simulate(w_new), atol=1e-7)
+    # the paper's direct estimate is kept as an option (it is not OKID: no exactness claimed)
+    direct = fit_era(u6, y, r=4, dt=0.01, hankel_size=30, markov="direct")
+    assert direct.metadata["markov"] == "direct" and np.isfinite(direct.A).all()
+
+
+def test_era_refuses_impossible_requests():
+    sys = random_system()
+    u = np.random.default_rng(0).standard_normal((3, 40))
+    with pytest.raises(ValueError):
+        fit_era(u, sys.simulate(u), r=200, dt=0.01)
+    with pytest.raises(ValueError, match="one trial"):
+        fit_era([u, u], [sys.simulate(u)] * 2, r=2, dt=0.01, markov="direct")
