@@ -17,7 +17,7 @@ from rich.console import Console
 from rich.table import Table
 
 from . import __version__
-from .config import Plan, load_plan, package_data_dir
+from .config import ConfigError, Plan, load_plan, package_data_dir
 from .errors import EelromError
 from .parallel import Executor
 from .store import ArtifactStore
@@ -40,7 +40,9 @@ DEFAULT_STORE = Path("eelrom-store")
 
 
 def _fail(exc: EelromError) -> None:
-    console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+    from rich.markup import escape
+
+    console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
     raise typer.Exit(exc.exit_code)
 
 
@@ -132,18 +134,42 @@ def simulate(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEF
     _stage_command("simulate", config, sets, store, force, quiet, executor, workers, scheduler)
 
 
+@app.command()
+def train(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
+          quiet: QuietOpt = False, executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None,
+          method: Annotated[Optional[str], typer.Option(help="train one ROM: lopinf | dmdc | era")] = None,
+          r: Annotated[Optional[int], typer.Option("--r", help="ROM state dimension (with --method)")] = None,
+          trials: Annotated[Optional[str], typer.Option(help="training trials, e.g. 40,17,36 (with --method)")] = None):
+    """Train reduced-order models (LOpInf, DMDc, ERA/OKID): the plan's sweep, or one ROM with --method."""
+    from .stages import METHODS
+
+    sets = list(set or [])
+    if method is not None:
+        if method not in METHODS:
+            _fail(ConfigError(f"--method '{method}' is not one of {', '.join(METHODS)}"))
+        for other in METHODS:
+            if other != method:
+                sets.append(f"train.{other}.r=[]")
+        if r is not None:
+            sets.append(f"train.{method}.r=[{r}]")
+        if trials:
+            sets.append(f"train.{method}.trial_sets=[[{trials}]]")
+    elif r is not None or trials:
+        _fail(ConfigError("--r and --trials need --method"))
+    _stage_command("train", config, sets, store, force, quiet, executor, workers, scheduler)
+
+
 def _not_yet(stage: str):
     def command(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
                 force: ForceOpt = False, quiet: QuietOpt = False):
         _fail(EelromError(f"stage '{stage}' is not available in eelrom {__version__} yet"))
-    command.__doc__ = {"train": "Train reduced-order models (LOpInf, DMDc, ERA/OKID) on the dataset.",
-                       "estimate": "Open- and closed-loop prediction error of every ROM on the test trials.",
+    command.__doc__ = {"estimate": "Open- and closed-loop prediction error of every ROM on the test trials.",
                        "control": "Reduced-order MPC of the full-order robot on reference trajectories.",
                        "report": "Build the HTML report with the paper's figures from the store."}[stage]
     return command
 
 
-for _stage in ("train", "estimate", "control", "report"):
+for _stage in ("estimate", "control", "report"):
     app.command(name=_stage)(_not_yet(_stage))
 
 

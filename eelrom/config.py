@@ -171,6 +171,73 @@ class SimulateConfig(Strict):
         return v
 
 
+# --------------------------------------------------------------------------- train
+
+
+TrialSet = list[int]
+
+
+class _MethodSweep(Strict):
+    r: list[int] = Field(default=[2, 4, 6, 8, 10, 12, 14, 16, 18, 20], description="ROM dimensions")
+    trial_sets: list[TrialSet] = Field(default=[[40], [40, 17], [40, 17, 36]], description="training trials")
+
+    @field_validator("r")
+    @classmethod
+    def _positive_r(cls, v: list[int]) -> list[int]:
+        if any(x < 1 for x in v):
+            raise ValueError("ROM dimensions must be positive")
+        return v
+
+    @field_validator("trial_sets")
+    @classmethod
+    def _sets(cls, v: list[TrialSet]) -> list[TrialSet]:
+        for s in v:
+            if not s or any(not 1 <= t <= 40 for t in s) or len(set(s)) != len(s):
+                raise ValueError(f"trial set {s} must be distinct trial numbers in 1..40")
+        return v
+
+
+class LopinfSweep(_MethodSweep):
+    """LOpInf: r/2 POD vectors, SPD stiffness and damping."""
+
+    eps: float = Field(1e-8, gt=0, description="eigenvalue floor of K and D")
+    tol: float = Field(1e-10, gt=0, description="optimality tolerance of the constrained fit")
+    max_iterations: int = Field(20000, ge=1)
+    per_trial_rank: int = Field(200, ge=1, description="POD: columns kept per trial before merging")
+
+    @field_validator("r")
+    @classmethod
+    def _even(cls, v: list[int]) -> list[int]:
+        odd = [x for x in v if x % 2]
+        if odd:
+            raise ValueError(f"LOpInf needs even r (state [q; q']); odd values {odd}")
+        return v
+
+
+class DmdcSweep(_MethodSweep):
+    """DMDc on position snapshots (the study's setting)."""
+
+    q: int | None = Field(None, ge=1, description="input-space rank; default min(1000, K-1)")
+
+
+class EraSweep(_MethodSweep):
+    """ERA on OKID Markov parameters."""
+
+    trial_sets: list[TrialSet] = Field(default=[[40], [40, 17, 36]], description="training trials (pooled OKID)")
+    hankel_size: int | None = Field(None, ge=1, description="T_H; default floor(K/2) - 1")
+    order: int | None = Field(None, ge=1, description="OKID observer order; default max(2r, 10)")
+    markov: Literal["okid", "direct"] = Field("okid", description="direct: the paper's Y U^+ (one trial)")
+    ridge: float = Field(0.0, ge=0)
+
+
+class TrainConfig(Strict):
+    """The training sweep: one artifact per (method, r, trial set)."""
+
+    lopinf: LopinfSweep = LopinfSweep()
+    dmdc: DmdcSweep = DmdcSweep()
+    era: EraSweep = EraSweep()
+
+
 # --------------------------------------------------------------------------- plan
 
 
@@ -190,9 +257,10 @@ class Plan(Strict):
     execution: ExecutionConfig = ExecutionConfig()
     mesh: MeshConfig = MeshConfig()
     simulate: SimulateConfig = SimulateConfig()
+    train: TrainConfig = TrainConfig()
 
 
-STAGE_SECTIONS = ("mesh", "simulate")
+STAGE_SECTIONS = ("mesh", "simulate", "train")
 PLAN_KEYS = set(Plan.model_fields)
 
 

@@ -20,7 +20,8 @@ from .errors import EelromError, SimulationDiverged
 from .parallel import Executor
 from .store import Artifact, ArtifactRef, ArtifactStore
 
-SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1}
+SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1, "pod": 1, "train": 1}
+METHODS = ("lopinf", "dmdc", "era")
 STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
 
 
@@ -78,10 +79,64 @@ def simulate_jobs(plan: Plan) -> list[Job]:
     return [trial_job(plan, t) for t in plan.simulate.run_trials]
 
 
+def _check_trials(plan: Plan, trials: list[int], what: str) -> None:
+    missing = [t for t in trials if t not in plan.simulate.run_trials]
+    if missing:
+        raise EelromError(f"{what} uses trial(s) {missing} that are not in the dataset; "
+                          f"add them to simulate.run_trials")
+
+
+def pod_job(plan: Plan, trials: list[int]) -> Job:
+    """The POD basis of one training set, sized for the largest LOpInf r of the sweep."""
+    sweep = plan.train.lopinf
+    cfg = {"trials": list(trials), "rank": max(sweep.r) // 2, "per_trial_rank": sweep.per_trial_rank}
+    return _job("pod", cfg, {f"trial{t}": trial_job(plan, t).ref for t in trials}, "eelrom train")
+
+
+def train_jobs(plan: Plan) -> tuple[list[Job], list[Job]]:
+    """(POD jobs, ROM jobs) of the training sweep; impossible requests are refused here."""
+    pods, roms = {}, []
+    steps = plan.simulate.steps + 1
+    for method in METHODS:
+        sweep = getattr(plan.train, method)
+        options = sweep.model_dump(mode="json", exclude={"r", "trial_sets"})
+        for trials in sweep.trial_sets if sweep.r else []:
+            _check_trials(plan, trials, f"train.{method}")
+            for r in sweep.r:
+                _check_r(method, r, trials, steps, sweep)
+                upstream = {f"trial{t}": trial_job(plan, t).ref for t in trials}
+                if method == "lopinf":
+                    key = tuple(trials)
+                    pods.setdefault(key, pod_job(plan, trials))
+                    upstream["pod"] = pods[key].ref
+                cfg = {"method": method, "r": r, "trials": list(trials), "options": options}
+                roms.append(_job("train", cfg, upstream, "eelrom train"))
+    return list(pods.values()), roms
+
+
+def _check_r(method: str, r: int, trials: list[int], steps: int, sweep) -> None:
+    """Bounds that need no data: refuse before any work starts."""
+    if method == "lopinf" and r // 2 > len(trials) * steps:
+        raise EelromError(f"lopinf r = {r} needs {r // 2} POD vectors but {len(trials)} trial(s) of {steps} "
+                          f"samples have at most {len(trials) * steps}")
+    if method == "dmdc" and r > len(trials) * (steps - 1):
+        raise EelromError(f"dmdc r = {r} exceeds the {len(trials) * (steps - 1)} snapshot pairs of trials {trials}")
+    if method == "era":
+        th = sweep.hankel_size or steps // 2 - 1
+        if 2 * th + 1 > steps:
+            raise EelromError(f"era hankel_size = {th} needs {2 * th + 1} samples per trial, trials have {steps}")
+        if r > th * 3:
+            raise EelromError(f"era r = {r} exceeds what a Hankel size of {th} with 3 independent inputs can realize")
+        if sweep.markov == "direct" and len(trials) > 1:
+            raise EelromError(f"era markov = 'direct' uses one trial; trial set {trials} has {len(trials)}")
+
+
 def plan_jobs(plan: Plan) -> dict[str, list[Job]]:
     """Every artifact of a plan, by stage (in pipeline order)."""
     cal = calibration_job(plan)
-    return {"mesh": mesh_jobs(plan), "calibration": [cal] if cal else [], "simulate": simulate_jobs(plan)}
+    pods, roms = train_jobs(plan)
+    return {"mesh": mesh_jobs(plan), "calibration": [cal] if cal else [], "simulate": simulate_jobs(plan),
+            "pod": pods, "train": roms}
 
 
 # --------------------------------------------------------------------------- runners
@@ -216,7 +271,75 @@ def _run_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str],
         })
 
 
-RUNNERS = {"mesh": _run_mesh, "calibration": _run_calibration, "simulate": _run_trial}
+def centered_trial(art: Artifact, states: bool = True) -> dict[str, np.ndarray]:
+    """A trial's data about the neutral configuration: states (n, K), inputs (m, K), outputs (p, K)."""
+    out = {"inputs": art.load("inputs"),
+           "outputs": art.load("outputs") - art.load("neutral_output")[:, None]}
+    if states:
+        out["states"] = art.load("states") - art.load("neutral_state")[:, None]
+    return out
+
+
+def _run_pod(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    from .rom.basis import pod_basis
+
+    arts = [store.open(job.upstream[f"trial{t}"]) for t in job.config["trials"]]
+    loaders = [lambda a=a: centered_trial(a)["states"] for a in arts]
+    basis = pod_basis(loaders, job.config["rank"], job.config["per_trial_rank"])
+    with store.writer(job.ref, config=job.config, upstream={k: r.key for k, r in job.upstream.items()},
+                      force=force) as w:
+        w.write("vectors", basis.vectors, ("dof", "mode"))
+        w.write("values", basis.values, ("mode",))
+
+
+def _run_train(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    from .rom import fit_dmdc, fit_era, fit_lopinf
+    from .rom.basis import PODBasis
+
+    cfg = job.config
+    method, r, opts = cfg["method"], cfg["r"], cfg["options"]
+    arts = [store.open(job.upstream[f"trial{t}"]) for t in cfg["trials"]]
+    data = [centered_trial(a, states=method != "era") for a in arts]
+    dt = float(arts[0].load("time")[1] - arts[0].load("time")[0])
+    us, ys = [d["inputs"] for d in data], [d["outputs"] for d in data]
+    t0 = time.perf_counter()
+    try:
+        if method == "lopinf":
+            pod = store.open(job.upstream["pod"])
+            basis = PODBasis(pod.load("vectors"), pod.load("values"))
+            rom = fit_lopinf([d["states"] for d in data], us, ys, dt=dt, r=r, basis=basis, eps=opts["eps"],
+                             tol=opts["tol"], max_iterations=opts["max_iterations"])
+        elif method == "dmdc":
+            rom = fit_dmdc([d["states"] for d in data], us, ys, r=r, q=opts["q"], dt=dt)
+        else:
+            rom = fit_era(us, ys, r=r, dt=dt, hankel_size=opts["hankel_size"], order=opts["order"],
+                          markov=opts["markov"], ridge=opts["ridge"])
+    except ValueError as exc:
+        raise EelromError(f"{method} r = {r} on trials {cfg['trials']}: {exc}") from None
+    write_rom(store, job, rom, force, {"train_seconds": time.perf_counter() - t0})
+
+
+def write_rom(store: ArtifactStore, job: Job, rom, force: bool, meta: dict) -> None:
+    with store.writer(job.ref, config=job.config, upstream={k: r.key for k, r in job.upstream.items()},
+                      force=force) as w:
+        w.write("A", rom.A, ("state", "state_in"))
+        w.write("B", rom.B, ("state", "input"))
+        w.write("C", rom.C, ("output", "state"))
+        w.write("D", rom.D, ("output", "input"))
+        w.attrs.update({"method": rom.method, "r": rom.r, "dt": rom.dt, "trials": job.config["trials"],
+                        "rom": rom.metadata, "meta": meta})
+
+
+def load_rom(art: Artifact):
+    from .rom import LinearROM
+
+    return LinearROM(art.load("A"), art.load("B"), art.load("C"), art.load("D"), art.attrs["dt"],
+                     art.attrs["method"], {**art.attrs.get("rom", {}), "trials": art.attrs["trials"],
+                                           "key": art.ref.key})
+
+
+RUNNERS = {"mesh": _run_mesh, "calibration": _run_calibration, "simulate": _run_trial, "pod": _run_pod,
+           "train": _run_train}
 
 
 def execute_job(store_root: str, job: Job, force: bool, quiet: bool = True) -> str:
@@ -258,16 +381,26 @@ def run_stage(stage: str, plan: Plan, store: ArtifactStore, executor: Executor, 
             out.append(run_jobs(store, jobs["calibration"], executor, force, "calibration", quiet))
         out.append(run_jobs(store, jobs["simulate"], executor, force, "trials", quiet))
         return out
+    if stage == "train":
+        needed = {r.key: r for j in jobs["pod"] + jobs["train"] for r in j.upstream.values() if r.stage == "simulate"}
+        _require_refs(store, list(needed.values()))
+        out = [run_jobs(store, jobs["pod"], executor, force, "POD bases", quiet)] if jobs["pod"] else []
+        out.append(run_jobs(store, jobs["train"], executor, force, "ROMs", quiet))
+        return out
     raise EelromError(f"stage '{stage}' is not available in this version of eelrom yet")
 
 
 def _require(store: ArtifactStore, jobs: list[Job]) -> None:
-    for j in jobs:
-        store.open(j.ref)
+    _require_refs(store, [j.ref for j in jobs])
+
+
+def _require_refs(store: ArtifactStore, refs: list[ArtifactRef]) -> None:
+    for ref in refs:
+        store.open(ref)
 
 
 def available_stages() -> tuple[str, ...]:
-    return ("mesh", "simulate")
+    return ("mesh", "simulate", "train")
 
 
 def run_plan(plan: Plan, store: ArtifactStore, executor: Executor, force: bool = False,

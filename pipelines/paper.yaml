@@ -4,3 +4,4 @@ description: the study on the desktop mesh
 execution: {executor: local, workers: 2}
 mesh: {base: mesh/desktop}
 simulate: {base: sim/paper}
+train: {base: rom/paper}

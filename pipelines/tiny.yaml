@@ -3,3 +3,7 @@ name: tiny
 description: tiny mesh, two 20-step trials
 mesh: {base: mesh/tiny}
 simulate: {base: sim/tiny}
+train:
+  lopinf: {r: [2, 4], trial_sets: [[40], [40, 17]]}
+  dmdc: {r: [2, 4], trial_sets: [[40]]}
+  era: {r: [2, 4], trial_sets: [[40], [40, 17]]}
