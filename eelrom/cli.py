@@ -159,17 +159,36 @@ def train(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAUL
     _stage_command("train", config, sets, store, force, quiet, executor, workers, scheduler)
 
 
+@app.command()
+def estimate(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
+             quiet: QuietOpt = False, executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None):
+    """Open- and closed-loop prediction error of every ROM on the trials it was not trained on."""
+    from . import stages
+
+    _stage_command("estimate", config, set, store, force, quiet, executor, workers, scheduler)
+    if quiet:
+        return
+    plan = load_plan(config, set, stage="estimate")
+    summary = stages.estimation_summary(stages.estimation_rows(plan, ArtifactStore(store)))
+    table = Table(title="e_y over the test trials (mean +- std)")
+    for col in ("method", "training trials", "r", "law", "e_y", "n"):
+        table.add_column(col)
+    for s in summary:
+        table.add_row(s["method"], str(s["n_trials"]), str(s["r"]), s["law"], f"{s['mean']:.3g} +- {s['std']:.2g}",
+                      str(s["count"]))
+    out.print(table)
+
+
 def _not_yet(stage: str):
     def command(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
                 force: ForceOpt = False, quiet: QuietOpt = False):
         _fail(EelromError(f"stage '{stage}' is not available in eelrom {__version__} yet"))
-    command.__doc__ = {"estimate": "Open- and closed-loop prediction error of every ROM on the test trials.",
-                       "control": "Reduced-order MPC of the full-order robot on reference trajectories.",
+    command.__doc__ = {"control": "Reduced-order MPC of the full-order robot on reference trajectories.",
                        "report": "Build the HTML report with the paper's figures from the store."}[stage]
     return command
 
 
-for _stage in ("estimate", "control", "report"):
+for _stage in ("control", "report"):
     app.command(name=_stage)(_not_yet(_stage))
 
 

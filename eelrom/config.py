@@ -238,6 +238,26 @@ class TrainConfig(Strict):
     era: EraSweep = EraSweep()
 
 
+# --------------------------------------------------------------------------- estimate
+
+
+class EstimateConfig(Strict):
+    """Open/closed-loop prediction error of every ROM on the trials it was not trained on."""
+
+    laws: list[Literal["open", "closed"]] = Field(default=["open", "closed"])
+    observer: Literal["luenberger", "kalman"] = "luenberger"
+    poles: tuple[float, float] = Field((-0.5, 0.5), description="Luenberger: r real poles evenly in this range")
+    process_noise: float = Field(1e-4, gt=0, description="Kalman: Q = this * I")
+    measurement_noise: float = Field(1e-2, gt=0, description="Kalman: R = this * I")
+
+    @field_validator("poles")
+    @classmethod
+    def _inside(cls, v):
+        if not (-1 < v[0] <= v[1] < 1):
+            raise ValueError("observer poles must lie inside the unit circle, low <= high")
+        return v
+
+
 # --------------------------------------------------------------------------- plan
 
 
@@ -258,9 +278,10 @@ class Plan(Strict):
     mesh: MeshConfig = MeshConfig()
     simulate: SimulateConfig = SimulateConfig()
     train: TrainConfig = TrainConfig()
+    estimate: EstimateConfig = EstimateConfig()
 
 
-STAGE_SECTIONS = ("mesh", "simulate", "train")
+STAGE_SECTIONS = ("mesh", "simulate", "train", "estimate")
 PLAN_KEYS = set(Plan.model_fields)
 
 

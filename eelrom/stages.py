@@ -20,7 +20,7 @@ from .errors import EelromError, SimulationDiverged
 from .parallel import Executor
 from .store import Artifact, ArtifactRef, ArtifactStore
 
-SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1, "pod": 1, "train": 1}
+SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 1}
 METHODS = ("lopinf", "dmdc", "era")
 STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
 
@@ -131,12 +131,25 @@ def _check_r(method: str, r: int, trials: list[int], steps: int, sweep) -> None:
             raise EelromError(f"era markov = 'direct' uses one trial; trial set {trials} has {len(trials)}")
 
 
+def estimate_jobs(plan: Plan, roms: list[Job]) -> list[Job]:
+    """One artifact per ROM: its errors on every dataset trial it was not trained on."""
+    cfg = plan.estimate.model_dump(mode="json")
+    jobs = []
+    for rom in roms:
+        tests = [t for t in plan.simulate.run_trials if t not in rom.config["trials"]]
+        if not tests:
+            continue
+        upstream = {"rom": rom.ref, **{f"trial{t}": trial_job(plan, t).ref for t in tests}}
+        jobs.append(_job("estimate", {**cfg, "test_trials": tests}, upstream, "eelrom estimate"))
+    return jobs
+
+
 def plan_jobs(plan: Plan) -> dict[str, list[Job]]:
     """Every artifact of a plan, by stage (in pipeline order)."""
     cal = calibration_job(plan)
     pods, roms = train_jobs(plan)
     return {"mesh": mesh_jobs(plan), "calibration": [cal] if cal else [], "simulate": simulate_jobs(plan),
-            "pod": pods, "train": roms}
+            "pod": pods, "train": roms, "estimate": estimate_jobs(plan, roms)}
 
 
 # --------------------------------------------------------------------------- runners
@@ -338,8 +351,79 @@ def load_rom(art: Artifact):
                                            "key": art.ref.key})
 
 
+def _run_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    from .estimation import closed_loop, kalman_gain, luenberger_gain, open_loop
+    from .estimation.evaluate import pointwise_error, relative_error
+    from .estimation.observer import default_poles
+
+    cfg = job.config
+    rom_art = store.open(job.upstream["rom"])
+    rom = load_rom(rom_art)
+    trained_on = {rom_art.upstream_key(f"trial{t}") for t in rom_art.attrs["trials"]}
+    tests = cfg["test_trials"]
+    arts = [store.open(job.upstream[f"trial{t}"]) for t in tests]
+    if any(a.ref.key in trained_on for a in arts):
+        raise EelromError(f"estimate: ROM {rom_art.ref.key} was trained on a trial it is asked to be tested on")
+    gain, note = None, ""
+    if "closed" in cfg["laws"]:
+        try:
+            if cfg["observer"] == "kalman":
+                gain = kalman_gain(rom, cfg["process_noise"], cfg["measurement_noise"])
+            else:
+                gain = luenberger_gain(rom, default_poles(rom.r, *cfg["poles"]))
+        except EelromError as exc:
+            note = str(exc)  # recorded; the closed-loop errors are NaN for this ROM
+    e_y = np.full((len(cfg["laws"]), len(tests)), np.nan)
+    per_point = np.full((len(cfg["laws"]), len(tests), rom.p // 2), np.nan)
+    for j, art in enumerate(arts):
+        d = centered_trial(art, states=False)
+        for i, law in enumerate(cfg["laws"]):
+            if law == "open":
+                est = open_loop(rom, d["inputs"])
+            elif gain is not None:
+                est = closed_loop(rom, d["inputs"], d["outputs"], gain)
+            else:
+                continue
+            e_y[i, j] = relative_error(d["outputs"], est)
+            per_point[i, j] = pointwise_error(d["outputs"], est)
+    with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()}, force=force) as w:
+        w.write("test_trials", np.array(tests), ("trial",))
+        w.write("e_y", e_y, ("law", "trial"))
+        w.write("e_y_point", per_point, ("law", "trial", "point"))
+        w.attrs.update({"method": rom.method, "r": rom.r, "trials": rom_art.attrs["trials"], "laws": cfg["laws"],
+                        "rom_key": rom_art.ref.key, "observer_note": note})
+
+
+def estimation_rows(plan: Plan, store: ArtifactStore) -> list[dict]:
+    """One row per (ROM, law, test trial) over the complete estimate artifacts of a plan."""
+    rows = []
+    for job in plan_jobs(plan)["estimate"]:
+        if not store.exists(job.ref):
+            continue
+        art = store.open(job.ref)
+        e = art.load("e_y")
+        for i, law in enumerate(art.attrs["laws"]):
+            for j, t in enumerate(art.load("test_trials")):
+                rows.append({"method": art.attrs["method"], "r": art.attrs["r"], "trials": art.attrs["trials"],
+                             "law": law, "test_trial": int(t), "e_y": float(e[i, j]), "key": art.ref.key})
+    return rows
+
+
+def estimation_summary(rows: list[dict]) -> list[dict]:
+    """Mean and standard deviation of e_y per (method, number of training trials, r, law)."""
+    groups: dict[tuple, list[float]] = {}
+    for row in rows:
+        groups.setdefault((row["method"], len(row["trials"]), row["r"], row["law"]), []).append(row["e_y"])
+    out = []
+    for (method, n, r, law), vals in sorted(groups.items()):
+        v = np.array(vals)
+        out.append({"method": method, "n_trials": n, "r": r, "law": law, "mean": float(np.nanmean(v)),
+                    "std": float(np.nanstd(v)), "count": int(np.isfinite(v).sum())})
+    return out
+
+
 RUNNERS = {"mesh": _run_mesh, "calibration": _run_calibration, "simulate": _run_trial, "pod": _run_pod,
-           "train": _run_train}
+           "train": _run_train, "estimate": _run_estimate}
 
 
 def execute_job(store_root: str, job: Job, force: bool, quiet: bool = True) -> str:
@@ -387,6 +471,9 @@ def run_stage(stage: str, plan: Plan, store: ArtifactStore, executor: Executor, 
         out = [run_jobs(store, jobs["pod"], executor, force, "POD bases", quiet)] if jobs["pod"] else []
         out.append(run_jobs(store, jobs["train"], executor, force, "ROMs", quiet))
         return out
+    if stage == "estimate":
+        _require(store, jobs["train"])
+        return [run_jobs(store, jobs["estimate"], executor, force, "estimation", quiet)]
     raise EelromError(f"stage '{stage}' is not available in this version of eelrom yet")
 
 
@@ -400,7 +487,7 @@ def _require_refs(store: ArtifactStore, refs: list[ArtifactRef]) -> None:
 
 
 def available_stages() -> tuple[str, ...]:
-    return ("mesh", "simulate", "train")
+    return ("mesh", "simulate", "train", "estimate")
 
 
 def run_plan(plan: Plan, store: ArtifactStore, executor: Executor, force: bool = False,

@@ -68,6 +68,9 @@ class Artifact:
     def meta(self) -> dict:
         return self.attrs.get("meta", {})
 
+    def upstream_key(self, name: str) -> str | None:
+        return self.attrs.get("upstream", {}).get(name)
+
     def __contains__(self, name: str) -> bool:
         return name in self.group
 

@@ -43,3 +43,26 @@ def run_cli(*args, cwd=None, env=None, timeout=600):
     e.update(env or {})
     return subprocess.run([sys.executable, "-m", "eelrom.cli", *args], capture_output=True, text=True,
                           cwd=cwd, env=e, timeout=timeout)
+
+
+TRAIN_SETS = ["simulate.steps=40", "simulate.run_trials=[40,17,36]"]
+
+
+@pytest.fixture(scope="session")
+def trained(tmp_path_factory, tiny_mesh_store):
+    """The tiny plan simulated (3 trials of 40 steps) and its training sweep, in a session store."""
+    import shutil
+
+    from eelrom import stages
+    from eelrom.config import load_plan
+    from eelrom.parallel import Executor
+    from eelrom.store import ArtifactStore
+
+    root = tmp_path_factory.mktemp("train")
+    shutil.copytree(tiny_mesh_store, root, dirs_exist_ok=True)
+    plan = load_plan(ROOT / "pipelines" / "tiny.yaml", TRAIN_SETS)
+    store = ArtifactStore(root)
+    with Executor(quiet=True) as ex:
+        stages.run_stage("simulate", plan, store, ex, quiet=True)
+        stages.run_stage("train", plan, store, ex, quiet=True)
+    return plan, store

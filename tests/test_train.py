@@ -13,19 +13,6 @@ from eelrom.parallel import Executor
 from eelrom.store import ArtifactStore
 
 TINY = ROOT / "pipelines" / "tiny.yaml"
-SETS = ["simulate.steps=40", "simulate.run_trials=[40,17,36]"]
-
-
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory, tiny_mesh_store):
-    root = tmp_path_factory.mktemp("train")
-    shutil.copytree(tiny_mesh_store, root, dirs_exist_ok=True)
-    plan = load_plan(TINY, SETS)
-    store = ArtifactStore(root)
-    with Executor(quiet=True) as ex:
-        stages.run_stage("simulate", plan, store, ex, quiet=True)
-        stages.run_stage("train", plan, store, ex, quiet=True)
-    return plan, store
 
 
 def test_sweep_makes_one_artifact_per_point_and_one_basis_per_trial_set(trained):

@@ -1,0 +1,30 @@
+"""The estimate stage on the tiny dataset: the table has the expected rows and agrees with the laws."""
+
+import numpy as np
+
+from eelrom import stages
+from eelrom.estimation import closed_loop, luenberger_gain, open_loop, relative_error
+from eelrom.parallel import Executor
+
+
+def test_estimate_table_has_a_row_per_rom_law_and_test_trial(trained):
+    plan, store = trained
+    with Executor(quiet=True) as ex:
+        stages.run_stage("estimate", plan, store, ex, quiet=True)
+    rows = stages.estimation_rows(plan, store)
+    expected = sum(2 * (3 - len(j.config["trials"])) for j in stages.plan_jobs(plan)["train"])
+    assert len(rows) == expected
+    assert all(r["test_trial"] not in r["trials"] for r in rows)
+    assert {r["law"] for r in rows} == {"open", "closed"}
+    summary = stages.estimation_summary(rows)
+    assert {(s["method"], s["n_trials"]) for s in summary} >= {("lopinf", 1), ("lopinf", 2), ("dmdc", 1), ("era", 1)}
+    # one row recomputed by hand from the laws
+    row = next(r for r in rows if r["method"] == "lopinf" and r["r"] == 4 and r["law"] == "closed")
+    rom_job = next(j for j in stages.plan_jobs(plan)["train"]
+                   if j.config["method"] == "lopinf" and j.config["r"] == 4 and j.config["trials"] == row["trials"])
+    rom = stages.load_rom(store.open(rom_job.ref))
+    d = stages.centered_trial(store.open(stages.trial_job(plan, row["test_trial"]).ref), states=False)
+    est = closed_loop(rom, d["inputs"], d["outputs"], luenberger_gain(rom))
+    assert np.isclose(relative_error(d["outputs"], est), row["e_y"], rtol=1e-10)
+    open_row = next(r for r in rows if r["key"] == row["key"] and r["law"] == "open" and r["test_trial"] == row["test_trial"])
+    assert np.isclose(relative_error(d["outputs"], open_loop(rom, d["inputs"])), open_row["e_y"], rtol=1e-10)

@@ -1,0 +1,73 @@
+"""Observers and estimation laws against their defining properties."""
+
+import numpy as np
+import pytest
+
+from eelrom.errors import EelromError
+from eelrom.estimation import closed_loop, default_poles, kalman_gain, luenberger_gain, open_loop, relative_error
+from eelrom.rom import LinearROM, zero_order_hold
+
+
+def position_observed_model(seed=0):
+    """10 states ([q; q'] of a 5-DOF mechanical system), 40 outputs that see positions only."""
+    rng = np.random.default_rng(seed)
+    k = 5
+    m = rng.standard_normal((k, k))
+    kk = m @ m.T + 5 * np.eye(k)
+    dd = 0.1 * np.eye(k)
+    ac = np.block([[np.zeros((k, k)), np.eye(k)], [-kk, -dd]])
+    bc = np.vstack([np.zeros((k, 3)), rng.standard_normal((k, 3))])
+    ad, bd = zero_order_hold(ac, bc, 0.01)
+    c = np.hstack([rng.standard_normal((40, k)), np.zeros((40, k))])
+    return LinearROM(ad, bd, c, np.zeros((40, 3)), 0.01)
+
+
+def test_luenberger_places_poles_with_many_outputs_that_see_positions_only():
+    rom = position_observed_model()
+    gain = luenberger_gain(rom)
+    assert gain.shape == (10, 40)
+    placed = np.sort(np.linalg.eigvals(rom.A - gain @ rom.C).real)
+    assert np.allclose(placed, default_poles(10), atol=1e-6)
+    assert np.allclose(default_poles(10)[[0, -1]], [-0.5, 0.5])
+    # the observer error decays at the slowest placed rate, |0.5|^k
+    e = np.random.default_rng(1).standard_normal(10)
+    norms = []
+    for _ in range(60):
+        e = (rom.A - gain @ rom.C) @ e
+        norms.append(np.linalg.norm(e))
+    rate = np.exp(np.polyfit(np.arange(40, 60), np.log(norms[40:]), 1)[0])
+    assert rate == pytest.approx(0.5, rel=0.02)
+
+
+def test_luenberger_with_rank_deficient_c_and_unplaceable_poles():
+    rng = np.random.default_rng(3)
+    a = np.linalg.qr(rng.standard_normal((6, 6)))[0] * 0.9
+    c = rng.standard_normal((40, 2)) @ rng.standard_normal((2, 6))  # 40 outputs, rank 2
+    rank2 = LinearROM(a, np.ones((6, 1)), c, np.zeros((40, 1)), 0.01)
+    gain = luenberger_gain(rank2)  # observable through the dynamics
+    assert np.allclose(np.sort(np.linalg.eigvals(rank2.A - gain @ rank2.C).real), default_poles(6), atol=1e-6)
+    blind = LinearROM(np.diag([0.9, 0.8]), np.ones((2, 1)), [[1.0, 0.0]], [[0.0]], 0.01)  # state 2 unobservable
+    with pytest.raises(EelromError, match="cannot be placed"):
+        luenberger_gain(blind, poles=[0.1, 0.2])
+
+
+def test_kalman_gain_is_stabilizing():
+    rom = position_observed_model()
+    gain = kalman_gain(rom, 1e-3, 1e-2)
+    assert np.abs(np.linalg.eigvals(rom.A - gain @ rom.C)).max() < 1
+
+
+def test_estimation_laws():
+    rom = position_observed_model()
+    rng = np.random.default_rng(2)
+    u = rng.standard_normal((3, 300))
+    x0 = rng.standard_normal(10)
+    y = rom.simulate(u, x0=x0)
+    assert relative_error(y, np.zeros_like(y)) == pytest.approx(1.0)
+    assert np.array_equal(open_loop(rom, u), rom.simulate(u))
+    gain = luenberger_gain(rom)
+    y_hat, x_hat = closed_loop(rom, u, y, gain, return_states=True)
+    _, x_true = rom.simulate(u, x0=x0, return_states=True)
+    err = np.linalg.norm(x_hat - x_true, axis=0)
+    assert err[0] > 0.1 and err[-1] < 1e-12 * err[0] + 1e-12
+    assert relative_error(y[:, 100:], y_hat[:, 100:]) < 1e-10
