@@ -1,0 +1,218 @@
+"""Reduced-order MPC as a dense box-constrained QP, built once, solved by DAQP each step.
+
+At step k, with estimate ``x_0 = x^_k`` and the previous input ``u_{-1}``, choose
+``u_0 .. u_{T-1}`` (and ``u_T`` when D != 0, which only enters ``y_T``) to minimize
+
+    sum_{i=1..T} |C x_i + D u_i - y*_i|^2_Wy + sum_{i=0..T-1} (|u_i|^2_Wu + |u_i - u_{i-1}|^2_Wdu)
+
+subject to ``x_{i+1} = A x_i + B u_i``, ``|u_i|_inf <= u_max`` and ``u = T w`` (the
+antagonistic pairs ``u_{2j+1} = -u_{2j}``: ``w`` holds the three independent
+channels). States are eliminated ("condensed"), leaving ``min 1/2 w'Hw + f'w``
+with box bounds. ``H`` is assembled from the Markov parameters in O(T^2 p n_w^2)
+without forming the (pT x n_w T) prediction matrix; per step only ``f`` changes,
+
+    f = 2 [Fx x_0 - Gamma' Q y* - S' Rd e w_prev],
+
+and ``Gamma' Q y*`` is a backward (adjoint) recursion in the r-dimensional state
+space. DAQP keeps its factorization and working set between steps.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from ..errors import EelromError
+from ..rom.base import LinearROM
+
+
+def antagonistic_map(m: int) -> np.ndarray:
+    """``T`` (m, m/2) with ``u = T w``: ``u_{2j} = w_j``, ``u_{2j+1} = -w_j``."""
+    if m % 2:
+        raise EelromError(f"antagonistic inputs come in pairs; the ROM has {m} inputs")
+    t = np.zeros((m, m // 2))
+    for j in range(m // 2):
+        t[2 * j, j], t[2 * j + 1, j] = 1.0, -1.0
+    return t
+
+
+@njit(cache=True)
+def _adjoint(at: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``lam_n = z_n + A^T lam_{n+1}`` backward over columns n = T-1..0 of z (r, T)."""
+    r, t = z.shape
+    lam = np.empty((r, t))
+    cur = np.zeros(r)
+    for n in range(t - 1, -1, -1):
+        nxt = np.empty(r)
+        for i in range(r):
+            s = z[i, n]
+            for j in range(r):
+                s += at[i, j] * cur[j]
+            nxt[i] = s
+        cur = nxt
+        lam[:, n] = cur
+    return lam
+
+
+@dataclass
+class MPCStats:
+    """Per-controller counters."""
+
+    solves: int = 0
+    failures: int = 0
+    seconds: list = field(default_factory=list)
+
+
+class MPC:
+    """Linear MPC on a ROM with the objective and constraints above.
+
+    Parameters
+    ----------
+    rom : LinearROM
+    horizon : T
+    output_weights : (p,) diagonal of W_y
+    input_weight : scalar c_u (W_u = c_u I on the m inputs)
+    rate_weight : scalar c_du (W_du = c_du I)
+    u_max : bound on |u_i|_inf
+    antagonistic : optimize the m/2 independent channels of antagonistic pairs
+    """
+
+    def __init__(self, rom: LinearROM, *, horizon: int, output_weights, input_weight: float, rate_weight: float,
+                 u_max: float, antagonistic: bool = True):
+        if horizon < 1:
+            raise EelromError("the MPC horizon must be at least 1")
+        if u_max <= 0:
+            raise EelromError("u_max must be positive")
+        self.rom, self.T, self.u_max = rom, horizon, float(u_max)
+        a, b, c, d = rom.A, rom.B, rom.C, rom.D
+        p, m, r = rom.p, rom.m, rom.r
+        w_y = np.broadcast_to(np.asarray(output_weights, float), (p,)).copy()
+        if (w_y < 0).any():
+            raise EelromError("output weights must be non-negative")
+        self.tmap = antagonistic_map(m) if antagonistic else np.eye(m)
+        nw = self.tmap.shape[1]
+        self.nw = nw
+        self.has_d = bool(np.abs(d).max() > 0)
+        tu = horizon + 1 if self.has_d else horizon  # number of input blocks
+        self.n_blocks = tu
+        bt, dt_ = b @ self.tmap, d @ self.tmap  # (r, nw), (p, nw)
+        # Markov parameters in w-space: M_0 = D T, M_s = C A^{s-1} B T
+        mk = np.empty((horizon + 1, p, nw))
+        mk[0] = dt_
+        ab = bt.copy()
+        for s in range(1, horizon + 1):
+            mk[s] = c @ ab
+            ab = a @ ab
+        # H_y[j, l] = P_{l-j}(T - l), P_d(n) = sum_{s<=n} M_{s+d}^T W M_s   (j <= l)
+        n = tu * nw
+        hy = np.zeros((tu, nw, tu, nw))
+        wm = w_y[None, :, None] * mk  # W M_s
+        for dd in range(tu):
+            cnt = horizon - dd + 1
+            if cnt <= 0:
+                break
+            terms = np.einsum("spa,spb->sab", mk[dd:dd + cnt], wm[:cnt])
+            cum = np.cumsum(terms, axis=0)
+            ls = np.arange(dd, tu)
+            ns = horizon - ls
+            ok = ns >= 0
+            ls, ns = ls[ok], ns[ok]
+            blocks = cum[ns]  # (len, nw, nw) = H_y[l-d, l]
+            hy[ls - dd, :, ls, :] = blocks
+            if dd > 0:
+                hy[ls, :, ls - dd, :] = np.swapaxes(blocks, 1, 2)
+        hy[0, :, 0, :] -= mk[0].T @ (w_y[:, None] * mk[0])  # y_0 is not in the cost
+        h = hy.reshape(n, n)
+        tt = self.tmap.T @ self.tmap  # 2 I for antagonistic pairs
+        ru = np.kron(np.eye(tu), input_weight * tt)
+        if self.has_d:
+            ru[-nw:, -nw:] = 0.0  # u_T is not penalized
+        s_mat = np.eye(tu) - np.eye(tu, k=-1)
+        if self.has_d:
+            s_mat[-1, :] = 0.0  # no rate term for u_T
+        rd = np.kron(s_mat.T @ s_mat, rate_weight * tt)
+        self.H = 2 * (h + ru + rd)
+        self.H = 0.5 * (self.H + self.H.T)
+        # gradient pieces
+        self.w_y, self.c_u, self.c_du = w_y, float(input_weight), float(rate_weight)
+        self.rate_first = rate_weight * tt  # block 0 of S^T Rd e
+        self.ctw = c.T * w_y  # (r, p) = C^T W
+        self.dtw = dt_.T * w_y  # (nw, p) = (D T)^T W
+        self.at = np.ascontiguousarray(a.T)
+        self.btt = bt.T  # (nw, r)
+        self.fx = self._fx(a, c)
+        self.stats = MPCStats()
+        self._last = np.zeros((m, horizon))
+        import daqp
+
+        self.qp = daqp.Model()
+        lim = np.full(n, self.u_max)
+        self.qp.setup(self.H, np.zeros(n), np.zeros((0, n)), lim, -lim)
+
+    def _fx(self, a: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """``Gamma^T Q Phi`` (n, r): the gradient's dependence on x_0 (free responses of unit states)."""
+        r, t = a.shape[0], self.T
+        ys = np.empty((r, c.shape[0], t))
+        x = np.eye(r)
+        for i in range(t):
+            x = a @ x
+            ys[:, :, i] = (c @ x).T  # y_{i+1} of the free response from each unit state
+        return np.stack([self._gamma_t_q(ys[col]) for col in range(r)], axis=1)
+
+    def _gamma_t_q(self, y: np.ndarray) -> np.ndarray:
+        """``Gamma^T Q y`` (n,) for an output sequence y (p, T), column i-1 holding y_i."""
+        lam = _adjoint(self.at, np.ascontiguousarray(self.ctw @ y))  # lam[:, n-1] = sum_{l>=n} (A^T)^(l-n) C^T W y_l
+        g = np.zeros((self.n_blocks, self.nw))
+        g[: self.T] = (self.btt @ lam).T  # input j: (B T)^T lam_{j+1}
+        g[1:] += (self.dtw @ y).T[: self.n_blocks - 1]  # input j >= 1: (D T)^T W y_j
+        return g.ravel()
+
+    def gradient(self, x0: np.ndarray, yref: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+        """Linear term f (n,) of the QP for this step."""
+        w_prev = np.linalg.lstsq(self.tmap, np.asarray(u_prev, float), rcond=None)[0]
+        f = self.fx @ x0 - self._gamma_t_q(yref)
+        f[: self.nw] -= self.rate_first @ w_prev
+        return 2 * f
+
+    def objective(self, u: np.ndarray, x0: np.ndarray, yref: np.ndarray, u_prev: np.ndarray) -> float:
+        """The MPC cost of a plan ``u`` (m, T), or (m, T+1) when D != 0, by direct simulation."""
+        rom = self.rom
+        x = np.asarray(x0, float)
+        prev = np.asarray(u_prev, float)
+        cost = 0.0
+        for i in range(self.T):
+            ui = u[:, i]
+            cost += self.c_u * ui @ ui + self.c_du * (ui - prev) @ (ui - prev)
+            x = rom.A @ x + rom.B @ ui
+            nxt = u[:, i + 1] if i + 1 < u.shape[1] else np.zeros(rom.m)
+            e = rom.C @ x + rom.D @ nxt - yref[:, i]
+            cost += e @ (self.w_y * e)
+            prev = ui
+        return float(cost)
+
+    def solve(self, x0, yref, u_prev) -> np.ndarray:
+        """Optimal plan ``u`` (m, T) = u_k .. u_{k+T-1} for ``x0`` (r,), ``yref`` (p, T), ``u_prev`` (m,).
+
+        On a solver failure the previous plan shifted by one step is returned and
+        counted in ``stats.failures``.
+        """
+        yref = np.asarray(yref, float)
+        if yref.shape != (self.rom.p, self.T):
+            raise EelromError(f"yref must be (p, T) = ({self.rom.p}, {self.T}), got {yref.shape}")
+        t0 = time.perf_counter()
+        self.qp.update(f=self.gradient(np.asarray(x0, float), yref, u_prev))
+        w, _, flag, _ = self.qp.solve()
+        self.stats.solves += 1
+        self.stats.seconds.append(time.perf_counter() - t0)
+        if flag < 1 or not np.all(np.isfinite(w)):
+            self.stats.failures += 1
+            shifted = np.concatenate([self._last[:, 1:], self._last[:, -1:]], axis=1)
+            self._last = shifted
+            return shifted
+        wb = np.asarray(w).reshape(self.n_blocks, self.nw)
+        self.last_full = np.clip(self.tmap @ wb.T, -self.u_max, self.u_max)  # includes u_T when D != 0
+        self._last = self.last_full[:, : self.T]
+        return self._last

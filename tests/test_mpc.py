@@ -1,0 +1,83 @@
+"""The MPC QP against cvxpy (Clarabel) on the same problem, with and without saturation."""
+
+import numpy as np
+import pytest
+
+from eelrom.control import MPC, antagonistic_map
+from eelrom.rom import LinearROM
+
+
+def rom_fixture(seed=0, r=6, p=8, feedthrough=False):
+    rng = np.random.default_rng(seed)
+    a = np.linalg.qr(rng.standard_normal((r, r)))[0] * 0.97
+    b = rng.standard_normal((r, 6))
+    c = rng.standard_normal((p, r))
+    d = 0.1 * rng.standard_normal((p, 6)) if feedthrough else np.zeros((p, 6))
+    return LinearROM(a, b, c, d, 0.01)
+
+
+def cvxpy_mpc(rom, horizon, w_y, c_u, c_du, u_max, x0, yref, u_prev):
+    """The study's formulation: states as variables, antagonistic coupling as equalities."""
+    cp = pytest.importorskip("cvxpy")
+    tu = horizon + 1 if np.abs(rom.D).max() > 0 else horizon
+    u = cp.Variable((rom.m, tu))
+    x = cp.Variable((rom.r, horizon + 1))
+    cons = [x[:, 0] == x0, cp.abs(u) <= u_max]
+    cons += [u[2 * j + 1, :] == -u[2 * j, :] for j in range(3)]
+    cost = 0
+    for i in range(horizon):
+        cons.append(x[:, i + 1] == rom.A @ x[:, i] + rom.B @ u[:, i])
+        prev = u_prev if i == 0 else u[:, i - 1]
+        cost += c_u * cp.sum_squares(u[:, i]) + c_du * cp.sum_squares(u[:, i] - prev)
+        nxt = u[:, i + 1] if i + 1 < tu else np.zeros(rom.m)
+        cost += cp.sum(cp.multiply(w_y, cp.square(rom.C @ x[:, i + 1] + rom.D @ nxt - yref[:, i])))
+    prob = cp.Problem(cp.Minimize(cost), cons)
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    return prob.value, u.value
+
+
+@pytest.mark.parametrize("feedthrough", [False, True])
+@pytest.mark.parametrize("u_max, saturating", [(1e3, False), (0.05, True)])
+def test_solve_matches_cvxpy(feedthrough, u_max, saturating):
+    rom = rom_fixture(feedthrough=feedthrough)
+    rng = np.random.default_rng(1)
+    horizon = 15
+    w_y = np.abs(rng.standard_normal(rom.p)) + 0.1
+    x0 = rng.standard_normal(rom.r)
+    yref = 3 * rng.standard_normal((rom.p, horizon))
+    u_prev = antagonistic_map(6) @ (0.01 * rng.standard_normal(3))
+    mpc = MPC(rom, horizon=horizon, output_weights=w_y, input_weight=0.5, rate_weight=0.7, u_max=u_max)
+    u = mpc.solve(x0, yref, u_prev)
+    assert u.shape == (6, horizon) and mpc.stats.failures == 0
+    assert np.array_equal(u[1::2], -u[0::2])  # coupling exact
+    assert np.abs(u).max() <= u_max  # bounds exact
+    ref_value, ref_u = cvxpy_mpc(rom, horizon, w_y, 0.5, 0.7, u_max, x0, yref, u_prev)
+    ours = mpc.objective(mpc.last_full, x0, yref, u_prev)
+    assert ours == pytest.approx(ref_value, rel=1e-6)
+    assert (np.abs(np.abs(u) - u_max) < 1e-9).any() == saturating
+    assert np.allclose(u, ref_u[:, :horizon], atol=1e-5 * max(1.0, np.abs(ref_u).max()))
+
+
+def test_gradient_is_linear_in_the_data_and_matches_finite_differences():
+    rom = rom_fixture(seed=3)
+    rng = np.random.default_rng(0)
+    mpc = MPC(rom, horizon=8, output_weights=np.ones(rom.p), input_weight=0.2, rate_weight=0.3, u_max=1e3)
+    x0, yref, u_prev = rng.standard_normal(rom.r), rng.standard_normal((rom.p, 8)), np.zeros(6)
+    w = rng.standard_normal(mpc.H.shape[0])
+    u = antagonistic_map(6) @ w.reshape(8, 3).T
+
+    def cost(wv):
+        return mpc.objective(antagonistic_map(6) @ wv.reshape(8, 3).T, x0, yref, u_prev)
+
+    grad_qp = mpc.H @ w + mpc.gradient(x0, yref, u_prev)
+    eps = 1e-6
+    fd = np.array([(cost(w + eps * e) - cost(w - eps * e)) / (2 * eps) for e in np.eye(len(w))])
+    assert np.allclose(grad_qp, fd, rtol=1e-6, atol=1e-6)
+    assert np.isfinite(cost(w)) and u.shape == (6, 8)
+
+
+def test_do_nothing_reference_gives_zero_plan():
+    rom = rom_fixture()
+    mpc = MPC(rom, horizon=10, output_weights=np.ones(rom.p), input_weight=1.0, rate_weight=1.0, u_max=1.0)
+    u = mpc.solve(np.zeros(rom.r), np.zeros((rom.p, 10)), np.zeros(6))
+    assert np.abs(u).max() < 1e-12
