@@ -1,0 +1,116 @@
+"""MPC per-step solve time: eelrom's condensed QP on DAQP against the same MPC in cvxpy, same run.
+
+r = 18, p = 40, six antagonistic inputs (three independent), |u| <= u_max, a
+receding-horizon loop on the ROM itself tracking a feasible reference. cvxpy is
+written with parameters (x0, reference, previous input) so it is compiled once,
+then solved with Clarabel and with OSQP (polished, tight tolerances).
+
+    python benchmarks/bench_mpc.py [--steps 200] [--cvxpy-steps 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+from eelrom.control import MPC, antagonistic_map
+from eelrom.rom import LinearROM
+
+
+def test_rom(r=18, p=40, seed=0) -> LinearROM:
+    """A lightly damped second-order ROM like a LOpInf model of the eel (r/2 modes, position outputs)."""
+    rng = np.random.default_rng(seed)
+    k = r // 2
+    freqs = np.linspace(0.5, 6.0, k) * 2 * np.pi
+    ac = np.block([[np.zeros((k, k)), np.eye(k)], [-np.diag(freqs**2), -np.diag(0.05 * freqs)]])
+    bc = np.vstack([np.zeros((k, 6)), rng.standard_normal((k, 6))])
+    from eelrom.rom import zero_order_hold
+
+    ad, bd = zero_order_hold(ac, bc, 0.01)
+    c = np.hstack([rng.standard_normal((p, k)), np.zeros((p, k))])
+    return LinearROM(ad, bd, c, np.zeros((p, 6)), 0.01)
+
+
+def reference(rom, steps, amp, seed=1):
+    t = np.arange(steps) * 0.01
+    w = amp * np.stack([np.sin(2 * np.pi * 1.0 * t + ph) for ph in (0, 2.1, 4.2)])
+    return rom.simulate(antagonistic_map(6) @ w)
+
+
+def run_eelrom(rom, horizon, steps, u_max, weights):
+    t0 = time.perf_counter()
+    mpc = MPC(rom, horizon=horizon, output_weights=weights[0], input_weight=weights[1], rate_weight=weights[2],
+              u_max=u_max)
+    setup = time.perf_counter() - t0
+    yref = reference(rom, steps + horizon + 1, 1.5 * u_max)
+    x, u_prev = np.zeros(rom.r), np.zeros(6)
+    for k in range(steps):
+        u = mpc.solve(x, yref[:, k + 1:k + 1 + horizon], u_prev)
+        u_prev = u[:, 0]
+        x = rom.A @ x + rom.B @ u_prev
+    return np.array(mpc.stats.seconds), setup, mpc.stats.failures
+
+
+def run_cvxpy(rom, horizon, steps, u_max, weights, solver):
+    import cvxpy as cp
+
+    w_y, c_u, c_du = weights
+    x0, yr, up = cp.Parameter(rom.r), cp.Parameter((rom.p, horizon)), cp.Parameter(rom.m)
+    u = cp.Variable((rom.m, horizon))
+    x = cp.Variable((rom.r, horizon + 1))
+    cons = [x[:, 0] == x0, cp.abs(u) <= u_max, x[:, 1:] == rom.A @ x[:, :-1] + rom.B @ u]
+    cons += [u[2 * j + 1, :] == -u[2 * j, :] for j in range(3)]
+    du = cp.hstack([cp.reshape(u[:, 0] - up, (rom.m, 1), order="F"), u[:, 1:] - u[:, :-1]])
+    err = rom.C @ x[:, 1:] - yr
+    cost = cp.sum(cp.multiply(np.tile(w_y[:, None], (1, horizon)), cp.square(err))) \
+        + c_u * cp.sum_squares(u) + c_du * cp.sum_squares(du)
+    prob = cp.Problem(cp.Minimize(cost), cons)
+    yref = reference(rom, steps + horizon + 1, 1.5 * u_max)
+    xs, u_prev = np.zeros(rom.r), np.zeros(6)
+    times = []
+    kwargs = {"solver": solver}
+    if solver == "OSQP":
+        kwargs.update(eps_abs=1e-8, eps_rel=1e-8, polishing=True, max_iter=100000)
+    for k in range(steps):
+        x0.value, yr.value, up.value = xs, yref[:, k + 1:k + 1 + horizon], u_prev
+        t0 = time.perf_counter()
+        prob.solve(**kwargs)
+        times.append(time.perf_counter() - t0)
+        u_prev = u.value[:, 0]
+        xs = rom.A @ xs + rom.B @ u_prev
+    return np.array(times)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--cvxpy-steps", type=int, default=10)
+    ap.add_argument("--horizons", default="50,499")
+    args = ap.parse_args()
+    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
+    rom = test_rom()
+    # the study's weights: c_z = 0.6 on z only, c_u = 1500 and c_du = 1600 on inputs whose bound is 0.1;
+    # here the bound is 1, so the input weights scale by (0.1 / 1)^2
+    u_max = 1.0
+    weights = (np.tile([0.0, 0.6], 20), 1500 * (0.1 / u_max) ** 2, 1600 * (0.1 / u_max) ** 2)
+    for horizon in (int(h) for h in args.horizons.split(",")):
+        t, setup, fails = run_eelrom(rom, horizon, args.steps, u_max, weights)
+        line = (f"T = {horizon:3d}: eelrom/DAQP median {1e3 * np.median(t):7.3f} ms, p99 {1e3 * np.percentile(t, 99):7.3f} ms"
+                f" (setup {setup:.2f} s, {fails} failures, {args.steps} steps)")
+        print(line, flush=True)
+        for solver in ("CLARABEL", "OSQP"):
+            try:
+                tc = run_cvxpy(rom, horizon, args.cvxpy_steps, u_max, weights, solver)
+            except Exception as exc:  # a missing solver is reported, not fatal
+                print(f"          cvxpy/{solver}: not run ({exc})")
+                continue
+            print(f"          cvxpy/{solver:8s} median {1e3 * np.median(tc):9.2f} ms  -> eelrom is "
+                  f"{np.median(tc) / np.median(t):7.0f}x faster", flush=True)
+
+
+if __name__ == "__main__":
+    main()

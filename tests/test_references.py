@@ -1,0 +1,91 @@
+"""References and tracking metrics."""
+
+import numpy as np
+import pytest
+
+from eelrom.control.metrics import last_seconds, pointwise_rms_error, pointwise_tracking_error, tracking_error
+from eelrom.control.references import (PROFILES, WAVENUMBERS, BodyPlan, bends_from_markers, bio_reference,
+                                       centerline_from_bends, load_marker_csv, physical_bends, physical_reference)
+
+
+def test_bio_reference_is_the_formula_at_equal_arc_length():
+    L, dt = 1117.0, 0.01
+    y = bio_reference(300, dt, amplitude=30.0, alpha=3.5, frequency=1.0, wavenumber=1.5, length=L)
+    assert y.shape == (40, 300)
+    t = np.arange(300) * dt
+    s = np.linspace(0, L, 20)
+    z_formula = 30.0 * np.exp(3.5 * (s[:, None] / L - 1)) * np.sin(1.5 * s[:, None] / L - 2 * np.pi * 1.0 * t)
+    assert np.allclose(y[1::2], z_formula, atol=1e-9)
+    # consecutive points are one arc-length step apart along the curve (chord <= arc, nearly equal)
+    pts = np.stack([y[0::2], y[1::2]], axis=-1)
+    chords = np.linalg.norm(np.diff(pts, axis=0), axis=-1)
+    assert np.allclose(chords, L / 19, rtol=2e-3)
+    assert np.all(np.diff(y[0::2], axis=0) < 0)  # tailward is -x
+    per_mm = bio_reference(10, dt, wavenumber=1.5 / L, wavenumber_unit="per_mm", length=L)
+    assert np.allclose(per_mm, bio_reference(10, dt, wavenumber=1.5, length=L), atol=1e-9)
+
+
+def test_physical_recipe_gives_twenty_references_with_the_documented_gait():
+    body = BodyPlan()
+    refs = {(k, p): physical_reference(1000, 0.01, wavenumber=k, profile=p) for k in WAVENUMBERS for p in PROFILES}
+    assert len(refs) == 20
+    assert np.allclose(1 / np.array(WAVENUMBERS), [0.67, 1.00, 1.33, 1.67, 2.00], atol=0.005)
+    for (k, p), y in refs.items():
+        assert y.shape == (40, 1000)
+        assert np.allclose(y[1::2][:2], 0) and np.allclose(y[0:4:2, 0], [0.0, -1117.0 / 19])  # clamped head
+        assert np.abs(y[1::2]).max() > 50.0  # the tail swings
+    # amplitude profile: the lagged square waves settle at the profile's bends, deg
+    t = np.arange(0, 6, 0.001)
+    for p, amps in PROFILES.items():
+        b = physical_bends(t, 1.0, p)
+        assert np.allclose(np.abs(b[:, -2000:]).max(axis=1), amps, rtol=0.02)  # over the last period
+    # wavelength: the phase lag between segments i and i+1 is 2 pi k (spacing / L)
+    b = physical_bends(t, 0.75, "B", frequency=0.5, lag=1e-4)
+    crossings = [t[np.flatnonzero(np.diff(np.sign(bi)) > 0)][1] for bi in b]
+    mids = np.array([(s0 + s1) / 2 for s0, s1 in body.segments])
+    assert np.allclose(np.diff(crossings), 0.75 * np.diff(mids) / body.length / 0.5, atol=2e-3)
+
+
+def test_constant_curvature_arc_has_the_right_chord():
+    body = BodyPlan(length=400.0, segments=((100.0, 300.0),))
+    theta = 60.0
+    x, z = centerline_from_bends(np.array([[theta]]), body, np.array([100.0, 300.0, 400.0]))
+    chord = np.hypot(x[1] - x[0], z[1] - z[0])
+    rad = 200.0 / np.radians(theta)
+    assert chord[0] == pytest.approx(2 * rad * np.sin(np.radians(theta) / 2), rel=1e-5)
+    # the tail continues straight at the final heading
+    assert np.degrees(np.arctan2(z[2] - z[1], -(x[2] - x[1])))[0] == pytest.approx(theta, abs=0.01)
+
+
+def test_marker_csv_goes_through_the_same_path(tmp_path):
+    body = BodyPlan()
+    bends = np.array([[20.0, -10.0], [5.0, 15.0], [-30.0, 25.0]])
+    # markers at each segment's end (couple), in physical scale (1/3)
+    pts_x, pts_z = [], []
+    for i in range(3):
+        x, z = centerline_from_bends(bends, body, np.array([body.segments[i][1]]))
+        pts_x.append(x[0] / 3), pts_z.append(z[0] / 3)
+    markers = np.stack([np.stack([pts_x[i], pts_z[i]], axis=-1) for i in range(3)], axis=1)  # (frames, 3, 2)
+    assert np.allclose(bends_from_markers(markers, body), bends, atol=0.1)  # forward model is discretized at L/4000
+    csv = tmp_path / "run.csv"
+    rows = np.column_stack([[0.0, 1.0], markers.reshape(2, 6)])
+    np.savetxt(csv, rows, delimiter=",", header="time,m1_x,m1_y,m2_x,m2_y,m3_x,m3_y", comments="")
+    y = load_marker_csv(csv, 101, 0.01)
+    assert y.shape == (40, 101) and np.isfinite(y).all()
+
+
+def test_metrics():
+    rng = np.random.default_rng(0)
+    ref = rng.standard_normal((40, 200))
+    assert tracking_error(ref, np.zeros_like(ref)) == pytest.approx(1.0)
+    assert tracking_error(ref, ref) == 0.0
+    assert np.allclose(pointwise_tracking_error(ref, np.zeros_like(ref)), 1.0)
+    y = ref + 0.1
+    assert np.allclose(pointwise_rms_error(ref, y), 0.1 * np.sqrt(200 / 199))
+    w = last_seconds(200, 0.01, 0.5)
+    assert (w.start, w.stop) == (150, 200)
+    # the x rows never count
+    y2 = ref.copy()
+    y2[0::2] += 100.0
+    assert tracking_error(ref, y2) == 0.0
+    assert tracking_error(ref, np.zeros_like(ref), points=range(2, 20)) == pytest.approx(1.0)
