@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 from typing import Annotated, Optional
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -179,16 +180,43 @@ def estimate(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEF
     out.print(table)
 
 
+@app.command()
+def control(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
+            quiet: QuietOpt = False, executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None,
+            ref: Annotated[Optional[str], typer.Option("--ref", help="feasible | bio | physical (synthetic)")] = None):
+    """Reduced-order MPC of the full-order robot tracking centerline references."""
+    from . import stages
+
+    sets = list(set or []) + ([f"control.reference={ref}"] if ref else [])
+    _stage_command("control", config, sets, store, force, quiet, executor, workers, scheduler)
+    if quiet:
+        return
+    plan = load_plan(config, sets, stage="control")
+    st = ArtifactStore(store)
+    table = Table(title=f"tracking error e_r ({plan.control.reference} references"
+                        f"{', synthetic physical-robot recipe' if plan.control.reference == 'physical' else ''})")
+    for col in ("controller", "reference", "e_r", "QP failures", "median solve ms"):
+        table.add_column(col)
+    for job in stages.stage_jobs(plan, "control")["control"]:
+        if not st.exists(job.ref):
+            continue
+        art = st.open(job.ref)
+        c, rspec = art.attrs["controller"], art.attrs["reference_spec"]
+        label = ", ".join(f"{k}={v}" for k, v in rspec.items() if k not in ("kind", "path", "sha256"))
+        table.add_row(f"{c['method']} r={c['r']} {c['trials']}", label, f"{art.attrs['e_r']:.3f}",
+                      str(art.attrs["failures"]), f"{1e3 * float(np.median(art.load('solve_seconds'))):.2f}")
+    out.print(table)
+
+
 def _not_yet(stage: str):
     def command(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
                 force: ForceOpt = False, quiet: QuietOpt = False):
         _fail(EelromError(f"stage '{stage}' is not available in eelrom {__version__} yet"))
-    command.__doc__ = {"control": "Reduced-order MPC of the full-order robot on reference trajectories.",
-                       "report": "Build the HTML report with the paper's figures from the store."}[stage]
+    command.__doc__ = {"report": "Build the HTML report with the paper's figures from the store."}[stage]
     return command
 
 
-for _stage in ("control", "report"):
+for _stage in ("report",):
     app.command(name=_stage)(_not_yet(_stage))
 
 

@@ -258,6 +258,57 @@ class EstimateConfig(Strict):
         return v
 
 
+# --------------------------------------------------------------------------- control
+
+
+class ControllerSpec(Strict):
+    """A ROM to control with: method, dimension, training trials."""
+
+    method: Literal["lopinf", "dmdc", "era"]
+    r: int = Field(ge=1)
+    trials: TrialSet
+
+
+BEST_CASE = [ControllerSpec(method="era", r=10, trials=[40]), ControllerSpec(method="dmdc", r=2, trials=[40]),
+             ControllerSpec(method="lopinf", r=18, trials=[40, 17, 36])]
+
+
+class BioGrid(Strict):
+    amplitude: float = Field(30.0, gt=0, description="tail-beat amplitude A (mm)")
+    alpha: list[float] = Field(default=[1.0, 3.5])
+    frequency: list[float] = Field(default=[0.5, 1.0])
+    wavenumber: list[float] = Field(default=[0.5, 1.0, 1.5])
+    wavenumber_unit: Literal["per_body_length", "per_mm"] = "per_body_length"
+
+
+class PhysicalGrid(Strict):
+    wavenumber: list[float] = Field(default=[1.5, 1.0, 0.75, 0.6, 0.5], description="waves per body length")
+    profile: list[Literal["AF", "B", "MF", "PF"]] = Field(default=["AF", "B", "MF", "PF"])
+    frequency: float = Field(0.5, gt=0)
+    actuator_lag: float = Field(0.15, gt=0, description="first-order lag of the bend (s)")
+    marker_csv: list[str] = Field(default=[], description="real tracking files (time, 3 markers x/y) to use instead")
+
+
+class ControlConfig(Strict):
+    """Reduced-order MPC of the full-order robot."""
+
+    reference: Literal["feasible", "bio", "physical"] = "feasible"
+    controllers: list[ControllerSpec] = Field(default=BEST_CASE)
+    feasible_trials: list[int] = Field(default=[4, 6, 12, 19, 22, 26, 33, 39])
+    bio: BioGrid = BioGrid()
+    physical: PhysicalGrid = PhysicalGrid()
+    steps: int = Field(1000, ge=1)
+    horizon: int = Field(499, ge=1)
+    input_weight: float = Field(1500.0, ge=0, description="c_u on the study's input scale")
+    rate_weight: float = Field(1600.0, ge=0, description="c_du on the study's input scale")
+    output_weight: float = Field(0.6, ge=0, description="c_z on z of every scored point")
+    weighting: Literal["equal", "posterior"] = "equal"
+    posterior_weight: float = Field(1.2, ge=0, description="posterior weighting: c_z on the 10 posterior points")
+    study_input_scale: float = Field(0.08, gt=0, description="A_H on the study's (SOFA) input scale: weights "
+                                     "c on that scale become c (scale / A_H)^2 on kPa")
+    poles: tuple[float, float] = (-0.5, 0.5)
+
+
 # --------------------------------------------------------------------------- plan
 
 
@@ -279,9 +330,10 @@ class Plan(Strict):
     simulate: SimulateConfig = SimulateConfig()
     train: TrainConfig = TrainConfig()
     estimate: EstimateConfig = EstimateConfig()
+    control: ControlConfig = ControlConfig()
 
 
-STAGE_SECTIONS = ("mesh", "simulate", "train", "estimate")
+STAGE_SECTIONS = ("mesh", "simulate", "train", "estimate", "control")
 PLAN_KEYS = set(Plan.model_fields)
 
 

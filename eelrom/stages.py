@@ -20,7 +20,7 @@ from .errors import EelromError, SimulationDiverged
 from .parallel import Executor
 from .store import Artifact, ArtifactRef, ArtifactStore
 
-SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 1}
+SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 1, "control": 1}
 METHODS = ("lopinf", "dmdc", "era")
 STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
 
@@ -89,28 +89,36 @@ def _check_trials(plan: Plan, trials: list[int], what: str) -> None:
 def pod_job(plan: Plan, trials: list[int]) -> Job:
     """The POD basis of one training set, sized for the largest LOpInf r of the sweep."""
     sweep = plan.train.lopinf
-    cfg = {"trials": list(trials), "rank": max(sweep.r) // 2, "per_trial_rank": sweep.per_trial_rank}
+    rs = list(sweep.r) + [c.r for c in plan.control.controllers if c.method == "lopinf"]
+    cfg = {"trials": list(trials), "rank": max(rs) // 2, "per_trial_rank": sweep.per_trial_rank}
     return _job("pod", cfg, {f"trial{t}": trial_job(plan, t).ref for t in trials}, "eelrom train")
+
+
+def rom_job(plan: Plan, method: str, r: int, trials: list[int], pods: dict) -> Job:
+    """The artifact of one ROM (sweep point or controller); adds its POD job to ``pods``."""
+    sweep = getattr(plan.train, method)
+    _check_trials(plan, trials, f"a {method} ROM")
+    if method == "lopinf" and r % 2:
+        raise EelromError(f"LOpInf needs an even r (state [q; q']), got r = {r}")
+    _check_r(method, r, trials, plan.simulate.steps + 1, sweep)
+    upstream = {f"trial{t}": trial_job(plan, t).ref for t in trials}
+    if method == "lopinf":
+        key = tuple(trials)
+        pods.setdefault(key, pod_job(plan, trials))
+        upstream["pod"] = pods[key].ref
+    cfg = {"method": method, "r": r, "trials": list(trials),
+           "options": sweep.model_dump(mode="json", exclude={"r", "trial_sets"})}
+    return _job("train", cfg, upstream, "eelrom train")
 
 
 def train_jobs(plan: Plan) -> tuple[list[Job], list[Job]]:
     """(POD jobs, ROM jobs) of the training sweep; impossible requests are refused here."""
     pods, roms = {}, []
-    steps = plan.simulate.steps + 1
     for method in METHODS:
         sweep = getattr(plan.train, method)
-        options = sweep.model_dump(mode="json", exclude={"r", "trial_sets"})
         for trials in sweep.trial_sets if sweep.r else []:
-            _check_trials(plan, trials, f"train.{method}")
             for r in sweep.r:
-                _check_r(method, r, trials, steps, sweep)
-                upstream = {f"trial{t}": trial_job(plan, t).ref for t in trials}
-                if method == "lopinf":
-                    key = tuple(trials)
-                    pods.setdefault(key, pod_job(plan, trials))
-                    upstream["pod"] = pods[key].ref
-                cfg = {"method": method, "r": r, "trials": list(trials), "options": options}
-                roms.append(_job("train", cfg, upstream, "eelrom train"))
+                roms.append(rom_job(plan, method, r, trials, pods))
     return list(pods.values()), roms
 
 
@@ -144,12 +152,77 @@ def estimate_jobs(plan: Plan, roms: list[Job]) -> list[Job]:
     return jobs
 
 
+def reference_specs(plan: Plan) -> list[dict]:
+    """The references of the plan's control experiment, as small JSON specs."""
+    c = plan.control
+    if c.reference == "feasible":
+        return [{"kind": "feasible", "trial": t} for t in c.feasible_trials]
+    if c.reference == "bio":
+        g = c.bio
+        return [{"kind": "bio", "amplitude": g.amplitude, "alpha": a, "frequency": f, "wavenumber": k,
+                 "wavenumber_unit": g.wavenumber_unit} for f in g.frequency for a in g.alpha for k in g.wavenumber]
+    g = c.physical
+    if g.marker_csv:
+        import hashlib
+        from pathlib import Path
+
+        specs = []
+        for path in g.marker_csv:
+            p = Path(path)
+            if not p.is_file():
+                raise EelromError(f"control.physical.marker_csv: {path} does not exist")
+            specs.append({"kind": "physical_csv", "path": str(p.resolve()),
+                          "sha256": hashlib.sha256(p.read_bytes()).hexdigest()[:16]})
+        return specs
+    return [{"kind": "physical", "wavenumber": k, "profile": prof, "frequency": g.frequency, "lag": g.actuator_lag}
+            for k in g.wavenumber for prof in g.profile]
+
+
+def control_jobs(plan: Plan) -> tuple[list[Job], list[Job], list[Job]]:
+    """(POD jobs, ROM jobs, control runs) of the plan's control experiment."""
+    pods, roms = {}, []
+    c = plan.control
+    mpc_cfg = c.model_dump(mode="json", exclude={"reference", "controllers", "feasible_trials", "bio", "physical"})
+    runs = []
+    for spec in c.controllers:
+        rj = rom_job(plan, spec.method, spec.r, list(spec.trials), pods)
+        roms.append(rj)
+        for ref in reference_specs(plan):
+            upstream = {"rom": rj.ref, "mesh": mesh_jobs(plan)[0].ref, "dataset": trial_job(plan, spec.trials[0]).ref}
+            if ref["kind"] == "feasible":
+                _check_trials(plan, [ref["trial"]], "control.feasible_trials")
+                upstream["reference"] = trial_job(plan, ref["trial"]).ref
+            cfg = {"controller": spec.model_dump(mode="json"), "reference": ref, "mpc": mpc_cfg}
+            runs.append(_job("control", cfg, upstream, "eelrom control"))
+    return list(pods.values()), roms, runs
+
+
+def stage_jobs(plan: Plan, stage: str) -> dict[str, list[Job]]:
+    """The artifacts one CLI stage makes, in order (only that stage's configs are checked)."""
+    if stage == "mesh":
+        return {"mesh": mesh_jobs(plan)}
+    if stage == "simulate":
+        cal = calibration_job(plan)
+        return {"calibration": [cal] if cal else [], "simulate": simulate_jobs(plan)}
+    if stage == "train":
+        pods, roms = train_jobs(plan)
+        return {"pod": pods, "train": roms}
+    if stage == "estimate":
+        return {"estimate": estimate_jobs(plan, train_jobs(plan)[1])}
+    if stage == "control":
+        pods, roms, runs = control_jobs(plan)
+        return {"pod": pods, "train": roms, "control": runs}
+    raise EelromError(f"stage '{stage}' is not available in this version of eelrom yet")
+
+
 def plan_jobs(plan: Plan) -> dict[str, list[Job]]:
-    """Every artifact of a plan, by stage (in pipeline order)."""
-    cal = calibration_job(plan)
-    pods, roms = train_jobs(plan)
-    return {"mesh": mesh_jobs(plan), "calibration": [cal] if cal else [], "simulate": simulate_jobs(plan),
-            "pod": pods, "train": roms, "estimate": estimate_jobs(plan, roms)}
+    """Every artifact of a plan, by stage (in pipeline order), without duplicates."""
+    out: dict[str, list[Job]] = {}
+    for stage in available_stages():
+        for name, jobs in stage_jobs(plan, stage).items():
+            have = {j.ref for j in out.get(name, [])}
+            out.setdefault(name, []).extend(j for j in jobs if j.ref not in have)
+    return out
 
 
 # --------------------------------------------------------------------------- runners
@@ -422,8 +495,113 @@ def estimation_summary(rows: list[dict]) -> list[dict]:
     return out
 
 
+class FullOrderPlant:
+    """The simulated robot as a plant of the closed loop: centered outputs, one FEM step per input."""
+
+    def __init__(self, sim, c_out, y_neutral):
+        self.sim, self.c_out, self.y_neutral = sim, c_out, y_neutral
+
+    def output(self) -> np.ndarray:
+        return self.c_out @ self.sim.state.x - self.y_neutral
+
+    def step(self, u: np.ndarray) -> None:
+        self.sim.step(u)
+
+
+def control_reference(spec: dict, store: ArtifactStore, job: Job, n: int, dt: float, y_neutral: np.ndarray,
+                      geometry) -> np.ndarray:
+    """The centered reference (p, n) of a control run."""
+    from .control import references as refs
+
+    if spec["kind"] == "feasible":
+        y = centered_trial(store.open(job.upstream["reference"]), states=False)["outputs"]
+        if y.shape[1] < n:  # hold the last sample beyond the trial's end
+            y = np.concatenate([y, np.repeat(y[:, -1:], n - y.shape[1], axis=1)], axis=1)
+        return y[:, :n]
+    body = refs.BodyPlan.from_geometry(geometry)
+    if spec["kind"] == "bio":
+        y = refs.bio_reference(n, dt, amplitude=spec["amplitude"], alpha=spec["alpha"], frequency=spec["frequency"],
+                               wavenumber=spec["wavenumber"], length=geometry.length,
+                               wavenumber_unit=spec["wavenumber_unit"])
+    elif spec["kind"] == "physical":
+        y = refs.physical_reference(n, dt, wavenumber=spec["wavenumber"], profile=spec["profile"],
+                                    frequency=spec["frequency"], lag=spec["lag"], body=body)
+    else:
+        y = refs.load_marker_csv(spec["path"], n, dt, body)
+    return y - y_neutral[:, None]
+
+
+def control_weights(cfg: dict, kind: str, p: int) -> np.ndarray:
+    """Diagonal output weights: c_z on z (equal) or on the 10 posterior z (posterior); none on x."""
+    w = np.zeros(p)
+    n_pts = p // 2
+    if cfg["weighting"] == "posterior":
+        w[2 * np.arange(n_pts - 10, n_pts) + 1] = cfg["posterior_weight"]
+    else:
+        w[1::2] = cfg["output_weight"]
+    if kind.startswith("physical"):
+        w[[1, 3]] = 0.0  # the two anterior points are clamped on the physical robot
+    return w
+
+
+def _run_control(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    from .control import MPC
+    from .control.loop import run_closed_loop
+    from .control.metrics import last_seconds, pointwise_rms_error, pointwise_tracking_error, tracking_error
+    from .estimation import luenberger_gain
+    from .estimation.observer import default_poles
+    from .robot.simulator import output_matrix
+    from .robot.trials import build_simulator
+
+    cfg, spec, mpc_cfg = job.config, job.config["reference"], job.config["mpc"]
+    rom = load_rom(store.open(job.upstream["rom"]))
+    data = store.open(job.upstream["dataset"])
+    sim_cfg = SimulateConfig.model_validate({k: v for k, v in data.config.items() if k != "trial"})
+    mesh_art = store.open(job.upstream["mesh"])
+    mesh = load_mesh(mesh_art)
+    geometry = MeshConfig.model_validate(mesh_art.config).geometry
+    y_neutral = data.load("neutral_output")
+    a_high, u_max = float(data.attrs["amplitude_high"]), float(data.attrs["u_max"])
+    steps, horizon, dt = mpc_cfg["steps"], mpc_cfg["horizon"], sim_cfg.integrator.dt
+    reference = control_reference(spec, store, job, steps + horizon + 1, dt, y_neutral, geometry)
+    scale = (mpc_cfg["study_input_scale"] / a_high) ** 2  # the study's weights are on inputs where A_H = 0.08
+    weights = control_weights(mpc_cfg, spec["kind"], rom.p)
+    t0 = time.perf_counter()
+    try:
+        gain = luenberger_gain(rom, default_poles(rom.r, *mpc_cfg["poles"]))
+    except EelromError as exc:
+        raise EelromError(f"control with {cfg['controller']}: {exc}") from None
+    mpc = MPC(rom, horizon=horizon, output_weights=weights, input_weight=mpc_cfg["input_weight"] * scale,
+              rate_weight=mpc_cfg["rate_weight"] * scale, u_max=u_max)
+    setup = time.perf_counter() - t0
+    sim = build_simulator(mesh, sim_cfg)
+    plant = FullOrderPlant(sim, output_matrix(mesh.control_nodes, sim.model.n_dof), y_neutral)
+    try:
+        logd = run_closed_loop(plant, mpc, gain, reference, steps,
+                               progress=lambda k: log(f"control step {k + 1}/{steps}") if (k + 1) % 100 == 0 else None)
+    except SimulationDiverged as exc:
+        raise SimulationDiverged(f"the controlled robot diverged ({cfg['controller']}, {spec}): {exc}") from None
+    ref = reference[:, : steps + 1]
+    scored = slice(None) if spec["kind"] == "feasible" else last_seconds(steps + 1, dt)
+    points = list(range(2, rom.p // 2)) if spec["kind"].startswith("physical") else None
+    metrics = {"e_r": tracking_error(ref, logd.outputs, points=points, window=scored),
+               "e_r_point": pointwise_tracking_error(ref, logd.outputs, window=scored).tolist(),
+               "e_rms_point": pointwise_rms_error(ref, logd.outputs, window=scored).tolist()}
+    with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()}, force=force) as w:
+        w.write("outputs", logd.outputs, ("output", "time"))
+        w.write("reference", ref, ("output", "time"))
+        w.write("inputs", logd.inputs, ("input", "step"))
+        w.write("estimates", logd.estimates, ("state", "time"))
+        w.write("solve_seconds", logd.solve_seconds, ("step",))
+        w.write("status", logd.status, ("step",))
+        w.attrs.update({**metrics, "failures": int(mpc.stats.failures), "synthetic_reference": spec["kind"] == "physical",
+                        "controller": cfg["controller"], "reference_spec": spec, "u_max": u_max,
+                        "weights_scale": scale, "meta": {"mpc_setup_seconds": setup,
+                                                         "loop_seconds": time.perf_counter() - t0}})
+
+
 RUNNERS = {"mesh": _run_mesh, "calibration": _run_calibration, "simulate": _run_trial, "pod": _run_pod,
-           "train": _run_train, "estimate": _run_estimate}
+           "train": _run_train, "estimate": _run_estimate, "control": _run_control}
 
 
 def execute_job(store_root: str, job: Job, force: bool, quiet: bool = True) -> str:
@@ -454,27 +632,24 @@ def run_jobs(store: ArtifactStore, jobs: list[Job], executor: Executor, force: b
 
 def run_stage(stage: str, plan: Plan, store: ArtifactStore, executor: Executor, force: bool = False,
               quiet: bool = False) -> list[RunSummary]:
-    """Run one CLI stage (its upstream artifacts must exist)."""
-    jobs = plan_jobs(plan)
-    if stage == "mesh":
-        return [run_jobs(store, jobs["mesh"], executor, force, "mesh", quiet)]
+    """Run one CLI stage; its upstream artifacts must exist (the error names the command that makes them)."""
+    jobs = stage_jobs(plan, stage)
+    labels = {"mesh": "mesh", "calibration": "calibration", "simulate": "trials", "pod": "POD bases",
+              "train": "ROMs", "estimate": "estimation", "control": "control runs"}
     if stage == "simulate":
-        _require(store, jobs["mesh"])
-        out = []
-        if jobs["calibration"]:
-            out.append(run_jobs(store, jobs["calibration"], executor, force, "calibration", quiet))
-        out.append(run_jobs(store, jobs["simulate"], executor, force, "trials", quiet))
-        return out
-    if stage == "train":
+        _require(store, mesh_jobs(plan))
+    if stage in ("train", "control"):
         needed = {r.key: r for j in jobs["pod"] + jobs["train"] for r in j.upstream.values() if r.stage == "simulate"}
         _require_refs(store, list(needed.values()))
-        out = [run_jobs(store, jobs["pod"], executor, force, "POD bases", quiet)] if jobs["pod"] else []
-        out.append(run_jobs(store, jobs["train"], executor, force, "ROMs", quiet))
-        return out
     if stage == "estimate":
-        _require(store, jobs["train"])
-        return [run_jobs(store, jobs["estimate"], executor, force, "estimation", quiet)]
-    raise EelromError(f"stage '{stage}' is not available in this version of eelrom yet")
+        _require(store, train_jobs(plan)[1])
+    out = []
+    for name, group in jobs.items():
+        if group or name == stage:
+            # `control --force` reruns the loops, not the ROMs they use
+            out.append(run_jobs(store, group, executor, force and (stage != "control" or name == "control"),
+                                labels[name], quiet))
+    return out
 
 
 def _require(store: ArtifactStore, jobs: list[Job]) -> None:
@@ -487,7 +662,7 @@ def _require_refs(store: ArtifactStore, refs: list[ArtifactRef]) -> None:
 
 
 def available_stages() -> tuple[str, ...]:
-    return ("mesh", "simulate", "train", "estimate")
+    return ("mesh", "simulate", "train", "estimate", "control")
 
 
 def run_plan(plan: Plan, store: ArtifactStore, executor: Executor, force: bool = False,

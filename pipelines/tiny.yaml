@@ -7,3 +7,8 @@ train:
   lopinf: {r: [2, 4], trial_sets: [[40], [40, 17]]}
   dmdc: {r: [2, 4], trial_sets: [[40]]}
   era: {r: [2, 4], trial_sets: [[40], [40, 17]]}
+control:
+  controllers: [{method: lopinf, r: 4, trials: [40, 17]}]
+  feasible_trials: [17]
+  steps: 20
+  horizon: 10

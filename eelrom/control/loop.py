@@ -1,0 +1,87 @@
+"""The closed loop: plant -> observer -> MPC -> plant, one step per sample.
+
+At step k the observer's estimate ``x^_k`` (predictor form, built from outputs up
+to k-1) seeds the MPC with the reference ``y*_{k+1..k+T}`` and the previous input;
+the first planned input ``u_k`` drives the plant; then the observer takes ``y_k``:
+``x^_{k+1} = A x^_k + B u_k + L (y_k - C x^_k - D u_k)``. Outputs are centered.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import numpy as np
+
+from .mpc import MPC
+
+
+class Plant(Protocol):
+    def output(self) -> np.ndarray: ...  # centered outputs (p,)
+    def step(self, u: np.ndarray) -> None: ...
+
+
+@dataclass
+class LoopLog:
+    """Everything a closed-loop run records.
+
+    Attributes
+    ----------
+    outputs : (p, K + 1) centered plant outputs y_0 .. y_K
+    inputs : (m, K) applied inputs u_0 .. u_{K-1}
+    estimates : (r, K + 1) observer states
+    solve_seconds : (K,)
+    status : (K,) 1 solved, 0 failed (shifted previous plan applied)
+    """
+
+    outputs: np.ndarray
+    inputs: np.ndarray
+    estimates: np.ndarray
+    solve_seconds: np.ndarray
+    status: np.ndarray
+
+
+class LinearPlant:
+    """A ROM used as the plant (tests, and a model-error-free baseline)."""
+
+    def __init__(self, rom, x0=None):
+        self.rom = rom
+        self.x = np.zeros(rom.r) if x0 is None else np.asarray(x0, float)
+        self._u = np.zeros(rom.m)
+
+    def output(self) -> np.ndarray:
+        return self.rom.C @ self.x + self.rom.D @ self._u
+
+    def step(self, u: np.ndarray) -> None:
+        self.x = self.rom.A @ self.x + self.rom.B @ u
+        self._u = np.asarray(u, float)
+
+
+def run_closed_loop(plant: Plant, mpc: MPC, gain: np.ndarray, reference: np.ndarray, steps: int,
+                    progress: Callable[[int], None] = lambda k: None) -> LoopLog:
+    """Track ``reference`` (p, steps + T + 1), columns indexed by time step, for ``steps`` steps."""
+    rom, horizon = mpc.rom, mpc.T
+    if reference.shape[1] < steps + horizon + 1:
+        raise ValueError(f"the reference needs {steps + horizon + 1} columns, has {reference.shape[1]}")
+    y = np.empty((rom.p, steps + 1))
+    u = np.zeros((rom.m, steps))
+    xh = np.zeros((rom.r, steps + 1))
+    secs = np.empty(steps)
+    status = np.ones(steps, np.int8)
+    u_prev = np.zeros(rom.m)
+    a_lc, b_ld = rom.A - gain @ rom.C, rom.B - gain @ rom.D
+    for k in range(steps):
+        y[:, k] = plant.output()
+        failures = mpc.stats.failures
+        t0 = time.perf_counter()
+        plan = mpc.solve(xh[:, k], reference[:, k + 1:k + 1 + horizon], u_prev)
+        secs[k] = time.perf_counter() - t0
+        status[k] = 0 if mpc.stats.failures > failures else 1
+        u[:, k] = plan[:, 0]
+        plant.step(u[:, k])
+        xh[:, k + 1] = a_lc @ xh[:, k] + b_ld @ u[:, k] + gain @ y[:, k]
+        u_prev = u[:, k]
+        progress(k)
+    y[:, steps] = plant.output()
+    return LoopLog(y, u, xh, secs, status)

@@ -1,0 +1,40 @@
+"""The closed loop on a linear plant equal to the ROM."""
+
+import numpy as np
+
+from eelrom.control import MPC, antagonistic_map
+from eelrom.control.loop import LinearPlant, run_closed_loop
+from eelrom.control.metrics import tracking_error
+from eelrom.estimation import luenberger_gain
+from eelrom.rom import LinearROM
+
+
+def plant_rom(seed=0):
+    rng = np.random.default_rng(seed)
+    a = np.linalg.qr(rng.standard_normal((6, 6)))[0] * 0.95
+    return LinearROM(a, rng.standard_normal((6, 6)), rng.standard_normal((40, 6)), np.zeros((40, 6)), 0.01)
+
+
+def test_closed_loop_tracks_a_feasible_reference_without_model_error():
+    rom = plant_rom()
+    steps, horizon = 300, 20
+    t = np.arange(steps + horizon + 1) * 0.01
+    w = 0.5 * np.stack([np.sin(2 * np.pi * 1.0 * t + ph) for ph in (0.0, 2.1, 4.2)])
+    reference = rom.simulate(antagonistic_map(6) @ w)  # realized by the plant: feasible
+    mpc = MPC(rom, horizon=horizon, output_weights=np.tile([0.0, 1.0], 20), input_weight=1e-6, rate_weight=1e-6,
+              u_max=1.0)
+    log = run_closed_loop(LinearPlant(rom), mpc, luenberger_gain(rom), reference, steps)
+    e_r = tracking_error(reference[:, : steps + 1], log.outputs)
+    assert e_r < 0.05, e_r
+    assert log.status.all() and np.abs(log.inputs).max() <= 1.0
+    assert np.array_equal(log.inputs[1::2], -log.inputs[0::2])
+
+
+def test_do_nothing_scores_one():
+    rom = plant_rom(1)
+    steps, horizon = 100, 10
+    ref = rom.simulate(antagonistic_map(6) @ np.random.default_rng(0).uniform(-1, 1, (3, steps + horizon + 1)))
+    mpc = MPC(rom, horizon=horizon, output_weights=np.zeros(40), input_weight=1.0, rate_weight=1.0, u_max=1.0)
+    log = run_closed_loop(LinearPlant(rom), mpc, luenberger_gain(rom), ref, steps)
+    assert np.abs(log.inputs).max() == 0.0
+    assert tracking_error(ref[:, : steps + 1], log.outputs) == 1.0
