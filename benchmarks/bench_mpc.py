@@ -5,7 +5,10 @@ receding-horizon loop on the ROM itself tracking a feasible reference. cvxpy is
 written with parameters (x0, reference, previous input) so it is compiled once,
 then solved with Clarabel and with OSQP (polished, tight tolerances).
 
-    python benchmarks/bench_mpc.py [--steps 200] [--cvxpy-steps 20]
+    python benchmarks/bench_mpc.py [--steps 200] [--cvxpy-steps 10]
+
+Measured on the 2-core machine (2026-12-13, other work running): T = 50 median 0.13 ms
+(359x cvxpy/Clarabel), T = 499 median 4.0 ms, p99 5.4 ms (137x cvxpy/Clarabel).
 """
 
 from __future__ import annotations
@@ -102,7 +105,8 @@ def main():
         line = (f"T = {horizon:3d}: eelrom/DAQP median {1e3 * np.median(t):7.3f} ms, p99 {1e3 * np.percentile(t, 99):7.3f} ms"
                 f" (setup {setup:.2f} s, {fails} failures, {args.steps} steps)")
         print(line, flush=True)
-        for solver in ("CLARABEL", "OSQP"):
+        # OSQP at tight tolerances takes tens of seconds per solve already at T = 50; skip it beyond
+        for solver in ("CLARABEL", "OSQP") if horizon <= 100 else ("CLARABEL",):
             try:
                 tc = run_cvxpy(rom, horizon, args.cvxpy_steps, u_max, weights, solver)
             except Exception as exc:  # a missing solver is reported, not fatal
