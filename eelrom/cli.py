@@ -208,23 +208,28 @@ def control(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFA
     out.print(table)
 
 
-def _not_yet(stage: str):
-    def command(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
-                force: ForceOpt = False, quiet: QuietOpt = False):
-        _fail(EelromError(f"stage '{stage}' is not available in eelrom {__version__} yet"))
-    command.__doc__ = {"report": "Build the HTML report with the paper's figures from the store."}[stage]
-    return command
+@app.command()
+def report(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+           out_dir: Annotated[Path, typer.Option("--out", help="report directory")] = Path("report"),
+           quiet: QuietOpt = False):
+    """Build the HTML report (index.html + figures) from the plan's complete artifacts."""
+    from .report.build import build_report
 
-
-for _stage in ("report",):
-    app.command(name=_stage)(_not_yet(_stage))
+    try:
+        plan = load_plan(config, set)
+        index = build_report(plan, ArtifactStore(store), out_dir)
+    except EelromError as exc:
+        _fail(exc)
+    if not quiet:
+        out.print(f"report: {index.resolve()}")
 
 
 @app.command()
 def run(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML (default: the embedded quick plan)")] = None,
         set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False, quiet: QuietOpt = False,
-        executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None):
-    """Run a whole plan, skipping artifacts that are already complete."""
+        executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None,
+        report_dir: Annotated[Path, typer.Option("--out", help="report directory")] = Path("report")):
+    """Run a whole plan (mesh to report), skipping artifacts that are already complete."""
     from . import stages
 
     try:
@@ -234,10 +239,13 @@ def run(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML (def
             summaries = stages.run_plan(plan, st, ex, force=force, quiet=quiet)
     except EelromError as exc:
         _fail(exc)
+    from .report.build import build_report
+
+    index = build_report(plan, st, Path(report_dir))
     if not quiet:
         for s in summaries:
             out.print(str(s))
-        out.print(f"plan '{plan.name}' done; artifacts in {st.root}")
+        out.print(f"plan '{plan.name}' done; artifacts in {st.root}; report: {index.resolve()}")
 
 
 @app.command()
