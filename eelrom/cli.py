@@ -195,7 +195,7 @@ def control(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFA
     st = ArtifactStore(store)
     table = Table(title=f"tracking error e_r ({plan.control.reference} references"
                         f"{', synthetic physical-robot recipe' if plan.control.reference == 'physical' else ''})")
-    for col in ("controller", "reference", "e_r", "QP failures", "median solve ms"):
+    for col in ("controller", "reference", "e_r", "QP failures", "median solve ms", "robot"):
         table.add_column(col)
     for job in stages.stage_jobs(plan, "control")["control"]:
         if not st.exists(job.ref):
@@ -203,18 +203,25 @@ def control(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFA
         art = st.open(job.ref)
         c, rspec = art.attrs["controller"], art.attrs["reference_spec"]
         label = ", ".join(f"{k}={v}" for k, v in rspec.items() if k not in ("kind", "path", "sha256"))
+        div = art.attrs.get("diverged_at")
         table.add_row(f"{c['method']} r={c['r']} {c['trials']}", label, f"{art.attrs['e_r']:.3f}",
-                      str(art.attrs["failures"]), f"{1e3 * float(np.median(art.load('solve_seconds'))):.2f}")
+                      str(art.attrs["failures"]), f"{1e3 * float(np.nanmedian(art.load('solve_seconds'))):.2f}",
+                      "ok" if div is None else f"diverged at step {div}")
     out.print(table)
 
 
 @app.command()
 def report(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
            out_dir: Annotated[Path, typer.Option("--out", help="report directory")] = Path("report"),
+           force: Annotated[bool, typer.Option("--force", help="delete the report directory first")] = False,
            quiet: QuietOpt = False):
     """Build the HTML report (index.html + figures) from the plan's complete artifacts."""
+    import shutil
+
     from .report.build import build_report
 
+    if force and (out_dir / "index.html").exists():
+        shutil.rmtree(out_dir)
     try:
         plan = load_plan(config, set)
         index = build_report(plan, ArtifactStore(store), out_dir)
@@ -225,15 +232,15 @@ def report(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAU
 
 
 @app.command()
-def run(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML (default: the embedded quick plan)")] = None,
-        set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False, quiet: QuietOpt = False,
+def run(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML or name (default: the embedded quick plan)")] = None,
+        config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False, quiet: QuietOpt = False,
         executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None,
         report_dir: Annotated[Path, typer.Option("--out", help="report directory")] = Path("report")):
     """Run a whole plan (mesh to report), skipping artifacts that are already complete."""
     from . import stages
 
     try:
-        plan = load_plan(plan_file, set)
+        plan = load_plan(plan_file or config, set)
         st = ArtifactStore(store)
         with _executor(plan, executor, workers, scheduler, quiet) as ex:
             summaries = stages.run_plan(plan, st, ex, force=force, quiet=quiet)
@@ -249,13 +256,14 @@ def run(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML (def
 
 
 @app.command()
-def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML (default: the embedded quick plan)")] = None,
-           set: SetOpt = None, store: StoreOpt = DEFAULT_STORE):
-    """Show, per stage, which artifacts of a plan are complete, partial or missing."""
+def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML or name (default: the embedded quick plan)")] = None,
+           config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+           quiet: Annotated[bool, typer.Option("--quiet", "-q", help="only the counts")] = False):
+    """Show, per stage, which artifacts of a plan are complete, partial or missing (it changes nothing)."""
     from . import stages
 
     try:
-        plan = load_plan(plan_file, set)
+        plan = load_plan(plan_file or config, set)
         rows = stages.plan_status(plan, ArtifactStore(store))
     except EelromError as exc:
         _fail(exc)
@@ -265,7 +273,8 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML (
     colors = {"complete": "green", "partial": "yellow", "missing": "red"}
     for stage, key, state in rows:
         table.add_row(stage, key, f"[{colors[state]}]{state}[/]")
-    out.print(table)
+    if not quiet:
+        out.print(table)
     counts = {s: sum(1 for r in rows if r[2] == s) for s in colors}
     out.print(", ".join(f"{v} {k}" for k, v in counts.items()))
 

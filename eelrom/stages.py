@@ -432,11 +432,9 @@ def _run_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[st
     cfg = job.config
     rom_art = store.open(job.upstream["rom"])
     rom = load_rom(rom_art)
-    trained_on = {rom_art.upstream_key(f"trial{t}") for t in rom_art.attrs["trials"]}
     tests = cfg["test_trials"]
     arts = [store.open(job.upstream[f"trial{t}"]) for t in tests]
-    if any(a.ref.key in trained_on for a in arts):
-        raise EelromError(f"estimate: ROM {rom_art.ref.key} was trained on a trial it is asked to be tested on")
+    _check_same_dataset(store, rom_art, arts)
     gain, note = None, ""
     if "closed" in cfg["laws"]:
         try:
@@ -465,6 +463,27 @@ def _run_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[st
         w.write("e_y_point", per_point, ("law", "trial", "point"))
         w.attrs.update({"method": rom.method, "r": rom.r, "trials": rom_art.attrs["trials"], "laws": cfg["laws"],
                         "rom_key": rom_art.ref.key, "observer_note": note})
+
+
+def _dataset_identity(art: Artifact) -> str:
+    """What makes trials of one dataset: the simulate config without the trial number, and its upstream keys."""
+    from .config import canonical_json
+
+    return canonical_json({"config": {k: v for k, v in art.config.items() if k != "trial"},
+                           "upstream": art.attrs.get("upstream", {})})
+
+
+def _check_same_dataset(store: ArtifactStore, rom_art: Artifact, test_arts: list[Artifact]) -> None:
+    """Refuse to test a ROM on trials of another dataset, or on its own training trials."""
+    train_keys = [rom_art.upstream_key(f"trial{t}") for t in rom_art.attrs["trials"]]
+    train_arts = [store.open(ArtifactRef("simulate", k, "eelrom simulate")) for k in train_keys]
+    ident = {_dataset_identity(a) for a in train_arts}
+    for a in test_arts:
+        if a.ref.key in train_keys:
+            raise EelromError(f"ROM {rom_art.ref.key} was trained on trial {a.attrs['trial']}; it is not a test trial")
+        if _dataset_identity(a) not in ident:
+            raise EelromError(f"ROM {rom_art.ref.key} was trained on another dataset (mesh or simulation config) "
+                              f"than trial {a.attrs['trial']} ({a.ref.key}); retrain it on this dataset")
 
 
 def estimation_rows(plan: Plan, store: ArtifactStore) -> list[dict]:
@@ -576,17 +595,18 @@ def _run_control(store: ArtifactStore, job: Job, force: bool, log: Callable[[str
     setup = time.perf_counter() - t0
     sim = build_simulator(mesh, sim_cfg)
     plant = FullOrderPlant(sim, output_matrix(mesh.control_nodes, sim.model.n_dof), y_neutral)
-    try:
-        logd = run_closed_loop(plant, mpc, gain, reference, steps,
-                               progress=lambda k: log(f"control step {k + 1}/{steps}") if (k + 1) % 100 == 0 else None)
-    except SimulationDiverged as exc:
-        raise SimulationDiverged(f"the controlled robot diverged ({cfg['controller']}, {spec}): {exc}") from None
+    logd = run_closed_loop(plant, mpc, gain, reference, steps,
+                           progress=lambda k: log(f"control step {k + 1}/{steps}") if (k + 1) % 100 == 0 else None)
+    if logd.diverged_at is not None:
+        log(f"control {cfg['controller']} on {spec}: the robot diverged at step {logd.diverged_at}")
     ref = reference[:, : steps + 1]
     scored = slice(None) if spec["kind"] == "feasible" else last_seconds(steps + 1, dt)
     points = list(range(2, rom.p // 2)) if spec["kind"].startswith("physical") else None
+    # a diverged run scores NaN (the report shows where it diverged)
     metrics = {"e_r": tracking_error(ref, logd.outputs, points=points, window=scored),
                "e_r_point": pointwise_tracking_error(ref, logd.outputs, window=scored).tolist(),
-               "e_rms_point": pointwise_rms_error(ref, logd.outputs, window=scored).tolist()}
+               "e_rms_point": pointwise_rms_error(ref, logd.outputs, window=scored).tolist(),
+               "diverged_at": logd.diverged_at, "divergence": logd.divergence}
     with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()}, force=force) as w:
         w.write("outputs", logd.outputs, ("output", "time"))
         w.write("reference", ref, ("output", "time"))

@@ -28,3 +28,26 @@ def test_estimate_table_has_a_row_per_rom_law_and_test_trial(trained):
     assert np.isclose(relative_error(d["outputs"], est), row["e_y"], rtol=1e-10)
     open_row = next(r for r in rows if r["key"] == row["key"] and r["law"] == "open" and r["test_trial"] == row["test_trial"])
     assert np.isclose(relative_error(d["outputs"], open_loop(rom, d["inputs"])), open_row["e_y"], rtol=1e-10)
+
+
+def test_a_rom_from_another_dataset_is_refused(trained, tmp_path):
+    import pytest
+
+    from conftest import ROOT, TRAIN_SETS
+    from eelrom.config import load_plan
+    from eelrom.errors import EelromError
+    from eelrom.store import ArtifactStore
+
+    plan, store = trained
+    other = load_plan(ROOT / "pipelines" / "tiny.yaml", TRAIN_SETS + ["simulate.integrator.rayleigh_mass=0.2",
+                                                                     "train.lopinf.r=[2]", "train.lopinf.trial_sets=[[40]]"])
+    with Executor(quiet=True) as ex:
+        stages.run_stage("simulate", other, store, ex, quiet=True)
+        stages.run_stage("train", other, store, ex, quiet=True)
+    foreign = next(j for j in stages.train_jobs(other)[1] if j.config["method"] == "lopinf")
+    job = stages.estimate_jobs(plan, stages.train_jobs(plan)[1])[0]
+    bad = stages.Job(job.ref.__class__("estimate", "foreign0000000000", "eelrom estimate"), job.config,
+                     {**job.upstream, "rom": foreign.ref})
+    with pytest.raises(EelromError, match="another dataset"):
+        stages.execute_job(str(store.root), bad, force=False)
+    assert not ArtifactStore(store.root).exists(bad.ref)

@@ -38,3 +38,25 @@ def test_do_nothing_scores_one():
     log = run_closed_loop(LinearPlant(rom), mpc, luenberger_gain(rom), ref, steps)
     assert np.abs(log.inputs).max() == 0.0
     assert tracking_error(ref[:, : steps + 1], log.outputs) == 1.0
+
+
+def test_a_diverging_plant_ends_the_run_as_a_result():
+    from eelrom.errors import SimulationDiverged
+
+    rom = plant_rom(2)
+
+    class Breaks(LinearPlant):
+        def step(self, u):
+            if self.n == 5:
+                raise SimulationDiverged("step 5: an element inverted")
+            self.n += 1
+            super().step(u)
+
+    plant = Breaks(rom)
+    plant.n = 0
+    mpc = MPC(rom, horizon=5, output_weights=np.ones(40), input_weight=1.0, rate_weight=1.0, u_max=1.0)
+    ref = np.ones((40, 20))
+    log = run_closed_loop(plant, mpc, luenberger_gain(rom), ref, 10)
+    assert log.diverged_at == 5 and "inverted" in log.divergence
+    assert np.isfinite(log.outputs[:, :6]).all() and np.isnan(log.outputs[:, 6:]).all()
+    assert np.isnan(tracking_error(ref[:, :11], log.outputs))

@@ -155,3 +155,20 @@ def test_distributed_needs_a_reachable_scheduler():
 
     with pytest.raises(EelromError, match="needs --scheduler"):
         Executor("distributed")
+
+
+def test_a_sweep_runs_on_a_dask_scheduler_given_by_address(tmp_path, tiny_mesh_store):
+    from distributed import LocalCluster
+
+    plan = _plan("simulate.steps=3", "simulate.run_trials=[40,17]")
+    store = _copy_store(tiny_mesh_store, tmp_path / "s")
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with Executor(scheduler=cluster.scheduler_address, quiet=True) as ex:
+            assert ex.kind == "distributed"
+            summary = stages.run_stage("simulate", plan, store, ex, quiet=True)[-1]
+        assert len(summary.computed) == 2
+        with Executor(scheduler=cluster.scheduler_address, quiet=True) as ex:
+            from eelrom.errors import EelromError
+
+            with pytest.raises(EelromError, match="not visible on 2 worker"):
+                ex.check_shared_path(tmp_path / "nowhere")

@@ -14,6 +14,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from ..errors import SimulationDiverged
 from .mpc import MPC
 
 
@@ -33,6 +34,8 @@ class LoopLog:
     estimates : (r, K + 1) observer states
     solve_seconds : (K,)
     status : (K,) 1 solved, 0 failed (shifted previous plan applied)
+    diverged_at : step at which the plant diverged (arrays are NaN from there), or None
+    divergence : the plant's message
     """
 
     outputs: np.ndarray
@@ -40,6 +43,8 @@ class LoopLog:
     estimates: np.ndarray
     solve_seconds: np.ndarray
     status: np.ndarray
+    diverged_at: int | None = None
+    divergence: str = ""
 
 
 class LinearPlant:
@@ -64,10 +69,11 @@ def run_closed_loop(plant: Plant, mpc: MPC, gain: np.ndarray, reference: np.ndar
     rom, horizon = mpc.rom, mpc.T
     if reference.shape[1] < steps + horizon + 1:
         raise ValueError(f"the reference needs {steps + horizon + 1} columns, has {reference.shape[1]}")
-    y = np.empty((rom.p, steps + 1))
-    u = np.zeros((rom.m, steps))
-    xh = np.zeros((rom.r, steps + 1))
-    secs = np.empty(steps)
+    y = np.full((rom.p, steps + 1), np.nan)
+    u = np.full((rom.m, steps), np.nan)
+    xh = np.full((rom.r, steps + 1), np.nan)
+    xh[:, 0] = 0.0
+    secs = np.full(steps, np.nan)
     status = np.ones(steps, np.int8)
     u_prev = np.zeros(rom.m)
     a_lc, b_ld = rom.A - gain @ rom.C, rom.B - gain @ rom.D
@@ -79,7 +85,10 @@ def run_closed_loop(plant: Plant, mpc: MPC, gain: np.ndarray, reference: np.ndar
         secs[k] = time.perf_counter() - t0
         status[k] = 0 if mpc.stats.failures > failures else 1
         u[:, k] = plan[:, 0]
-        plant.step(u[:, k])
+        try:
+            plant.step(u[:, k])
+        except SimulationDiverged as exc:  # the controller destabilized the robot: a result, not a crash
+            return LoopLog(y, u, xh, secs, status, diverged_at=k, divergence=str(exc))
         xh[:, k + 1] = a_lc @ xh[:, k] + b_ld @ u[:, k] + gain @ y[:, k]
         u_prev = u[:, k]
         progress(k)
