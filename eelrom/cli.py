@@ -203,10 +203,11 @@ def control(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFA
         art = st.open(job.ref)
         c, rspec = art.attrs["controller"], art.attrs["reference_spec"]
         label = ", ".join(f"{k}={v}" for k, v in rspec.items() if k not in ("kind", "path", "sha256"))
-        div = art.attrs.get("diverged_at")
+        div, err = art.attrs.get("diverged_at"), art.attrs.get("controller_error")
+        solve = "-" if err else f"{1e3 * float(np.nanmedian(art.load('solve_seconds'))):.2f}"
+        state = f"no controller: {err}" if err else ("ok" if div is None else f"diverged at step {div}")
         table.add_row(f"{c['method']} r={c['r']} {c['trials']}", label, f"{art.attrs['e_r']:.3f}",
-                      str(art.attrs["failures"]), f"{1e3 * float(np.nanmedian(art.load('solve_seconds'))):.2f}",
-                      "ok" if div is None else f"diverged at step {div}")
+                      str(art.attrs["failures"]), solve, state)
     out.print(table)
 
 

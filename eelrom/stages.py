@@ -588,10 +588,18 @@ def _run_control(store: ArtifactStore, job: Job, force: bool, log: Callable[[str
     t0 = time.perf_counter()
     try:
         gain = luenberger_gain(rom, default_poles(rom.r, *mpc_cfg["poles"]))
-    except EelromError as exc:
-        raise EelromError(f"control with {cfg['controller']}: {exc}") from None
-    mpc = MPC(rom, horizon=horizon, output_weights=weights, input_weight=mpc_cfg["input_weight"] * scale,
-              rate_weight=mpc_cfg["rate_weight"] * scale, u_max=u_max)
+        mpc = MPC(rom, horizon=horizon, output_weights=weights, input_weight=mpc_cfg["input_weight"] * scale,
+                  rate_weight=mpc_cfg["rate_weight"] * scale, u_max=u_max)
+    except EelromError as exc:  # this ROM gives no controller: a recorded result of the sweep
+        log(f"control {cfg['controller']}: no controller: {exc}")
+        with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()},
+                          force=force) as w:
+            w.write("reference", reference[:, : steps + 1], ("output", "time"))
+            w.attrs.update({"e_r": float("nan"), "e_r_point": [float("nan")] * (rom.p // 2),
+                            "e_rms_point": [float("nan")] * (rom.p // 2), "failures": 0, "diverged_at": None,
+                            "controller_error": str(exc), "synthetic_reference": spec["kind"] == "physical",
+                            "controller": cfg["controller"], "reference_spec": spec, "u_max": u_max})
+        return
     setup = time.perf_counter() - t0
     sim = build_simulator(mesh, sim_cfg)
     plant = FullOrderPlant(sim, output_matrix(mesh.control_nodes, sim.model.n_dof), y_neutral)

@@ -81,3 +81,12 @@ def test_do_nothing_reference_gives_zero_plan():
     mpc = MPC(rom, horizon=10, output_weights=np.ones(rom.p), input_weight=1.0, rate_weight=1.0, u_max=1.0)
     u = mpc.solve(np.zeros(rom.r), np.zeros((rom.p, 10)), np.zeros(6))
     assert np.abs(u).max() < 1e-12
+
+
+def test_an_unstable_rom_over_a_long_horizon_is_refused_clearly():
+    from eelrom.errors import EelromError
+
+    rom = LinearROM(np.diag([1.3, 0.5]), np.ones((2, 6)), np.ones((4, 2)), np.zeros((4, 6)), 0.01)
+    with pytest.raises(EelromError, match="spectral radius is 1.3"):
+        MPC(rom, horizon=400, output_weights=np.ones(4), input_weight=1.0, rate_weight=1.0, u_max=1.0)
+    MPC(rom, horizon=10, output_weights=np.ones(4), input_weight=1.0, rate_weight=1.0, u_max=1.0)  # short: fine

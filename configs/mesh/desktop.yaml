@@ -1,4 +1,4 @@
-# about 30-60k DOF
+# about 35k DOF (35,469 measured)
 name: desktop
 size: 18.0
 size_chamber: 9.0

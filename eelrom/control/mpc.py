@@ -87,6 +87,9 @@ class MPC:
         if u_max <= 0:
             raise EelromError("u_max must be positive")
         self.rom, self.T, self.u_max = rom, horizon, float(u_max)
+        rho = float(np.abs(np.linalg.eigvals(rom.A)).max()) if rom.r else 0.0
+        if rho > 1 and horizon * np.log10(rho) > 8:  # condensed predictions would lose every digit
+            raise EelromError(self._ill_posed())
         a, b, c, d = rom.A, rom.B, rom.C, rom.D
         p, m, r = rom.p, rom.m, rom.r
         w_y = np.broadcast_to(np.asarray(output_weights, float), (p,)).copy()
@@ -148,9 +151,19 @@ class MPC:
         self._last = np.zeros((m, horizon))
         import daqp
 
+        if not np.isfinite(self.H).all() or not np.isfinite(self.fx).all():
+            raise EelromError(self._ill_posed())
         self.qp = daqp.Model()
         lim = np.full(n, self.u_max)
-        self.qp.setup(self.H, np.zeros(n), np.zeros((0, n)), lim, -lim)
+        flag = self.qp.setup(self.H, np.zeros(n), np.zeros((0, n)), lim, -lim)[0]
+        if flag < 0:
+            raise EelromError(self._ill_posed(f" (DAQP setup exit flag {flag})"))
+
+    def _ill_posed(self, detail: str = "") -> str:
+        rho = float(np.abs(np.linalg.eigvals(self.rom.A)).max())
+        return (f"the MPC QP is ill-posed{detail}: the ROM's spectral radius is {rho:.4g}, so its predictions "
+                f"over T = {self.T} steps grow like {rho:.3g}^{self.T} (above 1e8); use a shorter horizon or a "
+                f"stable ROM")
 
     def _fx(self, a: np.ndarray, c: np.ndarray) -> np.ndarray:
         """``Gamma^T Q Phi`` (n, r): the gradient's dependence on x_0 (free responses of unit states)."""
