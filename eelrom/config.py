@@ -131,7 +131,7 @@ class TrialsConfig(Strict):
     amplitude_high: float | Literal["auto"] = Field(
         "auto", description="A_H in kPa, or 'auto' to calibrate it to target_bend_deg"
     )
-    target_bend_deg: float = Field(8.0, gt=0, lt=120, description="static bend of one segment at A_H (deg)")
+    target_bend_deg: float = Field(5.0, gt=0, lt=120, description="static bend of one segment at A_H (deg)")
     low_ratio: float = Field(0.25, gt=0, le=1, description="A_L / A_H")
     umax_ratio: float = Field(1.25, gt=0, description="u_max / A_H")
     pressure_limit: float = Field(1000.0, gt=0, description="largest u_max (kPa) a run may use")
