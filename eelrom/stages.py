@@ -8,10 +8,9 @@ store; this module loads their inputs and writes their outputs.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 

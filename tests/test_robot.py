@@ -5,7 +5,7 @@ import pytest
 
 from conftest import ROOT, run_cli
 from eelrom import stages
-from eelrom.config import MeshConfig, SimulateConfig, TrialsConfig, load_plan
+from eelrom.config import TrialsConfig, load_plan
 from eelrom.robot.geometry import COUPLE, LAYER, chamber_boxes, tet_volumes
 from eelrom.robot.pressure import cavity_volumes
 from eelrom.robot.trials import (build_simulator, calibrate_high_amplitude, segment_bend_deg, trial_inputs,

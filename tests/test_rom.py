@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from scipy.linalg import expm
 from scipy.signal import cont2discrete
 
 from eelrom.rom import LinearROM, fit_dmdc, fit_era, fit_lopinf, pod_basis, zero_order_hold

@@ -1,16 +1,10 @@
 """The training stage: a sweep of ROM artifacts on the tiny dataset, shared POD bases, refusals."""
 
-import shutil
-
 import numpy as np
 import pytest
 
 from conftest import ROOT, run_cli
 from eelrom import stages
-from eelrom.config import load_plan
-from eelrom.errors import EelromError
-from eelrom.parallel import Executor
-from eelrom.store import ArtifactStore
 
 TINY = ROOT / "pipelines" / "tiny.yaml"
 

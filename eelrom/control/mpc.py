@@ -91,7 +91,7 @@ class MPC:
         if rho > 1 and horizon * np.log10(rho) > 8:  # condensed predictions would lose every digit
             raise EelromError(self._ill_posed())
         a, b, c, d = rom.A, rom.B, rom.C, rom.D
-        p, m, r = rom.p, rom.m, rom.r
+        p, m = rom.p, rom.m
         w_y = np.broadcast_to(np.asarray(output_weights, float), (p,)).copy()
         if (w_y < 0).any():
             raise EelromError("output weights must be non-negative")

@@ -156,14 +156,6 @@ class Assembler:
         data = np.bincount(self.scatter, weights=ke.reshape(-1)[self.keep], minlength=self.nnz)
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
-    def diagonal_matrix(self, diag_free: np.ndarray) -> sp.csr_matrix:
-        """A diagonal matrix (e.g. lumped mass) on the same pattern."""
-        data = np.zeros(self.nnz)
-        rows = np.repeat(np.arange(self.n), np.diff(self.indptr))
-        on_diag = rows == self.indices
-        data[on_diag] = diag_free[rows[on_diag]]
-        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
-
 
 class CorotationalModel:
     """Corotational linear elasticity on a tetrahedral mesh.

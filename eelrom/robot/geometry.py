@@ -11,7 +11,6 @@ chamber ``2i+1`` on the -z side. The chamber section is the body section inset b
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np

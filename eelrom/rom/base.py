@@ -38,6 +38,13 @@ def zero_order_hold(ac: np.ndarray, bc: np.ndarray, dt: float) -> tuple[np.ndarr
     return e[:r, :r], e[:r, r:]
 
 
+def as_trial_list(a) -> list[np.ndarray]:
+    """One (dim, K) array or a list of them (one per trial) -> list of float arrays."""
+    if isinstance(a, np.ndarray) and a.ndim == 2:
+        return [np.asarray(a, float)]
+    return [np.asarray(x, float) for x in a]
+
+
 @dataclass
 class LinearROM:
     """A discrete-time linear state-space model.

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import LinearROM
+from .base import LinearROM, as_trial_list
 
 
 def _eig_desc(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -38,7 +38,7 @@ def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: flo
         values from a Gram matrix are accurate to about sqrt(machine eps) relative,
         so ``rtol`` should not go below ~1e-7)
     """
-    xs, us, ys = (_as_list(a) for a in (states, inputs, outputs))
+    xs, us, ys = (as_trial_list(a) for a in (states, inputs, outputs))
     x = np.hstack([a[:, :-1] for a in xs])
     xp = np.hstack([a[:, 1:] for a in xs])
     u = np.hstack([a[:, :-1] for a in us])
@@ -73,8 +73,3 @@ def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: flo
             "singular_values": s_h.tolist()}
     return LinearROM(a, b, c, np.zeros((c.shape[0], b.shape[1])), dt, "dmdc", meta)
 
-
-def _as_list(a) -> list[np.ndarray]:
-    if isinstance(a, np.ndarray) and a.ndim == 2:
-        return [a]
-    return [np.asarray(x, float) for x in a]

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import LinearROM
+from .base import LinearROM, as_trial_list
 
 
 def input_basis(inputs: list[np.ndarray], rtol: float = 1e-9) -> np.ndarray:
@@ -124,8 +124,7 @@ def fit_era(inputs, outputs, *, r: int, dt: float, hankel_size: int | None = Non
     order : OKID observer order, default ``max(2 r, 10)`` clipped to the data
     markov : 'okid' or 'direct' (the paper's ``Y U^+``, one trial only)
     """
-    us = [inputs] if isinstance(inputs, np.ndarray) and inputs.ndim == 2 else [np.asarray(a, float) for a in inputs]
-    ys = [outputs] if isinstance(outputs, np.ndarray) and outputs.ndim == 2 else [np.asarray(a, float) for a in outputs]
+    us, ys = as_trial_list(inputs), as_trial_list(outputs)
     w = input_basis(us, rtol)  # (m, k)
     uw = [w.T @ u for u in us]
     kmin = min(u.shape[1] for u in us)

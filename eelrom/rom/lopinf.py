@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import LinearROM, zero_order_hold
+from .base import LinearROM, as_trial_list, zero_order_hold
 from .basis import PODBasis, pod_basis
 from .ddt import derivative
 
@@ -56,7 +56,7 @@ def fit_second_order(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, u: np.ndarr
     tol : stop when the projected-gradient step is below ``tol`` relative to the variables
     constrained : False gives the plain least-squares fit (for comparison)
     """
-    k, m = q.shape[0], u.shape[0]
+    k = q.shape[0]
     # block scaling keeps the constraint set (positive scalars) and conditions the problem
     sq, sv, su = (max(np.sqrt(np.mean(a**2)), 1e-300) for a in (q, qd, u))
     z = np.vstack([q / sq, qd / sv, u / su])
@@ -155,7 +155,7 @@ def fit_lopinf(states, inputs, outputs, *, dt: float, r: int, basis: PODBasis | 
     r : even ROM dimension
     basis : a precomputed POD basis of the same states (shared across a sweep)
     """
-    xs, us, ys = (_as_list(a) for a in (states, inputs, outputs))
+    xs, us, ys = (as_trial_list(a) for a in (states, inputs, outputs))
     if r < 2 or r % 2:
         raise ValueError(f"LOpInf needs an even r >= 2 (state [q; q']), got r = {r}")
     k = r // 2
@@ -177,8 +177,3 @@ def fit_lopinf(states, inputs, outputs, *, dt: float, r: int, basis: PODBasis | 
             "singular_values": basis.values[: k + 1].tolist()}
     return second_order_rom(fit, c_hat, dt, meta)
 
-
-def _as_list(a) -> list[np.ndarray]:
-    if isinstance(a, np.ndarray) and a.ndim == 2:
-        return [a]
-    return [np.asarray(x, float) for x in a]
