@@ -34,6 +34,7 @@ def test_plan_keys_follow_config(tiny_plan):
 
     p2 = load_plan(ROOT / "pipelines" / "tiny.yaml", ["simulate.integrator.dt=0.005"])
     j1, j2 = stages.plan_jobs(tiny_plan), stages.plan_jobs(p2)
+    assert j1["train"][0].ref.key != j2["train"][0].ref.key  # downstream of the changed trials
     assert j1["mesh"][0].ref == j2["mesh"][0].ref
     assert j1["simulate"][0].ref.key != j2["simulate"][0].ref.key
     # a changed mesh changes every downstream key
@@ -41,7 +42,7 @@ def test_plan_keys_follow_config(tiny_plan):
     assert stages.plan_jobs(p3)["simulate"][0].ref.key != j1["simulate"][0].ref.key
     # a trial's key does not depend on which other trials run
     p4 = load_plan(ROOT / "pipelines" / "tiny.yaml", ["simulate.run_trials=[17]"])
-    assert stages.plan_jobs(p4)["simulate"][0].ref == j1["simulate"][1].ref
+    assert stages.stage_jobs(p4, "simulate")["simulate"][0].ref == j1["simulate"][1].ref
 
 
 def test_base_and_set_compose():
