@@ -19,7 +19,8 @@ from .errors import EelromError, SimulationDiverged
 from .parallel import Executor
 from .store import Artifact, ArtifactRef, ArtifactStore
 
-SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 1, "control": 1}
+SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 1, "estimate_table": 1,
+          "control": 1}
 METHODS = ("lopinf", "dmdc", "era")
 STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
 
@@ -207,7 +208,10 @@ def stage_jobs(plan: Plan, stage: str) -> dict[str, list[Job]]:
         pods, roms = train_jobs(plan)
         return {"pod": pods, "train": roms}
     if stage == "estimate":
-        return {"estimate": estimate_jobs(plan, train_jobs(plan)[1])}
+        est = estimate_jobs(plan, train_jobs(plan)[1])
+        table = _job("estimate_table", {"rows": "rom x law x test trial"},
+                     {f"e{i}": j.ref for i, j in enumerate(est)}, "eelrom estimate")
+        return {"estimate": est, "estimate_table": [table] if est else []}
     if stage == "control":
         pods, roms, runs = control_jobs(plan)
         return {"pod": pods, "train": roms, "control": runs}
@@ -485,19 +489,36 @@ def _check_same_dataset(store: ArtifactStore, rom_art: Artifact, test_arts: list
                               f"than trial {a.attrs['trial']} ({a.ref.key}); retrain it on this dataset")
 
 
-def estimation_rows(plan: Plan, store: ArtifactStore) -> list[dict]:
-    """One row per (ROM, law, test trial) over the complete estimate artifacts of a plan."""
+def _estimate_rows(arts: list[Artifact]) -> list[dict]:
     rows = []
-    for job in plan_jobs(plan)["estimate"]:
-        if not store.exists(job.ref):
-            continue
-        art = store.open(job.ref)
+    for art in arts:
         e = art.load("e_y")
         for i, law in enumerate(art.attrs["laws"]):
             for j, t in enumerate(art.load("test_trials")):
                 rows.append({"method": art.attrs["method"], "r": art.attrs["r"], "trials": art.attrs["trials"],
                              "law": law, "test_trial": int(t), "e_y": float(e[i, j]), "key": art.ref.key})
     return rows
+
+
+def estimation_rows(plan: Plan, store: ArtifactStore) -> list[dict]:
+    """One row per (ROM, law, test trial) over the complete estimate artifacts of a plan."""
+    return _estimate_rows([store.open(j.ref) for j in stage_jobs(plan, "estimate")["estimate"] if store.exists(j.ref)])
+
+
+def _run_estimate_table(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    """The whole estimation study as one table: columns (row,) that xarray opens as a Dataset."""
+    rows = _estimate_rows([store.open(r) for r in job.upstream.values()])
+    with store.writer(job.ref, config=job.config, upstream={k: r.key for k, r in job.upstream.items()},
+                      force=force) as w:
+        w.write("method", np.array([r["method"] for r in rows]), ("row",))
+        w.write("r", np.array([r["r"] for r in rows]), ("row",))
+        w.write("training_trials", np.array([",".join(map(str, r["trials"])) for r in rows]), ("row",))
+        w.write("n_training_trials", np.array([len(r["trials"]) for r in rows]), ("row",))
+        w.write("test_trial", np.array([r["test_trial"] for r in rows]), ("row",))
+        w.write("law", np.array([r["law"] for r in rows]), ("row",))
+        w.write("e_y", np.array([r["e_y"] for r in rows]), ("row",))
+        w.write("estimate_key", np.array([r["key"] for r in rows]), ("row",))
+        w.attrs["summary"] = estimation_summary(rows)
 
 
 def estimation_summary(rows: list[dict]) -> list[dict]:
@@ -628,7 +649,8 @@ def _run_control(store: ArtifactStore, job: Job, force: bool, log: Callable[[str
 
 
 RUNNERS = {"mesh": _run_mesh, "calibration": _run_calibration, "simulate": _run_trial, "pod": _run_pod,
-           "train": _run_train, "estimate": _run_estimate, "control": _run_control}
+           "train": _run_train, "estimate": _run_estimate, "estimate_table": _run_estimate_table,
+           "control": _run_control}
 
 
 def execute_job(store_root: str, job: Job, force: bool, quiet: bool = True) -> str:
@@ -662,7 +684,7 @@ def run_stage(stage: str, plan: Plan, store: ArtifactStore, executor: Executor, 
     """Run one CLI stage; its upstream artifacts must exist (the error names the command that makes them)."""
     jobs = stage_jobs(plan, stage)
     labels = {"mesh": "mesh", "calibration": "calibration", "simulate": "trials", "pod": "POD bases",
-              "train": "ROMs", "estimate": "estimation", "control": "control runs"}
+              "train": "ROMs", "estimate": "estimation", "estimate_table": "table", "control": "control runs"}
     if stage == "simulate":
         _require(store, mesh_jobs(plan))
     if stage in ("train", "control"):

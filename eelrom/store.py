@@ -95,11 +95,15 @@ class ArtifactWriter:
         self.attrs: dict[str, Any] = {}
 
     def write(self, name: str, data: np.ndarray, dims: Sequence[str], chunks: Sequence[int] | None = None) -> None:
+        import warnings
+
         data = np.asarray(data)
         if data.ndim != len(dims):
             raise ValueError(f"array {name} has {data.ndim} dims but {len(dims)} names")
-        self.group.create_array(name, data=data, chunks=tuple(chunks) if chunks else "auto",
-                                dimension_names=list(dims), overwrite=True)
+        with warnings.catch_warnings():  # fixed-width strings are "unstable" in the zarr v3 spec, fine for us
+            warnings.simplefilter("ignore")
+            self.group.create_array(name, data=data, chunks=tuple(chunks) if chunks else "auto",
+                                    dimension_names=list(dims), overwrite=True)
 
     def create(self, name: str, shape: Sequence[int], dtype: Any, dims: Sequence[str],
                chunks: Sequence[int] | None = None) -> zarr.Array:

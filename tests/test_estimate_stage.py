@@ -26,6 +26,13 @@ def test_estimate_table_has_a_row_per_rom_law_and_test_trial(trained):
     d = stages.centered_trial(store.open(stages.trial_job(plan, row["test_trial"]).ref), states=False)
     est = closed_loop(rom, d["inputs"], d["outputs"], luenberger_gain(rom))
     assert np.isclose(relative_error(d["outputs"], est), row["e_y"], rtol=1e-10)
+    # the whole study as one table artifact, opened by xarray
+    import xarray as xr
+
+    table_job = stages.stage_jobs(plan, "estimate")["estimate_table"][0]
+    ds = xr.open_zarr(store.path(table_job.ref), consolidated=False)
+    assert ds.sizes["row"] == len(rows) and set(ds["law"].values) == {"open", "closed"}
+    assert np.allclose(np.sort(ds["e_y"].values), np.sort([r["e_y"] for r in rows]), equal_nan=True)
     open_row = next(r for r in rows if r["key"] == row["key"] and r["law"] == "open" and r["test_trial"] == row["test_trial"])
     assert np.isclose(relative_error(d["outputs"], open_loop(rom, d["inputs"])), open_row["e_y"], rtol=1e-10)
 
