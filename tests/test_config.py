@@ -39,7 +39,7 @@ def test_plan_keys_follow_config(tiny_plan):
     assert j1["simulate"][0].ref.key != j2["simulate"][0].ref.key
     # a changed mesh changes every downstream key
     p3 = load_plan(ROOT / "pipelines" / "tiny.yaml", ["mesh.size=70"])
-    assert stages.plan_jobs(p3)["simulate"][0].ref.key != j1["simulate"][0].ref.key
+    assert stages.stage_jobs(p3, "simulate")["simulate"][0].ref.key != j1["simulate"][0].ref.key
     # a trial's key does not depend on which other trials run
     p4 = load_plan(ROOT / "pipelines" / "tiny.yaml", ["simulate.run_trials=[17]"])
     assert stages.stage_jobs(p4, "simulate")["simulate"][0].ref == j1["simulate"][1].ref

@@ -12,7 +12,7 @@ def test_estimate_table_has_a_row_per_rom_law_and_test_trial(trained):
     with Executor(quiet=True) as ex:
         stages.run_stage("estimate", plan, store, ex, quiet=True)
     rows = stages.estimation_rows(plan, store)
-    expected = sum(2 * (3 - len(j.config["trials"])) for j in stages.plan_jobs(plan)["train"])
+    expected = sum(2 * (3 - len(j.config["trials"])) for j in stages.train_jobs(plan)[1])
     assert len(rows) == expected
     assert all(r["test_trial"] not in r["trials"] for r in rows)
     assert {r["law"] for r in rows} == {"open", "closed"}
@@ -20,7 +20,7 @@ def test_estimate_table_has_a_row_per_rom_law_and_test_trial(trained):
     assert {(s["method"], s["n_trials"]) for s in summary} >= {("lopinf", 1), ("lopinf", 2), ("dmdc", 1), ("era", 1)}
     # one row recomputed by hand from the laws
     row = next(r for r in rows if r["method"] == "lopinf" and r["r"] == 4 and r["law"] == "closed")
-    rom_job = next(j for j in stages.plan_jobs(plan)["train"]
+    rom_job = next(j for j in stages.train_jobs(plan)[1]
                    if j.config["method"] == "lopinf" and j.config["r"] == 4 and j.config["trials"] == row["trials"])
     rom = stages.load_rom(store.open(rom_job.ref))
     d = stages.centered_trial(store.open(stages.trial_job(plan, row["test_trial"]).ref), states=False)

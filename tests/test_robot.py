@@ -93,7 +93,7 @@ def test_tiny_trial_writes_a_complete_artifact(tmp_path, tiny_mesh_store):
     r = run_cli("simulate", "--config", str(TINY), "--store", str(root), "--trials", "40", "--quiet")
     assert r.returncode == 0, r.stderr
     plan = load_plan(TINY, ["simulate.run_trials=[40]"])
-    art = ArtifactStore(root).open(stages.plan_jobs(plan)["simulate"][0].ref)
+    art = ArtifactStore(root).open(stages.stage_jobs(plan, "simulate")["simulate"][0].ref)
     n = art.load("neutral_state").size
     assert art.array("states").shape == (n, 21) and art.array("inputs").shape == (6, 21)
     assert art.array("outputs").shape == (40, 21)

@@ -58,7 +58,7 @@ def test_sigkill_mid_write_leaves_nothing_complete_and_rerun_completes(tmp_path,
     store = _copy_store(tiny_mesh_store, root)
     sets = ["--set", "simulate.steps=2000", "--set", "simulate.run_trials=[40]"]
     plan = _plan("simulate.steps=2000", "simulate.run_trials=[40]")
-    ref = stages.plan_jobs(plan)["simulate"][0].ref
+    ref = stages.stage_jobs(plan, "simulate")["simulate"][0].ref
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     import subprocess
     import sys
@@ -122,7 +122,7 @@ def test_sequential_and_dask_local_cluster_give_identical_artifacts(tmp_path, ti
         stages.run_stage("simulate", plan, a, ex, quiet=True)
     with Executor("local", workers=2, quiet=True) as ex:
         stages.run_stage("simulate", plan, b, ex, quiet=True)
-    for job in stages.plan_jobs(plan)["simulate"]:
+    for job in stages.stage_jobs(plan, "simulate")["simulate"]:
         ra, rb = a.open(job.ref), b.open(job.ref)
         for name in ("states", "inputs", "outputs", "neutral_state"):
             assert np.array_equal(ra.load(name), rb.load(name)), name
@@ -135,11 +135,11 @@ def test_artifacts_open_in_xarray(tmp_path, tiny_mesh_store):
     plan = _plan("simulate.steps=2", "simulate.run_trials=[40]")
     with Executor(quiet=True) as ex:
         stages.run_stage("simulate", plan, store, ex, quiet=True)
-    ref = stages.plan_jobs(plan)["simulate"][0].ref
+    ref = stages.stage_jobs(plan, "simulate")["simulate"][0].ref
     ds = xr.open_zarr(store.path(ref), consolidated=False)
     assert ds["states"].dims == ("dof", "time") and ds["outputs"].dims == ("output", "time")
     assert ds.sizes["time"] == 3 and ds.sizes["output"] == 40
-    mesh = xr.open_zarr(store.path(stages.plan_jobs(plan)["mesh"][0].ref), consolidated=False)
+    mesh = xr.open_zarr(store.path(stages.mesh_jobs(plan)[0].ref), consolidated=False)
     assert mesh["tets"].dims == ("tet", "vertex")
 
 

@@ -11,7 +11,7 @@ TINY = ROOT / "pipelines" / "tiny.yaml"
 
 def test_sweep_makes_one_artifact_per_point_and_one_basis_per_trial_set(trained):
     plan, store = trained
-    jobs = stages.plan_jobs(plan)
+    jobs = stages.stage_jobs(plan, "train")
     assert len(jobs["train"]) == 2 * 2 + 2 + 2 * 2  # lopinf 2x2, dmdc 2x1, era 2x2
     assert len(jobs["pod"]) == 2
     for j in jobs["train"]:
@@ -29,7 +29,7 @@ def test_stage_equals_a_direct_fit_on_the_centered_data(trained):
     assert np.allclose(ys[0][:, 0], 0) and np.allclose(xs[0][:, 0], 0)  # centered about the neutral state
     direct = {"lopinf": fit_lopinf(xs, us, ys, dt=0.01, r=4), "dmdc": fit_dmdc(xs[:1], us[:1], ys[:1], r=4),
               "era": fit_era(us, ys, r=4, dt=0.01)}
-    for j in stages.plan_jobs(plan)["train"]:
+    for j in stages.train_jobs(plan)[1]:
         want = {"lopinf": [40, 17], "dmdc": [40], "era": [40, 17]}[j.config["method"]]
         if j.config["r"] != 4 or j.config["trials"] != want:
             continue
@@ -42,7 +42,7 @@ def test_stage_equals_a_direct_fit_on_the_centered_data(trained):
 
 def test_lopinf_rom_has_spd_operators(trained):
     plan, store = trained
-    j = next(j for j in stages.plan_jobs(plan)["train"] if j.config["method"] == "lopinf")
+    j = next(j for j in stages.train_jobs(plan)[1] if j.config["method"] == "lopinf")
     art = store.open(j.ref)
     assert art.attrs["rom"]["optimality_residual"] < 1e-6
     rom = stages.load_rom(art)

@@ -1,0 +1,204 @@
+"""The HTML report: figures and tables from the complete artifacts of a plan.
+
+Every section names the store keys of the artifacts it used. Sections whose
+artifacts are missing say so instead of failing, so a partial run still gives
+a report of what exists.
+"""
+
+from __future__ import annotations
+
+import html
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__, stages
+from ..config import Plan
+from ..store import ArtifactStore
+from . import figures as fg
+
+PAPER = [
+    ("LOpInf e_r, feasible references, r = 18, 1-3 training trials", "0.45 +- 0.08"),
+    ("DMDc and ERA e_r, feasible references, 1 training trial", "about 1"),
+    ("best-case LOpInf e_r,0 (head) / e_r,19 (tail), training trials", "0.60 / 0.28"),
+    ("DMDc open-loop e_y, 3 trials, r = 2 / r = 4", "2946.6 +- 3601.7 / 2150.3 +- 2665.9"),
+]
+
+
+def _label(c: dict) -> str:
+    return f"{c['method']} r={c['r']} {c['trials']}"
+
+
+def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
+    """Write ``out/index.html`` and its figures; returns the index path."""
+    out.mkdir(parents=True, exist_ok=True)
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    sections: list[str] = []
+    ours: dict[str, str] = {}
+
+    # mesh and trials
+    mesh_ref = stages.mesh_jobs(plan)[0].ref
+    if store.exists(mesh_ref):
+        m = store.open(mesh_ref)
+        fg.mesh_figure(m.load("nodes"), m.load("tets"), m.load("region"), m.load("tris"), m.load("tri_chamber"),
+                       m.load("control_points"), m.load("pivots"), fig_dir / "mesh.png")
+        s = m.attrs["summary"]
+        sections.append(_section("The testbench mesh", f"mesh {mesh_ref.key}: {s['nodes']} nodes, {s['dof']} DOF, "
+                                 f"{s['tets']} tetrahedra, quality min {s['quality_min']:.3f}", ["mesh.png"]))
+    trial_imgs, trial_keys = [], []
+    for job in stages.simulate_jobs(plan)[:3]:
+        if store.exists(job.ref):
+            a = store.open(job.ref)
+            name = f"trial{a.attrs['trial']}.png"
+            fg.trial_figure(a.load("time"), a.load("inputs"), a.load("outputs"),
+                            f"trial {a.attrs['trial']}: f = {a.attrs['frequency']} Hz, pattern {a.attrs['pattern']}, "
+                            f"A_H = {a.attrs['amplitude_high']:.3g} kPa ({a.attrs['amplitude_high_source']})",
+                            fig_dir / name)
+            trial_imgs.append(name)
+            trial_keys.append(job.ref.key)
+    if trial_imgs:
+        sections.append(_section("Dataset trials", "simulate artifacts " + ", ".join(trial_keys), trial_imgs))
+
+    # estimation (Fig. 4)
+    rows = stages.estimation_rows(plan, store)
+    if rows:
+        summary = stages.estimation_summary(rows)
+        fg.estimation_figure(summary, fig_dir / "estimation.png")
+        table = _table(["method", "training trials", "r", "law", "e_y mean", "e_y std", "n"],
+                       [[s["method"], s["n_trials"], s["r"], s["law"], f"{s['mean']:.3g}", f"{s['std']:.2g}", s["count"]]
+                        for s in summary])
+        keys = sorted({r["key"] for r in rows})
+        sections.append(_section("Estimation error (Fig. 4)", f"{len(keys)} estimate artifacts", ["estimation.png"],
+                                 table))
+        d3 = [s for s in summary if s["method"] == "dmdc" and s["n_trials"] == 3 and s["law"] == "open" and s["r"] in (2, 4)]
+        if d3:
+            ours[PAPER[3][0]] = " / ".join(f"{s['mean']:.3g} +- {s['std']:.2g}" for s in d3)
+    else:
+        sections.append(_section("Estimation error (Fig. 4)", "no estimate artifacts yet (run `eelrom estimate`)"))
+
+    # control
+    runs = []
+    try:
+        runs = [j for j in stages.stage_jobs(plan, "control")["control"] if store.exists(j.ref)]
+    except Exception as exc:  # an impossible control config: say it in the report
+        sections.append(_section("Control", html.escape(str(exc))))
+    if runs:
+        sections.append(_control_section(plan, store, runs, fig_dir, ours))
+    else:
+        sections.append(_section("Control", "no control artifacts yet (run `eelrom control`)"))
+
+    comp = _table(["quantity", "paper", "eelrom (this store)"], [[q, p, ours.get(q, "not run")] for q, p in PAPER])
+    sections.insert(0, _section("Paper vs eelrom", "numbers the paper reports beside eelrom's from this store", [], comp))
+    index = out / "index.html"
+    index.write_text(_page(plan, store, sections))
+    return index
+
+
+def _control_section(plan, store, runs, fig_dir: Path, ours: dict) -> str:
+    all_arts = [store.open(j.ref) for j in runs]
+    failed = [a for a in all_arts if a.attrs.get("controller_error")]
+    arts = [a for a in all_arts if not a.attrs.get("controller_error")]
+    fail_rows = [[_label(a.attrs["controller"]), str(a.attrs["reference_spec"]), a.attrs["controller_error"]]
+                 for a in failed]
+    fail_table = _table(["controller", "reference", "no controller because"], fail_rows) if failed else ""
+    if not arts:
+        return _section("Control", "no controller could be built", [], fail_table)
+    kind = arts[0].attrs["reference_spec"]["kind"]
+    synthetic = any(a.attrs.get("synthetic_reference") for a in arts)
+    labels = [f"{_label(a.attrs['controller'])} | " + ",".join(f"{k}={v}" for k, v in a.attrs["reference_spec"].items()
+                                                              if k not in ("kind", "path", "sha256")) for a in arts]
+    colors = [fg.COLORS[a.attrs["controller"]["method"]] for a in arts]
+    fg.control_bars(labels, [a.attrs["e_r"] for a in arts], colors, f"e_r per run ({kind} references)",
+                    fig_dir / "control_er.png")
+    imgs = ["control_er.png"]
+    by_ctrl: dict[str, list] = {}
+    for a in arts:
+        by_ctrl.setdefault(_label(a.attrs["controller"]), []).append(a)
+    key = "e_rms_point" if kind.startswith("physical") else "e_r_point"
+    fg.pointwise_figure({c: np.mean([a.attrs[key] for a in v], axis=0) for c, v in by_ctrl.items()},
+                        "e_RMS,j (mm)" if key == "e_rms_point" else "e_r,j", "pointwise error along the body (mean)",
+                        fig_dir / "control_pointwise.png")
+    imgs.append("control_pointwise.png")
+    first_ref = arts[0].attrs["reference_spec"]
+    same = {c: next(a for a in v if a.attrs["reference_spec"] == first_ref) for c, v in by_ctrl.items()
+            if any(a.attrs["reference_spec"] == first_ref for a in v)}
+    a0 = next(iter(same.values()))
+    dt = plan.simulate.integrator.dt
+    t = np.arange(a0.load("outputs").shape[1]) * dt
+    ref = a0.load("reference")
+    fg.timeseries_figure(t, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / "control_z.png",
+                         f"z at head, middle, tail: reference {first_ref}")
+    data = store.open(runs[0].upstream["dataset"])
+    neutral = data.load("neutral_output")
+    fg.overlay_figure(neutral, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / "control_overlay.png",
+                      "centerlines: reference (black) and controllers")
+    fg.inputs_figure(t[:-1], {c: a.load("inputs") for c, a in same.items()}, float(a0.attrs["u_max"]),
+                     fig_dir / "control_inputs.png", "inputs u1, u3, u5 (dotted: u_max)")
+    imgs += ["control_z.png", "control_overlay.png", "control_inputs.png"]
+    lop = [c for c in same if c.startswith("lopinf")]
+    if lop:
+        fg.animation(neutral, ref, same[lop[0]].load("outputs"), fig_dir / "control.gif", lop[0])
+        imgs.append("control.gif")
+    if kind == "bio":
+        imgs += _grid_maps(arts, fig_dir, ("frequency", "alpha"), "wavenumber", "bio")
+    if kind.startswith("physical"):
+        imgs += _grid_maps(arts, fig_dir, ("profile",), "wavenumber", "physical")
+    rows = [[lab, f"{a.attrs['e_r']:.3f}", a.attrs["failures"],
+             f"{1e3 * np.nanmedian(a.load('solve_seconds')):.2f}",
+             "" if a.attrs.get("diverged_at") is None else f"diverged at step {a.attrs['diverged_at']}",
+             a.ref.key] for lab, a in zip(labels, arts)]
+    table = _table(["run", "e_r", "QP failures", "median solve (ms)", "robot", "artifact"], rows)
+    note = ("References labeled physical are SYNTHETIC: generated by the study's recipe (square-wave bends, "
+            "first-order lag, constant-curvature arcs, 12 Hz, x3 scale), not the physical robot's tracking data. "
+            if synthetic else "")
+    if kind == "feasible":
+        for c, v in by_ctrl.items():
+            if c.startswith("lopinf") and " r=18 " in c + " ":
+                vals = [a.attrs["e_r"] for a in v]
+                ours[PAPER[0][0]] = f"{np.mean(vals):.2f} +- {np.std(vals):.2f} ({c})"
+        other = [np.mean([a.attrs["e_r"] for a in v]) for c, v in by_ctrl.items() if not c.startswith("lopinf")]
+        if other:
+            ours[PAPER[1][0]] = ", ".join(f"{x:.2f}" for x in other)
+    return _section(f"Control ({kind} references)", note + f"{len(arts)} control artifacts", imgs, table + fail_table)
+
+
+def _grid_maps(arts, fig_dir: Path, row_keys: tuple, col_key: str, tag: str) -> list[str]:
+    out = []
+    by_ctrl: dict[str, list] = {}
+    for a in arts:
+        by_ctrl.setdefault(_label(a.attrs["controller"]), []).append(a)
+    for i, (c, v) in enumerate(by_ctrl.items()):
+        rows = sorted({tuple(a.attrs["reference_spec"][k] for k in row_keys) for a in v})
+        cols = sorted({a.attrs["reference_spec"][col_key] for a in v})
+        mat = np.full((len(rows), len(cols)), np.nan)
+        for a in v:
+            sp = a.attrs["reference_spec"]
+            mat[rows.index(tuple(sp[k] for k in row_keys)), cols.index(sp[col_key])] = a.attrs["e_r"]
+        name = f"{tag}_map_{i}.png"
+        fg.heatmap_figure(mat, [", ".join(f"{k}={x}" for k, x in zip(row_keys, r)) for r in rows],
+                          [f"{col_key}={x}" for x in cols], f"e_r: {c}", fig_dir / name)
+        out.append(name)
+    return out
+
+
+def _table(head: list[str], rows: list[list]) -> str:
+    h = "".join(f"<th>{html.escape(str(x))}</th>" for x in head)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(x))}</td>" for x in r) + "</tr>" for r in rows)
+    return f"<table><tr>{h}</tr>{body}</table>"
+
+
+def _section(title: str, text: str, images: list[str] = (), extra: str = "") -> str:
+    imgs = "".join(f'<img src="figures/{html.escape(i)}" alt="{html.escape(i)}">' for i in images)
+    return f"<section><h2>{html.escape(title)}</h2><p>{html.escape(text)}</p>{imgs}{extra}</section>"
+
+
+def _page(plan: Plan, store: ArtifactStore, sections: list[str]) -> str:
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}img{max-width:100%;"
+             "display:block;margin:.5em 0}table{border-collapse:collapse;font-size:.85em;margin:.5em 0}"
+             "td,th{border:1px solid #ccc;padding:2px 6px}section{margin-bottom:2em}")
+    head = (f"<h1>eelrom report: plan '{html.escape(plan.name)}'</h1><p>{html.escape(plan.description)}</p>"
+            f"<p>store {html.escape(str(store.root))}, eelrom {__version__}, {time.strftime('%Y-%m-%d %H:%M')}</p>")
+    return f"<!doctype html><html><head><meta charset='utf-8'><title>eelrom report</title><style>{style}</style>" \
+           f"</head><body>{head}{''.join(sections)}</body></html>"

@@ -1,0 +1,190 @@
+"""Figures of the report: plain functions from arrays to a saved PNG (matplotlib, Agg)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+COLORS = {"era": "tab:red", "dmdc": "tab:blue", "lopinf": "tab:green"}
+REGION_COLORS = ("0.75", "tab:orange", "0.3")
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def mesh_figure(nodes, tets, region, tris, tri_chamber, control_points, pivots, path: Path) -> Path:
+    """Top (x-z) and side (x-y) views: element centroids by region, chamber walls, control points, pivots."""
+    c = nodes[tets].mean(axis=1)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    for ax, (i, j, lab) in zip(axes, ((0, 2, "z (mm)"), (0, 1, "y (mm)"))):
+        for reg, name in enumerate(("silicone", "layer", "couple")):
+            sel = region == reg
+            ax.scatter(c[sel, i], c[sel, j], s=2, color=REGION_COLORS[reg], label=name)
+        tc = nodes[tris].mean(axis=1)
+        ax.scatter(tc[:, i], tc[:, j], s=2, c=tri_chamber, cmap="tab10", label="chamber walls")
+        ax.scatter(control_points[:, i], control_points[:, j], s=18, color="red", label="control points")
+        ax.scatter(nodes[pivots, i], nodes[pivots, j], s=40, marker="x", color="k", label="pivots")
+        ax.set_ylabel(lab)
+        ax.set_aspect("equal")
+    axes[0].legend(loc="upper right", fontsize=7, ncol=3, markerscale=3)
+    axes[1].set_xlabel("x (mm)")
+    axes[0].set_title("mesh: regions, chambers, control points (top) and side view")
+    return _save(fig, path)
+
+
+def trial_figure(t, inputs, outputs, title: str, path: Path) -> Path:
+    """Inputs of a trial and centerline snapshots (absolute x, z)."""
+    fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 3.5))
+    for i in range(0, inputs.shape[0], 2):
+        a0.plot(t, inputs[i], label=f"u{i}")
+    a0.set_xlabel("t (s)")
+    a0.set_ylabel("pressure (kPa)")
+    a0.legend(fontsize=7)
+    for k in np.linspace(0, outputs.shape[1] - 1, 8).astype(int):
+        a1.plot(outputs[0::2, k], outputs[1::2, k], "-o", ms=2, lw=1, color=plt.cm.viridis(k / outputs.shape[1]))
+    a1.set_xlabel("x (mm)")
+    a1.set_ylabel("z (mm)")
+    a1.set_title("centerline snapshots")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def estimation_figure(summary: list[dict], path: Path) -> Path:
+    """The paper's Fig. 4: mean +- std of e_y vs r, per method and training-set size, open and closed loop."""
+    sizes = sorted({s["n_trials"] for s in summary})
+    laws = ("open", "closed")
+    fig, axes = plt.subplots(len(laws), max(len(sizes), 1), figsize=(4 * max(len(sizes), 1), 6), squeeze=False)
+    for i, law in enumerate(laws):
+        for j, n in enumerate(sizes):
+            ax = axes[i, j]
+            for method, color in COLORS.items():
+                rows = sorted((s for s in summary if s["method"] == method and s["n_trials"] == n and s["law"] == law),
+                              key=lambda s: s["r"])
+                if rows:
+                    r = [s["r"] for s in rows]
+                    ax.errorbar(r, [s["mean"] for s in rows], yerr=[s["std"] for s in rows], color=color, marker="o",
+                                ms=3, capsize=2, label=method)
+            ax.axhline(1.0, color="k", ls=":", lw=1)
+            ax.set_yscale("log")
+            ax.set_title(f"{law} loop, {n} training trial{'s' if n > 1 else ''}")
+            ax.set_xlabel("r")
+            ax.set_ylabel("e_y")
+    axes[0, 0].legend(fontsize=8)
+    return _save(fig, path)
+
+
+def control_bars(labels: list[str], values: list[float], colors: list[str], title: str, path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(max(5, 0.5 * len(labels) + 2), 3.5))
+    ax.bar(range(len(labels)), values, color=colors)
+    ax.axhline(1.0, color="k", ls=":", lw=1)
+    ax.set_xticks(range(len(labels)), labels, rotation=45, ha="right", fontsize=7)
+    ax.set_ylabel("e_r")
+    ax.set_title(title)
+    return _save(fig, path)
+
+
+def pointwise_figure(curves: dict[str, np.ndarray], ylabel: str, title: str, path: Path) -> Path:
+    """Per-point error along the body (point 0 head .. 19 tail), one line per controller."""
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for name, v in curves.items():
+        ax.plot(np.arange(len(v)), v, "-o", ms=3, color=COLORS.get(name.split()[0], None), label=name)
+    ax.axhline(1.0, color="k", ls=":", lw=1) if ylabel.startswith("e_r") else None
+    ax.set_xlabel("control point (0 = head, 19 = tail)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def timeseries_figure(t, reference, runs: dict[str, np.ndarray], path: Path, title: str) -> Path:
+    """z(t) at head, middle and tail: the reference (black) and each controller."""
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3), sharey=False)
+    for ax, j, name in zip(axes, (0, 10, 19), ("head", "middle", "tail")):
+        ax.plot(t, reference[2 * j + 1], "k", lw=1.5, label="reference")
+        for lab, y in runs.items():
+            ax.plot(t, y[2 * j + 1], lw=1, color=COLORS.get(lab.split()[0], None), label=lab)
+        ax.set_title(f"point {j} ({name})")
+        ax.set_xlabel("t (s)")
+    axes[0].set_ylabel("z (mm, centered)")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def overlay_figure(neutral, reference, runs: dict[str, np.ndarray], path: Path, title: str, exaggerate: float = 5.0):
+    """Centerlines at a few instants (z amplified), reference black, controllers in color."""
+    k_all = np.linspace(0, reference.shape[1] - 1, 6).astype(int)
+    fig, axes = plt.subplots(len(k_all), 1, figsize=(8, 1.2 * len(k_all)), sharex=True)
+    for ax, k in zip(axes, k_all):
+        x0 = neutral[0::2]
+        ax.plot(x0 + reference[0::2, k], exaggerate * reference[1::2, k], "k-o", ms=2, lw=1.5)
+        for lab, y in runs.items():
+            ax.plot(x0 + y[0::2, k], exaggerate * y[1::2, k], "-o", ms=2, lw=1, color=COLORS.get(lab.split()[0]))
+        ax.set_ylabel(f"step {k}", fontsize=7)
+    axes[-1].set_xlabel(f"x (mm); z amplified x{exaggerate:g}")
+    axes[0].set_title(title)
+    return _save(fig, path)
+
+
+def heatmap_figure(matrix: np.ndarray, rows: list[str], cols: list[str], title: str, path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(1.0 * len(cols) + 2.5, 0.5 * len(rows) + 1.5))
+    im = ax.imshow(matrix, cmap="viridis_r", aspect="auto")
+    for i in range(matrix.shape[0]):
+        for j in range(matrix.shape[1]):
+            if np.isfinite(matrix[i, j]):
+                ax.text(j, i, f"{matrix[i, j]:.2f}", ha="center", va="center", fontsize=7, color="w")
+    ax.set_xticks(range(len(cols)), cols, fontsize=7, rotation=30)
+    ax.set_yticks(range(len(rows)), rows, fontsize=7)
+    fig.colorbar(im, ax=ax, label="e_r")
+    ax.set_title(title, fontsize=9)
+    return _save(fig, path)
+
+
+def inputs_figure(t, runs: dict[str, np.ndarray], u_max: float, path: Path, title: str) -> Path:
+    fig, axes = plt.subplots(3, 1, figsize=(8, 5), sharex=True)
+    for i, ax in enumerate(axes):
+        for lab, u in runs.items():
+            ax.plot(t, u[2 * i + 1], lw=1, color=COLORS.get(lab.split()[0]), label=lab)
+        ax.axhline(u_max, color="k", ls=":", lw=0.8)
+        ax.axhline(-u_max, color="k", ls=":", lw=0.8)
+        ax.set_ylabel(f"u{2 * i + 1} (kPa)")
+    axes[-1].set_xlabel("t (s)")
+    axes[0].legend(fontsize=7)
+    axes[0].set_title(title)
+    return _save(fig, path)
+
+
+def animation(neutral, reference, outputs, path: Path, title: str, frames: int = 50, exaggerate: float = 5.0) -> Path:
+    """A GIF of a controlled centerline (green) against its reference (black)."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    fig, ax = plt.subplots(figsize=(7, 2.6))
+    x0 = neutral[0::2]
+    (lr,) = ax.plot([], [], "k-o", ms=2, lw=1.5, label="reference")
+    (lc,) = ax.plot([], [], "-o", ms=2, lw=1.2, color="tab:green", label="controlled")
+    zmax = exaggerate * max(np.abs(reference[1::2]).max(), np.abs(outputs[1::2]).max(), 1e-6)
+    ax.set_xlim(x0.min() - 50, x0.max() + 50)
+    ax.set_ylim(-1.1 * zmax, 1.1 * zmax)
+    ax.set_xlabel(f"x (mm); z amplified x{exaggerate:g}")
+    ax.legend(fontsize=7, loc="upper left")
+    ks = np.linspace(0, outputs.shape[1] - 1, frames).astype(int)
+
+    def draw(i):
+        k = ks[i]
+        lr.set_data(x0 + reference[0::2, k], exaggerate * reference[1::2, k])
+        lc.set_data(x0 + outputs[0::2, k], exaggerate * outputs[1::2, k])
+        ax.set_title(f"{title}  (step {k})", fontsize=8)
+        return lr, lc
+
+    FuncAnimation(fig, draw, frames=len(ks), blit=False).save(path, writer=PillowWriter(fps=10))
+    plt.close(fig)
+    return path
