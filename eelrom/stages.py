@@ -449,17 +449,18 @@ def _run_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[st
             note = str(exc)  # recorded; the closed-loop errors are NaN for this ROM
     e_y = np.full((len(cfg["laws"]), len(tests)), np.nan)
     per_point = np.full((len(cfg["laws"]), len(tests), rom.p // 2), np.nan)
-    for j, art in enumerate(arts):
-        d = centered_trial(art, states=False)
-        for i, law in enumerate(cfg["laws"]):
-            if law == "open":
-                est = open_loop(rom, d["inputs"])
-            elif gain is not None:
-                est = closed_loop(rom, d["inputs"], d["outputs"], gain)
-            else:
-                continue
-            e_y[i, j] = relative_error(d["outputs"], est)
-            per_point[i, j] = pointwise_error(d["outputs"], est)
+    with np.errstate(over="ignore", invalid="ignore"):  # unstable ROMs overflow open loop: e_y = inf is a result
+        for j, art in enumerate(arts):
+            d = centered_trial(art, states=False)
+            for i, law in enumerate(cfg["laws"]):
+                if law == "open":
+                    est = open_loop(rom, d["inputs"])
+                elif gain is not None:
+                    est = closed_loop(rom, d["inputs"], d["outputs"], gain)
+                else:
+                    continue
+                e_y[i, j] = relative_error(d["outputs"], est)
+                per_point[i, j] = pointwise_error(d["outputs"], est)
     with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()}, force=force) as w:
         w.write("test_trials", np.array(tests), ("trial",))
         w.write("e_y", e_y, ("law", "trial"))
