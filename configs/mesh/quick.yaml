@@ -1,4 +1,4 @@
-# the default plan's mesh: about 3.5k DOF, a 1000-step trial in about 20-25 s on 2 cores
+# the default plan's mesh: 3,384 DOF (measured); about 20-25 ms per step on an idle 2-core machine
 name: quick
 size: 75.0
 size_chamber: 38.0
