@@ -268,12 +268,14 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
         rows = stages.plan_status(plan, ArtifactStore(store))
     except EelromError as exc:
         _fail(exc)
+    from rich.markup import escape
+
     table = Table(title=f"plan '{plan.name}' in {Path(store).resolve()}")
     for col in ("stage", "key", "state"):
         table.add_column(col)
     colors = {"complete": "green", "partial": "yellow", "missing": "red"}
     for stage, key, state in rows:
-        table.add_row(stage, key, f"[{colors[state]}]{state}[/]")
+        table.add_row(stage, key, f"[{colors.get(state, 'magenta')}]{escape(state)}[/]")
     if not quiet:
         out.print(table)
     counts = {s: sum(1 for r in rows if r[2] == s) for s in colors}

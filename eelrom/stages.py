@@ -724,10 +724,23 @@ def run_plan(plan: Plan, store: ArtifactStore, executor: Executor, force: bool =
 
 
 def plan_status(plan: Plan, store: ArtifactStore) -> list[tuple[str, str, str]]:
-    """(stage, key, state) for every artifact of the plan; state: complete | partial | missing."""
-    rows = []
-    for stage, jobs in plan_jobs(plan).items():
-        for j in jobs:
-            state = "complete" if store.exists(j.ref) else ("partial" if store.partial(j.ref) else "missing")
-            rows.append((stage, j.ref.key, state))
+    """(stage, key, state) for every artifact of the plan; state: complete | partial | missing.
+
+    A stage whose jobs cannot be formed (e.g. its sweep needs trials the dataset lacks)
+    gets one row with key '-' and the reason, so status always answers.
+    """
+    rows, seen = [], set()
+    for stage in available_stages():
+        try:
+            groups = stage_jobs(plan, stage)
+        except EelromError as exc:
+            rows.append((stage, "-", f"invalid: {exc}"))
+            continue
+        for name, jobs in groups.items():
+            for j in jobs:
+                if j.ref in seen:
+                    continue
+                seen.add(j.ref)
+                state = "complete" if store.exists(j.ref) else ("partial" if store.partial(j.ref) else "missing")
+                rows.append((name, j.ref.key, state))
     return rows

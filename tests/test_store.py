@@ -72,7 +72,8 @@ def test_sigkill_mid_write_leaves_nothing_complete_and_rerun_completes(tmp_path,
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not store.exists(ref)
-    assert stages.plan_status(plan, store)[-1][2] == "partial"
+    status = dict(((stage, key), state) for stage, key, state in stages.plan_status(plan, store))
+    assert status[("simulate", ref.key)] == "partial"
     with pytest.raises(MissingArtifactError, match="incomplete"):
         store.open(ref)
     # rerun with a short trial of the same identity is not possible (the key differs), so rerun the same
