@@ -422,7 +422,7 @@ def format_validation_error(exc: ValidationError, prefix: str = "") -> str:
         parent = _model_at(Plan, [str(p) for p in (prefix.split(".") if prefix else []) + list(e["loc"])][:-1])
         if parent is not None:
             text += f" (allowed: {', '.join(parent.model_fields)})"
-    elif e["loc"] == () or e["type"] == "value_error" and not e["loc"]:
+    elif not e["loc"]:
         text = f"invalid config{(' ' + loc) if loc else ''}: {msg}"
     else:
         text = f"invalid config value {loc} = {e.get('input')!r}: {msg}"

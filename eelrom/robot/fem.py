@@ -151,6 +151,8 @@ class Assembler:
         self.indptr = np.cumsum(indptr)
         self.indices = c.astype(np.int32)
         self.n = nf
+        diag_rows = np.repeat(np.arange(nf), np.diff(self.indptr))
+        self.diagonal_slots = np.flatnonzero(diag_rows == self.indices)  # data positions of (i, i), in row order
 
     def matrix(self, ke: np.ndarray) -> sp.csr_matrix:
         data = np.bincount(self.scatter, weights=ke.reshape(-1)[self.keep], minlength=self.nnz)

@@ -162,19 +162,21 @@ class Simulator:
         for it in range(c.newton_iterations):
             f_int, k = m.force_and_tangent(x_lin)
             f = (f_int + self.external_force(x_lin, u))[free]
-            lhs = k * (h * b + h * h) + sp.diags((1 + h * a) * self.mass_free)
+            # (1 + h a) M + (h b + h^2) K on K's own pattern: no sparse addition in the step loop
+            lhs = sp.csr_matrix((k.data * (h * b + h * h), k.indices, k.indptr), shape=k.shape)
+            lhs.data[m.assembler.diagonal_slots] += (1 + h * a) * self.mass_free
             if it == 0:
                 rhs = mv + h * f
                 # SOFA's linearization about x_n uses f(x_n) and K(x_n)
                 # linear extrapolation of the velocity is a better start than v_n
                 guess = 2 * s.v[free] - self._v_prev[free] if s.step > 0 else s.v[free]
-                v_free = self.solver.solve(lhs.tocsr(), rhs, guess=guess)
+                v_free = self.solver.solve(lhs, rhs, guess=guess)
             else:
                 # Newton on g(v) = (1+ha) M v - M v_n - h (f(x_n + h v) - b K v) = 0
                 g = (1 + h * a) * self.mass_free * v_free - mv - h * (f - b * (k @ v_free))
                 if np.linalg.norm(g) <= c.newton_tol * max(np.linalg.norm(mv + h * f), 1e-30):
                     break
-                v_free = v_free - self.solver.solve(lhs.tocsr(), g)
+                v_free = v_free - self.solver.solve(lhs, g)
             v_new[free] = v_free
             x_lin = s.x + h * v_new
         x_new = s.x + h * v_new
