@@ -54,6 +54,9 @@ class GeometryConfig(Strict):
     wall: float = Field(4.0, gt=0, description="skin thickness: the chamber section is the body section "
                         "inset by this (so a chamber spans |z| up to width/2 - wall, height - 2*wall in y)")
     layer_half_thickness: float = Field(3.0, gt=0, description="strain-limiting layer is |z| < this")
+    chamber_ribs: int = Field(3, ge=0, description="solid ribs across each chamber, splitting it into "
+                              "chamber_ribs + 1 slots (PneuNet-like); 0 = one smooth cavity")
+    rib_thickness: float = Field(15.0, gt=0, description="rib extent in x")
     pivot_x: float = Field(-142.0, description="x of the head base where the two pivot nodes sit")
 
     @model_validator(mode="after")
@@ -65,6 +68,8 @@ class GeometryConfig(Strict):
         for lo, hi in list(self.segments) + list(self.couples):
             if not (-self.length < lo < hi < 0):
                 raise ValueError(f"part ({lo}, {hi}) must lie inside the body (-length, 0)")
+        if self.chamber_ribs * self.rib_thickness >= self.chamber_length:
+            raise ValueError("chamber_ribs * rib_thickness must be less than chamber_length")
         for lo, hi in self.segments:
             if hi - lo < self.chamber_length:
                 raise ValueError(f"segment ({lo}, {hi}) is shorter than chamber_length")
@@ -131,7 +136,7 @@ class TrialsConfig(Strict):
     amplitude_high: float | Literal["auto"] = Field(
         "auto", description="A_H in kPa, or 'auto' to calibrate it to target_bend_deg"
     )
-    target_bend_deg: float = Field(5.0, gt=0, lt=120, description="static bend of one segment at A_H (deg)")
+    target_bend_deg: float = Field(15.0, gt=0, lt=120, description="static bend of one segment at A_H (deg)")
     low_ratio: float = Field(0.25, gt=0, le=1, description="A_L / A_H")
     umax_ratio: float = Field(1.25, gt=0, description="u_max / A_H")
     pressure_limit: float = Field(1000.0, gt=0, description="largest u_max (kPa) a run may use")
@@ -218,6 +223,8 @@ class DmdcSweep(_MethodSweep):
     """DMDc on position snapshots (the study's setting)."""
 
     q: int | None = Field(None, ge=1, description="input-space rank; default min(1000, K-1)")
+    projection_rank: int | None = Field(1000, ge=1, description="run on the coordinates of a streamed POD "
+                                        "basis of this many vectors (bounded memory); null: full states")
 
 
 class EraSweep(_MethodSweep):

@@ -87,10 +87,11 @@ def _check_trials(plan: Plan, trials: list[int], what: str) -> None:
 
 
 def pod_job(plan: Plan, trials: list[int]) -> Job:
-    """The POD basis of one training set, sized for the largest LOpInf r of the sweep."""
+    """The POD basis of one training set: the largest LOpInf r/2 of the plan, or DMDc's projection rank."""
     sweep = plan.train.lopinf
     rs = list(sweep.r) + [c.r for c in plan.control.controllers if c.method == "lopinf"]
-    cfg = {"trials": list(trials), "rank": max(rs) // 2, "per_trial_rank": sweep.per_trial_rank}
+    cfg = {"trials": list(trials), "rank": max(max(rs) // 2, plan.train.dmdc.projection_rank or 0),
+           "per_trial_rank": sweep.per_trial_rank}
     return _job("pod", cfg, {f"trial{t}": trial_job(plan, t).ref for t in trials}, "eelrom train")
 
 
@@ -102,7 +103,7 @@ def rom_job(plan: Plan, method: str, r: int, trials: list[int], pods: dict) -> J
         raise EelromError(f"LOpInf needs an even r (state [q; q']), got r = {r}")
     _check_r(method, r, trials, plan.simulate.steps + 1, sweep)
     upstream = {f"trial{t}": trial_job(plan, t).ref for t in trials}
-    if method == "lopinf":
+    if method == "lopinf" or (method == "dmdc" and sweep.projection_rank):
         key = tuple(trials)
         pods.setdefault(key, pod_job(plan, trials))
         upstream["pod"] = pods[key].ref
@@ -388,18 +389,22 @@ def _run_train(store: ArtifactStore, job: Job, force: bool, log: Callable[[str],
     cfg = job.config
     method, r, opts = cfg["method"], cfg["r"], cfg["options"]
     arts = [store.open(job.upstream[f"trial{t}"]) for t in cfg["trials"]]
-    data = [centered_trial(a, states=method != "era") for a in arts]
+    data = [centered_trial(a, states=False) for a in arts]
+    # states are loaded one trial at a time, when a fit projects them
+    states = [lambda a=a: centered_trial(a)["states"] for a in arts]
     dt = float(arts[0].load("time")[1] - arts[0].load("time")[0])
     us, ys = [d["inputs"] for d in data], [d["outputs"] for d in data]
+    basis = None
+    if "pod" in job.upstream:
+        pod = store.open(job.upstream["pod"])
+        basis = PODBasis(pod.load("vectors"), pod.load("values"))
     t0 = time.perf_counter()
     try:
         if method == "lopinf":
-            pod = store.open(job.upstream["pod"])
-            basis = PODBasis(pod.load("vectors"), pod.load("values"))
-            rom = fit_lopinf([d["states"] for d in data], us, ys, dt=dt, r=r, basis=basis, eps=opts["eps"],
+            rom = fit_lopinf(states, us, ys, dt=dt, r=r, basis=basis, eps=opts["eps"],
                              tol=opts["tol"], max_iterations=opts["max_iterations"])
         elif method == "dmdc":
-            rom = fit_dmdc([d["states"] for d in data], us, ys, r=r, q=opts["q"], dt=dt)
+            rom = fit_dmdc(states, us, ys, r=r, q=opts["q"], dt=dt, basis=basis)
         else:
             rom = fit_era(us, ys, r=r, dt=dt, hankel_size=opts["hankel_size"], order=opts["order"],
                           markov=opts["markov"], ridge=opts["ridge"])

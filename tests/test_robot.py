@@ -124,3 +124,25 @@ def test_diverging_trial_names_trial_step_and_remedy(tmp_path, tiny_mesh_store):
     assert r.returncode == 1
     assert "trial 40 diverged at step" in r.stderr and "lower" in r.stderr and "Traceback" not in r.stderr
     assert not any(p.name.startswith(".tmp") for p in (root / "simulate").iterdir())
+
+
+def test_ribbed_chambers_are_slots_with_the_slot_fraction_of_the_smooth_volume(tiny):
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from eelrom.config import GeometryConfig, MeshConfig
+    from eelrom.robot.geometry import build_mesh
+
+    smooth, _ = tiny
+    g = GeometryConfig(chamber_ribs=3, rib_thickness=15.0)
+    mesh = build_mesh(MeshConfig(geometry=g, size=90.0, size_chamber=30.0))
+    vols = cavity_volumes(mesh.nodes.ravel(), mesh.tris, mesh.tri_chamber.astype(int), 6)
+    vols0 = cavity_volumes(smooth.nodes.ravel(), smooth.tris, smooth.tri_chamber.astype(int), 6)
+    slot_fraction = (g.chamber_length - 3 * 15.0) / g.chamber_length
+    assert np.allclose(vols, slot_fraction * vols0, rtol=0.03)
+    for c in range(6):  # each chamber is 4 separate slots
+        tris = mesh.tris[mesh.tri_chamber == c]
+        edges = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+        graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(mesh.nodes),) * 2)
+        n_parts, labels = connected_components(graph, directed=False)
+        assert len(np.unique(labels[np.unique(tris)])) == 4

@@ -58,6 +58,23 @@ def test_streamed_pod_equals_dense_svd():
     assert np.allclose(np.abs(np.sum(basis.vectors * u[:, :5], axis=0)), 1.0, atol=1e-9)
 
 
+def test_incremental_pod_merge_keeps_memory_bounded_and_matches_dense_svd():
+    # 8 trials of a rank-6 field: merged one at a time with at most 10 columns kept
+    modes = RNG.standard_normal((80, 6))
+    trials = [modes @ RNG.standard_normal((6, 30)) for _ in range(8)]
+    basis = pod_basis(iter(trials), rank=10, per_trial_rank=30)
+    u, s, _ = np.linalg.svd(np.hstack(trials), full_matrices=False)
+    assert basis.vectors.shape == (80, 6)  # numerical rank, below the cap
+    assert np.allclose(basis.values, s[:6], rtol=1e-9)
+    assert np.allclose(basis.vectors.T @ basis.vectors, np.eye(6), atol=1e-9)
+    # truncation at every merge: the leading directions of full-rank data are still found
+    noisy = [t + 1e-3 * RNG.standard_normal(t.shape) for t in trials]
+    capped = pod_basis(noisy, rank=8, per_trial_rank=8)
+    u, s, _ = np.linalg.svd(np.hstack(noisy), full_matrices=False)
+    assert np.allclose(capped.values[:6], s[:6], rtol=1e-4)
+    assert np.allclose(np.abs(np.sum(capped.vectors[:, :6] * u[:, :6], axis=0)), 1.0, atol=1e-6)
+
+
 # --------------------------------------------------------------------------- LOpInf
 
 
@@ -201,6 +218,35 @@ def test_dmdc_clips_q_to_the_rank_of_antagonistic_inputs():
     assert rom.metadata["q_requested"] == kk - 1
     assert rom.metadata["q"] == rom.metadata["omega_rank"] == n + 3  # 6 inputs of rank 3
     assert np.isfinite(rom.A).all() and np.abs(rom.B).max() < 1e6
+
+
+def test_dmdc_in_pod_coordinates_equals_full_state_dmdc():
+    # states of a 10-dim system embedded in 400 DOF: a basis spanning them changes nothing
+    rng = np.random.default_rng(3)
+    n_small, n, kk = 10, 400, 150
+    a = np.linalg.qr(rng.standard_normal((n_small, n_small)))[0] * 0.93
+    b = rng.standard_normal((n_small, 6))
+    embed = np.linalg.qr(rng.standard_normal((n, n_small)))[0]
+    xs, us = [], []
+    for _ in range(3):
+        w = rng.standard_normal((3, kk))
+        u = np.repeat(w, 2, axis=0) * np.tile([1, -1], 3)[:, None]
+        x = np.zeros((n_small, kk))
+        for i in range(kk - 1):
+            x[:, i + 1] = a @ x[:, i] + b @ u[:, i]
+        xs.append(embed @ x)
+        us.append(u)
+    ys = [x[:7] for x in xs]
+    full = fit_dmdc(xs, us, ys, r=8)
+    basis = pod_basis(xs, rank=50, per_trial_rank=50)
+    assert basis.vectors.shape[1] == n_small
+    proj = fit_dmdc([lambda x=x: x for x in xs], us, ys, r=8, basis=basis)
+    assert proj.metadata["projection_rank"] == n_small and full.metadata["projection_rank"] == n
+    assert np.allclose(np.sort_complex(np.linalg.eigvals(proj.A)), np.sort_complex(np.linalg.eigvals(full.A)),
+                       atol=1e-8)
+    for k in range(4):  # Markov parameters are basis-independent
+        assert np.allclose(proj.C @ np.linalg.matrix_power(proj.A, k) @ proj.B,
+                           full.C @ np.linalg.matrix_power(full.A, k) @ full.B, atol=1e-7)
 
 
 def test_dmdc_refuses_impossible_r():

@@ -22,12 +22,16 @@ def test_sweep_makes_one_artifact_per_point_and_one_basis_per_trial_set(trained)
 
 def test_stage_equals_a_direct_fit_on_the_centered_data(trained):
     from eelrom.rom import fit_dmdc, fit_era, fit_lopinf
+    from eelrom.rom.basis import PODBasis
 
     plan, store = trained
     data = [stages.centered_trial(store.open(stages.trial_job(plan, t).ref)) for t in (40, 17)]
     xs, us, ys = ([d[k] for d in data] for k in ("states", "inputs", "outputs"))
     assert np.allclose(ys[0][:, 0], 0) and np.allclose(xs[0][:, 0], 0)  # centered about the neutral state
-    direct = {"lopinf": fit_lopinf(xs, us, ys, dt=0.01, r=4), "dmdc": fit_dmdc(xs[:1], us[:1], ys[:1], r=4),
+    pod = store.open(stages.pod_job(plan, [40]).ref)  # DMDc runs in the coordinates of the streamed POD
+    basis = PODBasis(pod.load("vectors"), pod.load("values"))
+    direct = {"lopinf": fit_lopinf(xs, us, ys, dt=0.01, r=4),
+              "dmdc": fit_dmdc(xs[:1], us[:1], ys[:1], r=4, basis=basis),
               "era": fit_era(us, ys, r=4, dt=0.01)}
     for j in stages.train_jobs(plan)[1]:
         want = {"lopinf": [40, 17], "dmdc": [40], "era": [40, 17]}[j.config["method"]]

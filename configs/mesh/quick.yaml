@@ -1,5 +1,5 @@
-# the default plan's mesh: 3,384 DOF (measured); about 20-25 ms per step on an idle 2-core machine
+# the default plan's mesh: ribbed chambers (3 ribs of 15 mm), 6,372 DOF (measured)
 name: quick
 size: 75.0
-size_chamber: 38.0
+size_chamber: 30.0
 refine_distance: 30.0

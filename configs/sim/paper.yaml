@@ -2,4 +2,4 @@
 steps: 1000
 trials:
   amplitude_high: auto
-  target_bend_deg: 5.0
+  target_bend_deg: 15.0

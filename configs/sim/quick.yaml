@@ -2,5 +2,5 @@
 steps: 1000
 trials:
   amplitude_high: auto
-  target_bend_deg: 5.0
+  target_bend_deg: 15.0
 run_trials: [40, 17, 36, 33, 39]

@@ -6,7 +6,9 @@ dorsal (+) / ventral (-), z lateral. The section is a rounded rectangle
 segment holds two chambers (cavities) on either side of the strain-limiting layer
 ``|z| < layer_half_thickness``; chamber ``2i`` is on the +z side of segment ``i``,
 chamber ``2i+1`` on the -z side. The chamber section is the body section inset by
-``wall`` and clipped to ``|z| >= chamber_z_min``.
+``wall`` and clipped to ``|z| >= chamber_z_min``; ``chamber_ribs`` solid ribs
+across it split a chamber into slots that share its pressure (like the ribbed
+chambers of the study's CAD, which keep the skin from ballooning).
 """
 
 from __future__ import annotations
@@ -132,6 +134,23 @@ def _prism(occ, x0: float, x1: float, h: float, w: float, rc: float, scale0: flo
     return [t for d, t in out if d == 3][0]
 
 
+def rib_spans(xa: float, xb: float, g: GeometryConfig) -> list[tuple[float, float]]:
+    """x-ranges of the ribs of a chamber spanning [xa, xb]: equal slots between equal ribs."""
+    n, t = g.chamber_ribs, g.rib_thickness
+    slot = (xb - xa - n * t) / (n + 1)
+    return [(xa + (i + 1) * slot + i * t, xa + (i + 1) * (slot + t)) for i in range(n)]
+
+
+def _cut_ribs(occ, cavity: list, xa: float, xb: float, g: GeometryConfig) -> list:
+    """The cavity with the ribs removed (``chamber_ribs + 1`` slot solids)."""
+    if not g.chamber_ribs:
+        return cavity
+    big = g.height + g.width
+    ribs = [(3, occ.addBox(lo, -big, -big, hi - lo, 2 * big, 2 * big)) for lo, hi in rib_spans(xa, xb, g)]
+    slots, _ = occ.cut(cavity, ribs)
+    return slots
+
+
 def build_mesh(cfg: MeshConfig, verbose: bool = False) -> EelMesh:
     """Build the eel in gmsh and mesh it with linear tetrahedra."""
     import gmsh
@@ -161,7 +180,7 @@ def build_mesh(cfg: MeshConfig, verbose: bool = False) -> EelMesh:
             z_lo, z_hi = (za, big) if za > 0 else (-big, zb)
             box = occ.addBox(xa - 1, -big, z_lo, xb - xa + 2, 2 * big, z_hi - z_lo)
             inter, _ = occ.intersect([(3, inset)], [(3, box)])
-            chambers.append(inter[0])
+            chambers.extend(_cut_ribs(occ, inter, xa, xb, g))
         cut, _ = occ.cut(body_tags, chambers)
         # partition tools: couples (whole section) and layer slabs
         big = 2 * max(g.height, g.width)

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from typing import Iterator
+
 import numpy as np
 from scipy.linalg import expm
 
@@ -43,6 +45,18 @@ def as_trial_list(a) -> list[np.ndarray]:
     if isinstance(a, np.ndarray) and a.ndim == 2:
         return [np.asarray(a, float)]
     return [np.asarray(x, float) for x in a]
+
+
+def trial_arrays(a) -> Iterator[np.ndarray]:
+    """Like :func:`as_trial_list`, one trial at a time; entries may be callables that load a trial.
+
+    Lets a fit stream trials from disk (a projection per trial) with one trial in memory.
+    """
+    if isinstance(a, np.ndarray) and a.ndim == 2:
+        yield np.asarray(a, float)
+        return
+    for x in a:
+        yield np.asarray(x() if callable(x) else x, float)
 
 
 @dataclass

@@ -2,11 +2,14 @@
 
 Each trial ``X_i`` (n, K_i) is compressed on its own by the method of snapshots
 (``X_i^T X_i`` is only K_i x K_i) to ``W_i = U_i S_i`` of at most
-``per_trial_rank`` columns; the POD of all trials is then the SVD of
-``[W_1, ..., W_T]``, again through its small Gram matrix. With
-``per_trial_rank >= K_i`` this is exactly the SVD of the concatenated snapshot
-matrix; with smaller ranks it drops only directions whose per-trial singular
-values are below the kept ones. One decomposition serves every r of a sweep.
+``per_trial_rank`` columns and merged into the running ``W = U S`` of the
+trials before it by the SVD of ``[W, W_i]``, again through its small Gram
+matrix, keeping at most ``c = max(rank, per_trial_rank)`` columns. Memory is one
+trial plus ``n x 2c``, whatever the number of trials. With
+``per_trial_rank >= K_i`` and ``c`` at least the rank of the data this is
+exactly the SVD of the concatenated snapshot matrix; smaller ranks drop only
+directions whose singular values are below the kept ones. One decomposition
+serves every r of a sweep.
 """
 
 from __future__ import annotations
@@ -60,11 +63,14 @@ def pod_basis(trials: Iterable[np.ndarray] | Sequence[Callable[[], np.ndarray]],
     rtol : singular values below ``rtol * s_max`` are dropped (numerical rank; Gram-based
         singular values are accurate to about sqrt(machine eps) relative)
     """
-    parts = []
+    us = s = None
+    keep = max(rank, per_trial_rank)
     for t in trials:
         x = np.asarray(t() if callable(t) else t, float)
-        us, _ = _gram_svd(x, per_trial_rank, rtol)
-        parts.append(us)
-    w = np.concatenate(parts, axis=1)
-    us, s = _gram_svd(w, rank, rtol)
+        part, _ = _gram_svd(x, per_trial_rank, rtol)
+        del x
+        us, s = _gram_svd(part if us is None else np.concatenate([us, part], axis=1), keep, rtol)
+    if us is None:
+        raise ValueError("no trials to build a POD basis from")
+    us, s = us[:, :rank], s[:rank]
     return PODBasis(vectors=us / s, values=s)

@@ -5,16 +5,25 @@ With snapshot pairs ``X -> X'`` and inputs ``U`` (pairs never cross trials),
 
     A = Uh^T X' Vt S^-1 Ut1^T Uh   (r x r),   B = Uh^T X' Vt S^-1 Ut2^T   (r x m)
 
-and the output map ``C = Y X^+ Uh`` (p x r). Everything is computed from Gram
-matrices of the snapshots (K x K), so nothing n x n, p x n or n x q is formed:
-``Ut1^T Uh = S^-1 Vt^T X^T Uh`` and ``Uh = X' Vh Sh^-1``.
+and the output map ``C = Y X^+ Uh`` (p x r).
+
+The fit runs on coordinates ``Z = Phi^T X`` (k x K) in an orthonormal basis
+``Phi`` (n x k) of the snapshots: a streamed POD basis, the states themselves when
+n is small, or an exact basis from :func:`pod_basis`. Every quantity above is an
+inner product of snapshots, so the ROM does not depend on the basis as long as
+it spans them. Trials are read one at a time and only k-sized cross products
+are kept (``Omega Omega^T``, ``X' X'^T``, ``X' Omega^T``, ``Y X^T``): memory and
+time grow with k, not with the number of snapshots, and nothing n x n, p x n or
+K x K is formed. Since ``Omega = Ut S Vt^T``, ``X' Vt S^-1 = (X' Omega^T) Ut S^-2``,
+and ``X^+ = X^T Ux Sx^-2 Ux^T``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .base import LinearROM, as_trial_list
+from .base import LinearROM, as_trial_list, trial_arrays
+from .basis import PODBasis, pod_basis
 
 
 def _eig_desc(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -24,12 +33,12 @@ def _eig_desc(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: float = 1e-7,
-             dt: float = 0.01) -> LinearROM:
+             dt: float = 0.01, basis: PODBasis | None = None) -> LinearROM:
     """DMDc ROM of dimension ``r``.
 
     Parameters
     ----------
-    states : (n, K) or list of (n, K_i), centered
+    states : (n, K) or list of (n, K_i) or of callables loading them, centered
     inputs : (m, K) or list of (m, K_i)
     outputs : (p, K) or list of (p, K_i), centered
     r : rank of the output space (ROM dimension)
@@ -37,39 +46,46 @@ def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: flo
         numerical rank of Omega (singular values above ``rtol * s_max``; singular
         values from a Gram matrix are accurate to about sqrt(machine eps) relative,
         so ``rtol`` should not go below ~1e-7)
+    basis : POD basis of the states; the fit runs on ``Phi^T X`` (exact when it spans them)
     """
-    xs, us, ys = (as_trial_list(a) for a in (states, inputs, outputs))
-    x = np.hstack([a[:, :-1] for a in xs])
-    xp = np.hstack([a[:, 1:] for a in xs])
-    u = np.hstack([a[:, :-1] for a in us])
-    y = np.hstack([a[:, :-1] for a in ys])
-    n_pairs = x.shape[1]
-    gxx = x.T @ x
-    g_omega = gxx + u.T @ u
-    s_o, v_o = _eig_desc(g_omega)
+    us, ys = (as_trial_list(a) for a in (inputs, outputs))
+    if basis is None:
+        states = [states] if isinstance(states, np.ndarray) else list(states)
+        if next(trial_arrays(states[:1])).shape[0] > sum(u.shape[1] for u in us):
+            # more DOF than snapshots: coordinates in an exact basis of the snapshots
+            basis = pod_basis(trial_arrays(states), sum(u.shape[1] for u in us), max(u.shape[1] for u in us),
+                              rtol=1e-12)
+    phi = None if basis is None else np.linalg.qr(basis.vectors)[0]  # re-orthonormalize Gram-built vectors
+    k = None
+    for x, u, y in zip(trial_arrays(states), us, ys):
+        z = x if phi is None else phi.T @ x
+        if k is None:
+            k, m = z.shape[0], u.shape[0]
+            g_o, g_h, p_ho, y_x, n_pairs = (np.zeros((k + m, k + m)), np.zeros((k, k)), np.zeros((k, k + m)),
+                                            np.zeros((y.shape[0], k)), 0)
+        omega = np.vstack([z[:, :-1], u[:, :-1]])
+        g_o += omega @ omega.T
+        g_h += z[:, 1:] @ z[:, 1:].T
+        p_ho += z[:, 1:] @ omega.T
+        y_x += y[:, :-1] @ z[:, :-1].T
+        n_pairs += z.shape[1] - 1
+    s_o, ut = _eig_desc(g_o)
     rank_o = int((s_o > rtol * s_o[0]).sum())
     q_req = min(1000, n_pairs) if q is None else q
     q_used = min(q_req, rank_o)
-    s_o, v_o = s_o[:q_used], v_o[:, :q_used]
-    s_h, v_h = _eig_desc(xp.T @ xp)
+    s_o, ut = s_o[:q_used], ut[:, :q_used]
+    s_h, uh = _eig_desc(g_h)
     rank_h = int((s_h > rtol * s_h[0]).sum())
     if r > rank_h:
         raise ValueError(f"r = {r} exceeds the rank of the shifted snapshots ({rank_h})")
-    s_h, v_h = s_h[:r], v_h[:, :r]
-    uh = xp @ (v_h / s_h)  # (n, r) orthonormal
-    xt_uh = x.T @ uh  # (K, r)
-    xp_vt_sinv = (xp.T @ uh).T @ (v_o / s_o)  # Uh^T X' Vt S^-1  (r, q)
-    ut1_uh = (v_o / s_o).T @ xt_uh  # Ut1^T Uh = S^-1 Vt^T X^T Uh  (q, r)
-    ut2 = (u @ (v_o / s_o)).T  # Ut2^T (q, m)
-    a = xp_vt_sinv @ ut1_uh
-    b = xp_vt_sinv @ ut2
-    # C = Y X^+ Uh with X^+ from the SVD of X (numerical rank)
-    s_x, v_x = _eig_desc(gxx)
+    s_h, uh = s_h[:r], uh[:, :r]  # (k, r) orthonormal
+    xp_vt_sinv = uh.T @ p_ho @ (ut / s_o**2)  # Uh^T X' Vt S^-1  (r, q)
+    a = xp_vt_sinv @ (ut[:k].T @ uh)
+    b = xp_vt_sinv @ ut[k:].T
+    s_x, ux = _eig_desc(g_o[:k, :k])  # X X^T
     kx = int((s_x > rtol * s_x[0]).sum())
-    s_x, v_x = s_x[:kx], v_x[:, :kx]
-    ux_uh = (v_x / s_x).T @ xt_uh  # U_x^T Uh (kx, r)
-    c = (y @ (v_x / s_x)) @ ux_uh
-    meta = {"q_requested": q_req, "q": q_used, "omega_rank": rank_o, "x_rank": kx,
-            "singular_values": s_h.tolist()}
+    s_x, ux = s_x[:kx], ux[:, :kx]
+    c = y_x @ (ux / s_x**2) @ (ux.T @ uh)
+    meta = {"projection_rank": k, "q_requested": q_req, "q": q_used,
+            "omega_rank": rank_o, "x_rank": kx, "singular_values": s_h.tolist()}
     return LinearROM(a, b, c, np.zeros((c.shape[0], b.shape[1])), dt, "dmdc", meta)
-

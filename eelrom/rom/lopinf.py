@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import LinearROM, as_trial_list, zero_order_hold
+from .base import LinearROM, as_trial_list, trial_arrays, zero_order_hold
 from .basis import PODBasis, pod_basis
 from .ddt import derivative
 
@@ -148,23 +148,25 @@ def fit_lopinf(states, inputs, outputs, *, dt: float, r: int, basis: PODBasis | 
 
     Parameters
     ----------
-    states : (n, K) or list of (n, K_i), centered
+    states : (n, K) or list of (n, K_i) or of callables loading them, centered; with a
+        ``basis`` each trial is loaded once and projected (one trial in memory)
     inputs : (m, K) or list of (m, K_i)
     outputs : (p, K) or list of (p, K_i), centered
     dt : sampling time
     r : even ROM dimension
     basis : a precomputed POD basis of the same states (shared across a sweep)
     """
-    xs, us, ys = (as_trial_list(a) for a in (states, inputs, outputs))
+    us, ys = (as_trial_list(a) for a in (inputs, outputs))
     if r < 2 or r % 2:
         raise ValueError(f"LOpInf needs an even r >= 2 (state [q; q']), got r = {r}")
     k = r // 2
     if basis is None:
-        basis = pod_basis(xs, k, per_trial_rank)
+        states = list(states) if not isinstance(states, np.ndarray) else states
+        basis = pod_basis(trial_arrays(states), k, per_trial_rank)
     if basis.vectors.shape[1] < k:
         raise ValueError(f"r = {r} needs {k} POD vectors but the data has rank {basis.vectors.shape[1]}")
     v = basis.truncate(k)
-    qs = [v.T @ x for x in xs]
+    qs = [v.T @ x for x in trial_arrays(states)]
     q = np.hstack(qs)
     qd = np.hstack([derivative(a, dt, 1) for a in qs])
     qdd = np.hstack([derivative(a, dt, 2) for a in qs])
