@@ -183,21 +183,22 @@ def estimate(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEF
 @app.command()
 def control(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
             quiet: QuietOpt = False, executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None,
-            ref: Annotated[Optional[str], typer.Option("--ref", help="feasible | bio | physical (synthetic)")] = None):
+            ref: Annotated[Optional[str], typer.Option(
+                "--ref", help="feasible | bio | physical (synthetic): the best-case controllers on these "
+                "references only, instead of the plan's experiments")] = None):
     """Reduced-order MPC of the full-order robot tracking centerline references."""
     from . import stages
 
-    sets = list(set or []) + ([f"control.reference={ref}"] if ref else [])
+    sets = list(set or []) + ([f"control.reference={ref}", "control.experiments=[]"] if ref else [])
     _stage_command("control", config, sets, store, force, quiet, executor, workers, scheduler)
     if quiet:
         return
     plan = load_plan(config, sets, stage="control")
     st = ArtifactStore(store)
-    table = Table(title=f"tracking error e_r ({plan.control.reference} references"
-                        f"{', synthetic physical-robot recipe' if plan.control.reference == 'physical' else ''})")
-    for col in ("controller", "reference", "e_r", "QP failures", "median solve ms", "robot"):
+    table = Table(title="tracking error e_r (physical-robot references are synthetic, from the recipe)")
+    for col in ("experiment", "controller", "reference", "e_r", "QP failures", "median solve ms", "robot"):
         table.add_column(col)
-    for job in stages.stage_jobs(plan, "control")["control"]:
+    for name, job in ((n, j) for n, runs in stages.control_experiments(plan) for j in runs):
         if not st.exists(job.ref):
             continue
         art = st.open(job.ref)
@@ -206,7 +207,7 @@ def control(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFA
         div, err = art.attrs.get("diverged_at"), art.attrs.get("controller_error")
         solve = "-" if err else f"{1e3 * float(np.nanmedian(art.load('solve_seconds'))):.2f}"
         state = f"no controller: {err}" if err else ("ok" if div is None else f"diverged at step {div}")
-        table.add_row(f"{c['method']} r={c['r']} {c['trials']}", label, f"{art.attrs['e_r']:.3f}",
+        table.add_row(name, f"{c['method']} r={c['r']} {c['trials']}", label, f"{art.attrs['e_r']:.3f}",
                       str(art.attrs["failures"]), solve, state)
     out.print(table)
 

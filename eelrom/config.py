@@ -124,6 +124,8 @@ class IntegratorConfig(Strict):
     )
     tol: float = Field(1e-8, gt=0, lt=1, description="relative residual of each linear solve")
     refactor_iterations: int = Field(25, ge=1, description="pcg: refactor when CG needed more")
+    warp_preconditioner: bool = Field(True, description="pcg: rotate the stored factor to the current "
+                                      "nodal frames (fewer refactorizations under large motion)")
     cg_max_iterations: int = Field(25, ge=1, description="sofa_cg: iteration cap")
     gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
@@ -296,6 +298,16 @@ class PhysicalGrid(Strict):
     marker_csv: list[str] = Field(default=[], description="real tracking files (time, 3 markers x/y) to use instead")
 
 
+class ControlExperiment(Strict):
+    """One experiment of the control section: its settings with some of them replaced."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9_-]+$")
+    reference: Literal["feasible", "bio", "physical"] | None = None
+    controllers: list[ControllerSpec] | None = None
+    weighting: Literal["equal", "posterior"] | None = None
+    feasible_trials: list[int] | None = None
+
+
 class ControlConfig(Strict):
     """Reduced-order MPC of the full-order robot."""
 
@@ -314,6 +326,26 @@ class ControlConfig(Strict):
     study_input_scale: float = Field(0.08, gt=0, description="A_H on the study's (SOFA) input scale: weights "
                                      "c on that scale become c (scale / A_H)^2 on kPa")
     poles: tuple[float, float] = (-0.5, 0.5)
+    experiments: list[ControlExperiment] = Field(
+        default=[], description="the study's sweeps, each the settings above with some replaced; "
+        "empty: one experiment with the settings above")
+
+    @field_validator("experiments")
+    @classmethod
+    def _unique_names(cls, v: list[ControlExperiment]) -> list[ControlExperiment]:
+        names = [e.name for e in v]
+        if len(set(names)) != len(names):
+            raise ValueError(f"experiment names must be unique, got {names}")
+        return v
+
+    def experiment_configs(self) -> list[tuple[str, "ControlConfig"]]:
+        """(name, settings) of each experiment; one named after the reference if none are listed."""
+        if not self.experiments:
+            return [(self.reference, self)]
+        return [(e.name, self.model_copy(update={**e.model_dump(exclude={"name"}, exclude_none=True),
+                                                 "controllers": e.controllers or self.controllers,
+                                                 "experiments": []}))
+                for e in self.experiments]
 
 
 # --------------------------------------------------------------------------- plan

@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from .config import MeshConfig, Plan, SimulateConfig, artifact_key
+from .config import ControlConfig, MeshConfig, Plan, SimulateConfig, artifact_key
 from .errors import EelromError, SimulationDiverged
 from .parallel import Executor
 from .store import Artifact, ArtifactRef, ArtifactStore
@@ -89,7 +89,8 @@ def _check_trials(plan: Plan, trials: list[int], what: str) -> None:
 def pod_job(plan: Plan, trials: list[int]) -> Job:
     """The POD basis of one training set: the largest LOpInf r/2 of the plan, or DMDc's projection rank."""
     sweep = plan.train.lopinf
-    rs = list(sweep.r) + [c.r for c in plan.control.controllers if c.method == "lopinf"]
+    rs = list(sweep.r) + [c.r for _, exp in plan.control.experiment_configs() for c in exp.controllers
+                          if c.method == "lopinf"]
     cfg = {"trials": list(trials), "rank": max(max(rs) // 2, plan.train.dmdc.projection_rank or 0),
            "per_trial_rank": sweep.per_trial_rank}
     return _job("pod", cfg, {f"trial{t}": trial_job(plan, t).ref for t in trials}, "eelrom train")
@@ -153,9 +154,8 @@ def estimate_jobs(plan: Plan, roms: list[Job]) -> list[Job]:
     return jobs
 
 
-def reference_specs(plan: Plan) -> list[dict]:
-    """The references of the plan's control experiment, as small JSON specs."""
-    c = plan.control
+def reference_specs(c: ControlConfig) -> list[dict]:
+    """The references of one control experiment, as small JSON specs."""
     if c.reference == "feasible":
         return [{"kind": "feasible", "trial": t} for t in c.feasible_trials]
     if c.reference == "bio":
@@ -179,23 +179,38 @@ def reference_specs(plan: Plan) -> list[dict]:
             for k in g.wavenumber for prof in g.profile]
 
 
+def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
+    """(name, control runs) of each experiment of the plan; a run shared by experiments appears in each."""
+    out = []
+    for name, c in plan.control.experiment_configs():
+        mpc_cfg = c.model_dump(mode="json", exclude={"reference", "controllers", "feasible_trials", "bio",
+                                                      "physical", "experiments"})
+        runs = []
+        for spec in c.controllers:
+            rj = rom_job(plan, spec.method, spec.r, list(spec.trials), {})
+            for ref in reference_specs(c):
+                upstream = {"rom": rj.ref, "mesh": mesh_jobs(plan)[0].ref,
+                            "dataset": trial_job(plan, spec.trials[0]).ref}
+                if ref["kind"] == "feasible":
+                    _check_trials(plan, [ref["trial"]], "control.feasible_trials")
+                    upstream["reference"] = trial_job(plan, ref["trial"]).ref
+                cfg = {"controller": spec.model_dump(mode="json"), "reference": ref, "mpc": mpc_cfg}
+                runs.append(_job("control", cfg, upstream, "eelrom control"))
+        out.append((name, runs))
+    return out
+
+
 def control_jobs(plan: Plan) -> tuple[list[Job], list[Job], list[Job]]:
-    """(POD jobs, ROM jobs, control runs) of the plan's control experiment."""
-    pods, roms = {}, []
-    c = plan.control
-    mpc_cfg = c.model_dump(mode="json", exclude={"reference", "controllers", "feasible_trials", "bio", "physical"})
-    runs = []
-    for spec in c.controllers:
-        rj = rom_job(plan, spec.method, spec.r, list(spec.trials), pods)
-        roms.append(rj)
-        for ref in reference_specs(plan):
-            upstream = {"rom": rj.ref, "mesh": mesh_jobs(plan)[0].ref, "dataset": trial_job(plan, spec.trials[0]).ref}
-            if ref["kind"] == "feasible":
-                _check_trials(plan, [ref["trial"]], "control.feasible_trials")
-                upstream["reference"] = trial_job(plan, ref["trial"]).ref
-            cfg = {"controller": spec.model_dump(mode="json"), "reference": ref, "mpc": mpc_cfg}
-            runs.append(_job("control", cfg, upstream, "eelrom control"))
-    return list(pods.values()), roms, runs
+    """(POD jobs, ROM jobs, control runs) of all the plan's control experiments, each artifact once."""
+    pods, roms, runs = {}, {}, {}
+    for _, c in plan.control.experiment_configs():
+        for spec in c.controllers:
+            rj = rom_job(plan, spec.method, spec.r, list(spec.trials), pods)
+            roms.setdefault(rj.ref.key, rj)
+    for _, exp_runs in control_experiments(plan):
+        for job in exp_runs:
+            runs.setdefault(job.ref.key, job)
+    return list(pods.values()), list(roms.values()), list(runs.values())
 
 
 def stage_jobs(plan: Plan, stage: str) -> dict[str, list[Job]]:

@@ -5,3 +5,4 @@ execution: {executor: local, workers: 2}
 mesh: {base: mesh/desktop}
 simulate: {base: sim/paper}
 train: {base: rom/paper}
+control: {base: control/paper}

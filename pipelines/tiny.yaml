@@ -12,3 +12,8 @@ control:
   feasible_trials: [17]
   steps: 20
   horizon: 10
+  experiments:
+    - {name: equal}
+    - {name: posterior, weighting: posterior}
+    - name: r_sweep
+      controllers: [{method: lopinf, r: 2, trials: [40, 17]}, {method: lopinf, r: 4, trials: [40, 17]}]

@@ -19,7 +19,7 @@ TINY = ROOT / "pipelines" / "tiny.yaml"
 def test_control_runs_and_scores(trained, kind, extra):
     plan0, store = trained
     plan = load_plan(TINY, ["simulate.steps=40", "simulate.run_trials=[40,17,36]", f"control.reference={kind}",
-                            "control.steps=30", "control.horizon=8", *extra])
+                            "control.experiments=[]", "control.steps=30", "control.horizon=8", *extra])
     with Executor(quiet=True) as ex:
         stages.run_stage("control", plan, store, ex, quiet=True)
     runs = stages.stage_jobs(plan, "control")["control"]
@@ -34,3 +34,24 @@ def test_control_runs_and_scores(trained, kind, extra):
     assert art.load("status").all() and art.attrs["failures"] == 0
     if kind == "feasible":
         assert np.allclose(y[:, 0], 0)  # from rest, centered
+
+
+def test_experiments_share_identical_runs_and_differ_where_their_settings_do():
+    from eelrom.config import ConfigError
+
+    plan = load_plan(TINY, ["control.experiments=[{name: a}, {name: b}, {name: c, weighting: posterior},"
+                            " {name: d, controllers: [{method: dmdc, r: 2, trials: [40]}]}]"])
+    exps = stages.control_experiments(plan)
+    assert [n for n, _ in exps] == ["a", "b", "c", "d"]
+    keys = [{j.ref.key for j in runs} for _, runs in exps]
+    assert keys[0] == keys[1] and not keys[0] & keys[2] and not keys[0] & keys[3]
+    pods, roms, runs = stages.control_jobs(plan)
+    assert len(runs) == 3 and len(roms) == 2
+    assert exps[2][1][0].config["mpc"]["weighting"] == "posterior"
+    with pytest.raises(ConfigError, match="unique"):
+        load_plan(TINY, ["control.experiments=[{name: a}, {name: a}]"])
+    # the paper plan's sweeps: r in {2, 10, 18} on trial 40, 1/2/3 trials at r = 18, equal vs posterior
+    paper = dict(stages.control_experiments(load_plan(ROOT / "pipelines" / "paper.yaml")))
+    assert {(j.config["controller"]["method"], j.config["controller"]["r"]) for j in paper["r_sweep"]} == {
+        (m, r) for m in ("era", "dmdc", "lopinf") for r in (2, 10, 18)}
+    assert len(paper["best_feasible"]) == 3 * 8 and len(paper["bio"]) == 3 * 12 and len(paper["physical"]) == 3 * 20

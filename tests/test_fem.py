@@ -176,3 +176,33 @@ def test_pressure_stiffness_matches_finite_differences():
         d[j] = eps
         fd = (pressure_force(x + d, tris, pr, x.size) - pressure_force(x - d, tris, pr, x.size)) / (2 * eps)
         assert np.allclose(k[:, j], fd, atol=1e-8)
+
+
+def test_nodal_rotations_and_warped_preconditioner_follow_a_rigid_rotation():
+    import scipy.sparse as sp
+
+    from eelrom.robot.simulator import LinearSolver
+
+    model, _ = cantilever(8, 2, 2, density=1e-3)
+    q = Rotation.from_rotvec([0.2, -0.6, 0.8]).as_matrix()
+    x_rot = (model.nodes @ q.T).ravel()
+    assert np.abs(model.nodal_rotations(x_rot) - q).max() < 1e-12
+    free = model.free
+
+    def lhs(x):  # the backward-Euler matrix M + c K(x) on the free DOFs
+        k = model.tangent(x)
+        return (k * 1e-3 + sp.diags(model.mass_dof[free])).tocsr()
+
+    rhs = np.random.default_rng(0).standard_normal(len(free))
+    counts = {}
+    for warp in (False, True):
+        solver = LinearSolver("pcg", tol=1e-10, refactor_iterations=5, free=free if warp else None)
+        solver.solve(lhs(model.nodes.ravel()), rhs, rotations=model.nodal_rotations(model.nodes.ravel()))
+        before = (solver.stats.factorizations, solver.stats.cg_iterations)
+        # the fixed nodes are rotated too, so K(x_rot) = Q K0 Q^T exactly and the warped factor is exact
+        a = lhs(x_rot)
+        v = solver.solve(a, rhs, rotations=model.nodal_rotations(x_rot))
+        assert np.linalg.norm(a @ v - rhs) <= 1e-10 * np.linalg.norm(rhs) * 1.01
+        counts[warp] = (solver.stats.factorizations - before[0], solver.stats.cg_iterations - before[1])
+    assert counts[True][0] == 0 and counts[True][1] <= 2  # no refactorization, one or two CG steps
+    assert counts[False][0] == 1  # the stale, unrotated factor was not good enough

@@ -78,16 +78,25 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
     else:
         sections.append(_section("Estimation error (Fig. 4)", "no estimate artifacts yet (run `eelrom estimate`)"))
 
-    # control
-    runs = []
+    # control: one section per experiment, then the comparison across feasible-reference experiments
     try:
-        runs = [j for j in stages.stage_jobs(plan, "control")["control"] if store.exists(j.ref)]
+        experiments = stages.control_experiments(plan)
     except Exception as exc:  # an impossible control config: say it in the report
+        experiments = []
         sections.append(_section("Control", html.escape(str(exc))))
-    if runs:
-        sections.append(_control_section(plan, store, runs, fig_dir, ours))
-    else:
-        sections.append(_section("Control", "no control artifacts yet (run `eelrom control`)"))
+    feasible_means: dict[str, dict[str, float]] = {}
+    for name, jobs in experiments:
+        runs = [j for j in jobs if store.exists(j.ref)]
+        if not runs:
+            sections.append(_section(f"Control: {name}", "no control artifacts yet (run `eelrom control`)"))
+            continue
+        sections.append(_control_section(plan, store, runs, fig_dir, ours, name, feasible_means,
+                                         animate=not any(".gif" in x for x in sections)))
+    if len(feasible_means) > 1:
+        fg.grouped_bars(feasible_means, "mean e_r on feasible references per experiment (e.g. equal vs posterior "
+                        "weighting)", fig_dir / "control_experiments.png")
+        sections.append(_section("Control: experiments compared", "controllers that appear in several "
+                                 "feasible-reference experiments", ["control_experiments.png"]))
 
     comp = _table(["quantity", "paper", "eelrom (this store)"], [[q, p, ours.get(q, "not run")] for q, p in PAPER])
     sections.insert(0, _section("Paper vs eelrom", "numbers the paper reports beside eelrom's from this store", [], comp))
@@ -96,7 +105,27 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
     return index
 
 
-def _control_section(plan, store, runs, fig_dir: Path, ours: dict) -> str:
+def _sweep_images(arts, fig_dir: Path, name: str) -> list[str]:
+    """e_r vs r and vs the number of training trials, where the experiment varies them for a method."""
+    out = []
+    for xlabel, axis in (("ROM dimension r", lambda c: c["r"]), ("training trials", lambda c: len(c["trials"]))):
+        points: dict[str, list] = {}
+        for method in sorted({a.attrs["controller"]["method"] for a in arts}):
+            groups: dict[float, list] = {}
+            for a in arts:
+                if a.attrs["controller"]["method"] == method:
+                    groups.setdefault(axis(a.attrs["controller"]), []).append(a.attrs["e_r"])
+            if len(groups) > 1:
+                points[method] = [(x, float(np.nanmean(v)), float(np.nanstd(v))) for x, v in groups.items()]
+        if points:
+            file = f"{name}_sweep_{'r' if xlabel.startswith('ROM') else 'trials'}.png"
+            fg.sweep_figure(points, xlabel, f"{name}: e_r vs {xlabel}", fig_dir / file)
+            out.append(file)
+    return out
+
+
+def _control_section(plan, store, runs, fig_dir: Path, ours: dict, name: str = "control",
+                     feasible_means: dict | None = None, animate: bool = True) -> str:
     all_arts = [store.open(j.ref) for j in runs]
     failed = [a for a in all_arts if a.attrs.get("controller_error")]
     arts = [a for a in all_arts if not a.attrs.get("controller_error")]
@@ -104,23 +133,25 @@ def _control_section(plan, store, runs, fig_dir: Path, ours: dict) -> str:
                  for a in failed]
     fail_table = _table(["controller", "reference", "no controller because"], fail_rows) if failed else ""
     if not arts:
-        return _section("Control", "no controller could be built", [], fail_table)
+        return _section(f"Control: {name}", "no controller could be built", [], fail_table)
     kind = arts[0].attrs["reference_spec"]["kind"]
     synthetic = any(a.attrs.get("synthetic_reference") for a in arts)
     labels = [f"{_label(a.attrs['controller'])} | " + ",".join(f"{k}={v}" for k, v in a.attrs["reference_spec"].items()
                                                               if k not in ("kind", "path", "sha256")) for a in arts]
     colors = [fg.COLORS[a.attrs["controller"]["method"]] for a in arts]
-    fg.control_bars(labels, [a.attrs["e_r"] for a in arts], colors, f"e_r per run ({kind} references)",
-                    fig_dir / "control_er.png")
-    imgs = ["control_er.png"]
+    fg.control_bars(labels, [a.attrs["e_r"] for a in arts], colors, f"{name}: e_r per run ({kind} references)",
+                    fig_dir / f"{name}_er.png")
+    imgs = [f"{name}_er.png"] + _sweep_images(arts, fig_dir, name)
     by_ctrl: dict[str, list] = {}
     for a in arts:
         by_ctrl.setdefault(_label(a.attrs["controller"]), []).append(a)
+    if kind == "feasible" and feasible_means is not None:
+        feasible_means[name] = {c: float(np.nanmean([a.attrs["e_r"] for a in v])) for c, v in by_ctrl.items()}
     key = "e_rms_point" if kind.startswith("physical") else "e_r_point"
     fg.pointwise_figure({c: np.mean([a.attrs[key] for a in v], axis=0) for c, v in by_ctrl.items()},
                         "e_RMS,j (mm)" if key == "e_rms_point" else "e_r,j", "pointwise error along the body (mean)",
-                        fig_dir / "control_pointwise.png")
-    imgs.append("control_pointwise.png")
+                        fig_dir / f"{name}_pointwise.png")
+    imgs.append(f"{name}_pointwise.png")
     first_ref = arts[0].attrs["reference_spec"]
     same = {c: next(a for a in v if a.attrs["reference_spec"] == first_ref) for c, v in by_ctrl.items()
             if any(a.attrs["reference_spec"] == first_ref for a in v)}
@@ -128,23 +159,28 @@ def _control_section(plan, store, runs, fig_dir: Path, ours: dict) -> str:
     dt = plan.simulate.integrator.dt
     t = np.arange(a0.load("outputs").shape[1]) * dt
     ref = a0.load("reference")
-    fg.timeseries_figure(t, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / "control_z.png",
+    fg.timeseries_figure(t, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / f"{name}_z.png",
                          f"z at head, middle, tail: reference {first_ref}")
     data = store.open(runs[0].upstream["dataset"])
     neutral = data.load("neutral_output")
-    fg.overlay_figure(neutral, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / "control_overlay.png",
-                      "centerlines: reference (black) and controllers")
+    steps = None
+    if kind == "bio":  # snapshots over the last cycle of the gait (Fig. 6)
+        period = int(round(1.0 / (first_ref["frequency"] * dt)))
+        steps = np.linspace(ref.shape[1] - 1 - period, ref.shape[1] - 1, 6).astype(int)
+    fg.overlay_figure(neutral, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / f"{name}_overlay.png",
+                      "centerlines: reference (black) and controllers" + (" over the last cycle" if steps is not None
+                                                                        else ""), steps=steps)
     fg.inputs_figure(t[:-1], {c: a.load("inputs") for c, a in same.items()}, float(a0.attrs["u_max"]),
-                     fig_dir / "control_inputs.png", "inputs u1, u3, u5 (dotted: u_max)")
-    imgs += ["control_z.png", "control_overlay.png", "control_inputs.png"]
+                     fig_dir / f"{name}_inputs.png", "inputs u1, u3, u5 (dotted: u_max)")
+    imgs += [f"{name}_z.png", f"{name}_overlay.png", f"{name}_inputs.png"]
     lop = [c for c in same if c.startswith("lopinf")]
-    if lop:
-        fg.animation(neutral, ref, same[lop[0]].load("outputs"), fig_dir / "control.gif", lop[0])
-        imgs.append("control.gif")
+    if lop and animate:
+        fg.animation(neutral, ref, same[lop[0]].load("outputs"), fig_dir / f"{name}.gif", lop[0])
+        imgs.append(f"{name}.gif")
     if kind == "bio":
-        imgs += _grid_maps(arts, fig_dir, ("frequency", "alpha"), "wavenumber", "bio")
+        imgs += _grid_maps(arts, fig_dir, ("frequency", "alpha"), "wavenumber", name)
     if kind.startswith("physical"):
-        imgs += _grid_maps(arts, fig_dir, ("profile",), "wavenumber", "physical")
+        imgs += _grid_maps(arts, fig_dir, ("profile",), "wavenumber", name)
     rows = [[lab, f"{a.attrs['e_r']:.3f}", a.attrs["failures"],
              f"{1e3 * np.nanmedian(a.load('solve_seconds')):.2f}",
              "" if a.attrs.get("diverged_at") is None else f"diverged at step {a.attrs['diverged_at']}",
@@ -161,7 +197,8 @@ def _control_section(plan, store, runs, fig_dir: Path, ours: dict) -> str:
         other = [np.mean([a.attrs["e_r"] for a in v]) for c, v in by_ctrl.items() if not c.startswith("lopinf")]
         if other:
             ours[PAPER[1][0]] = ", ".join(f"{x:.2f}" for x in other)
-    return _section(f"Control ({kind} references)", note + f"{len(arts)} control artifacts", imgs, table + fail_table)
+    return _section(f"Control: {name} ({kind} references)", note + f"{len(arts)} control artifacts", imgs,
+                    table + fail_table)
 
 
 def _grid_maps(arts, fig_dir: Path, row_keys: tuple, col_key: str, tag: str) -> list[str]:

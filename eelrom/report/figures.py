@@ -120,9 +120,40 @@ def timeseries_figure(t, reference, runs: dict[str, np.ndarray], path: Path, tit
     return _save(fig, path)
 
 
-def overlay_figure(neutral, reference, runs: dict[str, np.ndarray], path: Path, title: str, exaggerate: float = 5.0):
-    """Centerlines at a few instants (z amplified), reference black, controllers in color."""
-    k_all = np.linspace(0, reference.shape[1] - 1, 6).astype(int)
+def sweep_figure(points: dict[str, list[tuple[float, float, float]]], xlabel: str, title: str, path: Path) -> Path:
+    """e_r mean +- std over references against a swept setting; ``points[method] = [(x, mean, std)]``."""
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for method, pts in points.items():
+        pts = sorted(pts)
+        x, m, sd = (np.array(v, float) for v in zip(*pts))
+        ax.errorbar(x, m, yerr=sd, fmt="-o", capsize=3, color=COLORS.get(method), label=method)
+    ax.axhline(1.0, color="k", ls=":", lw=1)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("e_r (mean +- std over references)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def grouped_bars(values: dict[str, dict[str, float]], title: str, path: Path) -> Path:
+    """``values[group][label]``: bars per label, one colour per group (e.g. experiment or weighting)."""
+    labels = sorted({lab for v in values.values() for lab in v})
+    width = 0.8 / max(len(values), 1)
+    fig, ax = plt.subplots(figsize=(max(5, 0.9 * len(labels) + 2), 3.5))
+    for i, (group, v) in enumerate(values.items()):
+        ax.bar(np.arange(len(labels)) + i * width, [v.get(lab, np.nan) for lab in labels], width, label=group)
+    ax.axhline(1.0, color="k", ls=":", lw=1)
+    ax.set_xticks(np.arange(len(labels)) + 0.4 - width / 2, labels, rotation=30, ha="right", fontsize=7)
+    ax.set_ylabel("mean e_r")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def overlay_figure(neutral, reference, runs: dict[str, np.ndarray], path: Path, title: str, exaggerate: float = 5.0,
+                   steps: np.ndarray | None = None):
+    """Centerlines at a few instants (default: 6 over the run; z amplified), reference black, controllers in color."""
+    k_all = np.linspace(0, reference.shape[1] - 1, 6).astype(int) if steps is None else np.asarray(steps)
     fig, axes = plt.subplots(len(k_all), 1, figsize=(8, 1.2 * len(k_all)), sharex=True)
     for ax, k in zip(axes, k_all):
         x0 = neutral[0::2]

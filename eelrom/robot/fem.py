@@ -204,6 +204,21 @@ class CorotationalModel:
         a = self.assembler
         return f, sp.csr_matrix((data, a.indices, a.indptr), shape=(a.n, a.n))
 
+    def nodal_rotations(self, x: np.ndarray) -> np.ndarray:
+        """Rotation (N, 3, 3) of each node's neighbourhood: polar factor of the volume-weighted
+        mean deformation gradient of the elements around it."""
+        if not hasattr(self, "_dm_inv"):
+            p = self.nodes[self.tets]
+            self._dm_inv = np.linalg.inv(np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]], axis=2))
+        p = x.reshape(-1, 3)[self.tets]
+        ds = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]], axis=2)
+        f = (ds @ self._dm_inv).reshape(-1, 9) * self.volumes[:, None]
+        fn = np.stack([np.bincount(self.tets.ravel(), weights=np.repeat(f[:, c], 4), minlength=self.n_nodes)
+                       for c in range(9)], axis=1).reshape(-1, 3, 3)
+        from .kernels import polar_rotations
+
+        return polar_rotations(np.ascontiguousarray(fn))
+
     def internal_force(self, x: np.ndarray) -> np.ndarray:
         return self.force_and_tangent(x, want_matrix=False)[0]
 

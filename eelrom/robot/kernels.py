@@ -150,3 +150,16 @@ def corotational_pass(x, tets, rest, polar, k0, x_rest, slots, nnz, want_matrix)
                             if slot >= 0:
                                 data[slot] += rk[i, 0] * r[j, 0] + rk[i, 1] * r[j, 1] + rk[i, 2] * r[j, 2]
     return force, data, ok
+
+
+@njit(cache=True)
+def polar_rotations(fs):
+    """Rotation factors (N, 3, 3) of matrices ``fs`` (N, 3, 3); identity where det <= 0."""
+    out = np.empty_like(fs)
+    r = np.empty((3, 3))
+    for i in range(fs.shape[0]):
+        if polar_rotation(fs[i], r):
+            out[i] = r
+        else:
+            out[i] = np.eye(3)
+    return out

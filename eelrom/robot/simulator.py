@@ -50,23 +50,47 @@ class LinearSolver:
     """Solves ``A v = b`` for a slowly changing SPD ``A``.
 
     ``direct`` factors every call; ``pcg`` runs CG preconditioned by the last
-    factorization and refactors when CG needs more than ``refactor_iterations``;
+    factorization and refactors when CG needs more than ``refactor_iterations``.
+    With ``rotations`` (nodal rotations, (N, 3, 3)) given at each solve, the stored
+    factor of ``A_f`` is rotated to the current frame, ``P^-1 = W A_f^-1 W^T`` with
+    ``W = R R_f^T`` per node: a corotational ``A = (R K0 R^T)`` changes mostly by
+    rotation, so the warped factor stays a good preconditioner under large motion;
     ``sofa_cg`` is plain CG capped at ``cg_max_iterations`` (like SOFA's CGLinearSolver,
     it may stop before reaching ``tol``).
     """
 
     def __init__(self, kind: str = "pcg", tol: float = 1e-8, refactor_iterations: int = 25,
-                 cg_max_iterations: int = 25):
+                 cg_max_iterations: int = 25, free: np.ndarray | None = None):
         self.kind, self.tol = kind, tol
         self.refactor_iterations, self.cg_max_iterations = refactor_iterations, cg_max_iterations
         self.factor = None
+        self.free = free
+        self._rot_f = self._warp = None
         self.stats = SolverStats()
 
-    def _refactor(self, a):
+    def _refactor(self, a, rotations=None):
         self.factor = factorize(a)
+        self._rot_f, self._warp = rotations, None
         self.stats.factorizations += 1
 
-    def solve(self, a: sp.csr_matrix, b: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
+    def _preconditioner(self, shape, rotations):
+        if rotations is None or self._rot_f is None or self.free is None:
+            return spla.LinearOperator(shape, matvec=self.factor.solve, dtype=float)
+        w = rotations @ np.transpose(self._rot_f, (0, 2, 1))  # (N, 3, 3)
+        n_dof, free, solve = 3 * len(w), self.free, self.factor.solve
+
+        def apply(v):
+            t = np.zeros(n_dof)
+            t[free] = v
+            t = np.einsum("nji,nj->ni", w, t.reshape(-1, 3)).ravel()  # W^T
+            s = np.zeros(n_dof)
+            s[free] = solve(t[free])
+            return np.einsum("nij,nj->ni", w, s.reshape(-1, 3)).ravel()[free]  # W
+
+        return spla.LinearOperator(shape, matvec=apply, dtype=float)
+
+    def solve(self, a: sp.csr_matrix, b: np.ndarray, guess: np.ndarray | None = None,
+              rotations: np.ndarray | None = None) -> np.ndarray:
         t0 = time.perf_counter()
         self.stats.solves += 1
         nb = np.linalg.norm(b)
@@ -80,26 +104,27 @@ class LinearSolver:
         else:
             x = None
             if self.factor is not None:
-                x, ok = self._cg(a, b, guess, self.factor, self.refactor_iterations)
+                x, ok = self._cg(a, b, guess, self._preconditioner(a.shape, rotations), self.refactor_iterations)
                 if not ok:
                     x = None
             if x is None:
-                self._refactor(a)
+                self._refactor(a, rotations)
                 x = self.factor.solve(b)
                 # polish with a few CG steps so the residual meets tol even for ill-conditioned A
-                x, _ = self._cg(a, b, x, self.factor, self.refactor_iterations)
+                x, _ = self._cg(a, b, x, self._preconditioner(a.shape, None), self.refactor_iterations)
         res = np.linalg.norm(a @ x - b) / nb
         self.stats.max_relative_residual = max(self.stats.max_relative_residual, float(res))
         self.stats.seconds += time.perf_counter() - t0
         return x
 
-    def _cg(self, a, b, guess, factor, maxiter):
+    def _cg(self, a, b, guess, m, maxiter):
+        """CG with preconditioner ``m`` (a LinearOperator, or None)."""
         count = [0]
 
         def cb(_):
             count[0] += 1
 
-        m = None if factor is None else spla.LinearOperator(a.shape, matvec=factor.solve, dtype=float)
+        factor = m
         with np.errstate(all="ignore"):
             x, info = spla.cg(a, b, x0=guess, rtol=self.tol, atol=0.0, maxiter=maxiter, M=m, callback=cb)
         self.stats.cg_iterations += count[0]
@@ -137,7 +162,8 @@ class Simulator:
     def __post_init__(self):
         c = self.integrator
         m = self.model
-        self.solver = LinearSolver(c.linear_solver, c.tol, c.refactor_iterations, c.cg_max_iterations)
+        self.solver = LinearSolver(c.linear_solver, c.tol, c.refactor_iterations, c.cg_max_iterations,
+                                   free=m.free if c.warp_preconditioner else None)
         self.mass_free = m.mass_dof[m.free]
         self.gravity_force = (m.mass[:, None] * np.asarray(c.gravity)[None, :]).ravel()
         self.state = State(x=m.nodes.ravel().copy(), v=np.zeros(m.n_dof))
@@ -170,7 +196,8 @@ class Simulator:
                 # SOFA's linearization about x_n uses f(x_n) and K(x_n)
                 # linear extrapolation of the velocity is a better start than v_n
                 guess = 2 * s.v[free] - self._v_prev[free] if s.step > 0 else s.v[free]
-                v_free = self.solver.solve(lhs, rhs, guess=guess)
+                rot = m.nodal_rotations(s.x) if c.warp_preconditioner and c.linear_solver == "pcg" else None
+                v_free = self.solver.solve(lhs, rhs, guess=guess, rotations=rot)
             else:
                 # Newton on g(v) = (1+ha) M v - M v_n - h (f(x_n + h v) - b K v) = 0
                 g = (1 + h * a) * self.mass_free * v_free - mv - h * (f - b * (k @ v_free))

@@ -1,0 +1,35 @@
+# The study's control experiments (paper Sec. VII). Runs shared between experiments
+# (same controller, reference and weights) are made once.
+experiments:
+  # best-case controllers on the eight feasible references, equal weighting (Fig. 5)
+  - name: best_feasible
+  # e_r vs r: each method at r = 2, 10, 18 trained on trial 40 (Fig. 5a)
+  - name: r_sweep
+    controllers:
+      - {method: era, r: 2, trials: [40]}
+      - {method: era, r: 10, trials: [40]}
+      - {method: era, r: 18, trials: [40]}
+      - {method: dmdc, r: 2, trials: [40]}
+      - {method: dmdc, r: 10, trials: [40]}
+      - {method: dmdc, r: 18, trials: [40]}
+      - {method: lopinf, r: 2, trials: [40]}
+      - {method: lopinf, r: 10, trials: [40]}
+      - {method: lopinf, r: 18, trials: [40]}
+  # e_r vs training data at r = 18 (Fig. 5b); ERA identifies from one trial in the study
+  - name: data_sweep
+    controllers:
+      - {method: era, r: 18, trials: [40]}
+      - {method: dmdc, r: 18, trials: [40]}
+      - {method: dmdc, r: 18, trials: [40, 17]}
+      - {method: dmdc, r: 18, trials: [40, 17, 36]}
+      - {method: lopinf, r: 18, trials: [40]}
+      - {method: lopinf, r: 18, trials: [40, 17]}
+      - {method: lopinf, r: 18, trials: [40, 17, 36]}
+  # equal vs posterior weighting of the best-case controllers (Fig. 5c)
+  - name: posterior_weighting
+    weighting: posterior
+  # bio-inspired gaits (Fig. 6) and physical-robot references, synthetic from the recipe (Fig. 7-8)
+  - name: bio
+    reference: bio
+  - name: physical
+    reference: physical
