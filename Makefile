@@ -24,6 +24,7 @@ reproduce: $(STAMP)
 	$(BIN)/eelrom run pipelines/paper.yaml
 
 bench: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[bench]'
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
 
 clean:

@@ -3,7 +3,9 @@
 r = 18, p = 40, six antagonistic inputs (three independent), |u| <= u_max, a
 receding-horizon loop on the ROM itself tracking a feasible reference. cvxpy is
 written with parameters (x0, reference, previous input) so it is compiled once,
-then solved with Clarabel and with OSQP (polished, tight tolerances).
+then solved with Clarabel and with OSQP (polished, tight tolerances). The same
+condensed QPs also go through qpsolvers' backends (DAQP cold, ProxSuite, OSQP
+polished, Clarabel, HiGHS) to show which are exact on this problem and how fast.
 
     python benchmarks/bench_mpc.py [--steps 200] [--cvxpy-steps 10]
 
@@ -58,6 +60,47 @@ def run_eelrom(rom, horizon, steps, u_max, weights):
     return np.array(mpc.stats.seconds), setup, mpc.stats.failures
 
 
+def run_backends(rom, horizon, steps, u_max, weights, solvers):
+    """The same condensed QPs (eelrom's H and per-step f along its closed loop) through qpsolvers' backends.
+
+    Reports median time per solve and the worst objective gap to DAQP's warm-started
+    answer (relative), i.e. whether a backend is exact on this problem."""
+    import qpsolvers
+
+    mpc = MPC(rom, horizon=horizon, output_weights=weights[0], input_weight=weights[1], rate_weight=weights[2],
+              u_max=u_max)
+    yref = reference(rom, steps + horizon + 1, 1.5 * u_max)
+    x, u_prev, fs, ws = np.zeros(rom.r), np.zeros(6), [], []
+    for k in range(steps):
+        fs.append(mpc.gradient(x, yref[:, k + 1:k + 1 + horizon], u_prev))
+        u = mpc.solve(x, yref[:, k + 1:k + 1 + horizon], u_prev)
+        ws.append(np.linalg.lstsq(mpc.tmap, u, rcond=None)[0].T.ravel())  # the plan in the QP variables
+        u_prev = u[:, 0]
+        x = rom.A @ x + rom.B @ u_prev
+    h, n = mpc.H, mpc.H.shape[0]
+    lim = np.full(n, u_max)
+
+    def obj(w, f):
+        return 0.5 * w @ h @ w + f @ w
+
+    out = {}
+    opts = {"osqp": dict(eps_abs=1e-9, eps_rel=1e-9, polish=True, max_iter=200000),
+            "proxqp": dict(eps_abs=1e-9), "clarabel": {}, "daqp": {}, "highs": {}, "piqp": {}}
+    for name in solvers:
+        if name not in qpsolvers.available_solvers:
+            out[name] = None
+            continue
+        times, gaps = [], []
+        for f, w_ref in zip(fs, ws):
+            t0 = time.perf_counter()
+            w = qpsolvers.solve_qp(h, f, lb=-lim, ub=lim, solver=name, **opts.get(name, {}))
+            times.append(time.perf_counter() - t0)
+            ref = obj(w_ref, f)
+            gaps.append(np.inf if w is None else abs(obj(w, f) - ref) / max(abs(ref), 1e-12))
+        out[name] = (float(np.median(times)), float(np.max(gaps)))
+    return out
+
+
 def run_cvxpy(rom, horizon, steps, u_max, weights, solver):
     import cvxpy as cp
 
@@ -93,6 +136,8 @@ def main():
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--cvxpy-steps", type=int, default=10)
     ap.add_argument("--horizons", default="50,499")
+    ap.add_argument("--backends", default="daqp,proxqp,osqp,clarabel,highs", help="qpsolvers backends to compare")
+    ap.add_argument("--backend-steps", type=int, default=10)
     args = ap.parse_args()
     print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
     rom = test_rom()
@@ -105,6 +150,10 @@ def main():
         line = (f"T = {horizon:3d}: eelrom/DAQP median {1e3 * np.median(t):7.3f} ms, p99 {1e3 * np.percentile(t, 99):7.3f} ms"
                 f" (setup {setup:.2f} s, {fails} failures, {args.steps} steps)")
         print(line, flush=True)
+        # the same QPs through qpsolvers, each backend set up from scratch every step (no reuse)
+        for name, res in run_backends(rom, horizon, args.backend_steps, u_max, weights, args.backends.split(",")).items():
+            print(f"          qpsolvers/{name:9s} " + ("not installed" if res is None else
+                  f"median {1e3 * res[0]:9.2f} ms, worst objective gap to DAQP {res[1]:.1e}"), flush=True)
         # OSQP at tight tolerances takes tens of seconds per solve already at T = 50; skip it beyond
         for solver in ("CLARABEL", "OSQP") if horizon <= 100 else ("CLARABEL",):
             try:

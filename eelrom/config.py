@@ -259,12 +259,13 @@ class EstimateConfig(Strict):
     process_noise: float = Field(1e-4, gt=0, description="Kalman: Q = this * I")
     measurement_noise: float = Field(1e-2, gt=0, description="Kalman: R = this * I")
 
-    @field_validator("poles")
-    @classmethod
-    def _inside(cls, v):
-        if not (-1 < v[0] <= v[1] < 1):
-            raise ValueError("observer poles must lie inside the unit circle, low <= high")
-        return v
+    _inside = field_validator("poles")(classmethod(lambda cls, v: _poles_inside(v)))
+
+
+def _poles_inside(v: tuple[float, float]) -> tuple[float, float]:
+    if not (-1 < v[0] <= v[1] < 1):
+        raise ValueError("observer poles must lie inside the unit circle, low <= high")
+    return v
 
 
 # --------------------------------------------------------------------------- control
@@ -325,7 +326,11 @@ class ControlConfig(Strict):
     posterior_weight: float = Field(1.2, ge=0, description="posterior weighting: c_z on the 10 posterior points")
     study_input_scale: float = Field(0.08, gt=0, description="A_H on the study's (SOFA) input scale: weights "
                                      "c on that scale become c (scale / A_H)^2 on kPa")
-    poles: tuple[float, float] = (-0.5, 0.5)
+    poles: tuple[float, float] = Field(
+        (0.6, 0.9), description="observer poles: r real poles evenly in this range. The study's [-0.5, 0.5] "
+        "(kept for estimation) makes the observer fast enough to pass model error straight into the plan; "
+        "on the quick testbench [0.6, 0.9] halves the LOpInf tracking error")
+    _inside = field_validator("poles")(classmethod(lambda cls, v: _poles_inside(v)))
     experiments: list[ControlExperiment] = Field(
         default=[], description="the study's sweeps, each the settings above with some replaced; "
         "empty: one experiment with the settings above")
