@@ -1,12 +1,15 @@
 """Full-order model step time: eelrom's simulator against a plain baseline, in the same run.
 
-eelrom:   compiled element loop + CG preconditioned by a reused sparse factorization
-          (refactored only when CG needs more than `refactor_iterations`).
+eelrom:   compiled element loop + CG preconditioned by a reused sparse factorization,
+          rotated to the current nodal frames (refactored only when CG needs more than
+          `refactor_iterations`); also timed without the rotation ("no warp").
 baseline: the numpy reference assembly of the same tangent and scipy's `spsolve`
           (SuperLU, default ordering) every step.
 
-Both integrate trial 40's inputs (all segments, 1.5 Hz) from rest with the same
-backward Euler step, so their states agree to the solver tolerance (printed).
+Both integrate trial 40's inputs (all segments, 1.5 Hz, A_H = --a-high kPa, about
+the calibrated 15-degree value) from rest with the same backward Euler step, so
+their states agree to the solver tolerance (printed). Times are means over the
+steps (refactorizations included), i.e. what a trial costs per step.
 
     python benchmarks/bench_fom.py                 # tiny, quick, desktop
     python benchmarks/bench_fom.py --paper         # also one step at paper scale (slow)
@@ -56,7 +59,7 @@ def time_steps(step, n):
     return np.array(times)
 
 
-def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float = 20.0) -> dict:
+def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float) -> dict:
     t0 = time.perf_counter()
     mesh = build_mesh(preset(name))
     t_mesh = time.perf_counter() - t0
@@ -66,6 +69,10 @@ def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float = 20.0) -> d
     sim.step(u[:, 0])  # compile the kernels, first factorization
     ts = time_steps(lambda k: sim.step(u[:, k + 1]), n_eelrom)
     x_e = sim.state.x.copy()
+    plain = build_simulator(mesh, cfg.model_copy(update={"integrator": cfg.integrator.model_copy(
+        update={"warp_preconditioner": False})}))
+    plain.step(u[:, 0])
+    tp = time_steps(lambda k: plain.step(u[:, k + 1]), n_eelrom)
     base = build_simulator(mesh, cfg)
     base.step(u[:, 0])
     tb = time_steps(lambda k: baseline_step(base, u[:, k + 1]), n_base)
@@ -76,7 +83,8 @@ def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float = 20.0) -> d
         check.step(u[:, k + 1])
     err = np.abs(check.state.x - base.state.x).max() / max(np.abs(base.state.x - mesh.nodes.ravel()).max(), 1e-30)
     return {"mesh": name, "dof": mesh.n_dof, "tets": len(mesh.tets), "mesh_s": t_mesh,
-            "eelrom_ms": 1e3 * np.median(ts), "baseline_ms": 1e3 * np.median(tb),
+            "eelrom_ms": 1e3 * np.mean(ts), "baseline_ms": 1e3 * np.mean(tb), "nowarp_ms": 1e3 * np.mean(tp),
+            "nowarp_factorizations": plain.solver.stats.factorizations,
             "cg_per_step": sim.solver.stats.cg_iterations / sim.solver.stats.solves,
             "factorizations": sim.solver.stats.factorizations, "steps": n_eelrom, "rel_diff": err,
             "moved_mm": float(np.abs(x_e - mesh.nodes.ravel()).max())}
@@ -86,17 +94,20 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--paper", action="store_true", help="also time one step on the paper-scale mesh")
     ap.add_argument("--meshes", default="tiny,quick,desktop")
+    ap.add_argument("--a-high", type=float, default=None,
+                    help="A_H (kPa) of the trial-40 inputs (default: 10 on tiny's smooth chambers, else 80)")
     args = ap.parse_args()
     print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")
     rows = []
-    plan = {"tiny": (200, 20), "quick": (200, 10), "desktop": (60, 2)}
+    plan = {"tiny": (200, 20, 10.0), "quick": (200, 10, 80.0), "desktop": (60, 2, 80.0)}
     for name in args.meshes.split(","):
-        n_e, n_b = plan.get(name, (30, 2))
-        rows.append(bench_mesh(name, n_e, n_b))
+        n_e, n_b, a_high = plan.get(name, (30, 2, 80.0))
+        rows.append(bench_mesh(name, n_e, n_b, args.a_high or a_high))
         r = rows[-1]
         print(f"{r['mesh']:8s} {r['dof']:7d} DOF {r['tets']:7d} tets | eelrom {r['eelrom_ms']:8.1f} ms/step "
-              f"(CG {r['cg_per_step']:.1f}/step, {r['factorizations']} factorizations in {r['steps']} steps) | "
+              f"(CG {r['cg_per_step']:.1f}/step, {r['factorizations']} factorizations in {r['steps']} steps; "
+              f"no warp {r['nowarp_ms']:.1f} ms, {r['nowarp_factorizations']} factorizations) | "
               f"baseline {r['baseline_ms']:9.1f} ms/step | speed-up {r['baseline_ms'] / r['eelrom_ms']:6.1f}x | "
               f"state diff {r['rel_diff']:.1e} | mesh {r['mesh_s']:.1f} s", flush=True)
     if len(rows) >= 3:
@@ -111,7 +122,7 @@ def main() -> None:
               flush=True)
         cfg = SimulateConfig()
         sim = build_simulator(mesh, cfg)
-        u = trial_inputs(40, 20.0, cfg.trials, 3, cfg.integrator.dt)
+        u = trial_inputs(40, args.a_high or 80.0, cfg.trials, 3, cfg.integrator.dt)
         t0 = time.perf_counter()
         sim.step(u[:, 0])
         t1 = time.perf_counter()

@@ -225,6 +225,8 @@ class DmdcSweep(_MethodSweep):
     """DMDc on position snapshots (the study's setting)."""
 
     q: int | None = Field(None, ge=1, description="input-space rank; default min(1000, K-1)")
+    snapshots: Literal["positions", "velocity", "delay"] = Field(
+        "positions", description="positions (the study's), or augmented [x; dx/dt] or [x_k; x_{k-1}]")
     projection_rank: int | None = Field(1000, ge=1, description="run on the coordinates of a streamed POD "
                                         "basis of this many vectors (bounded memory); null: full states")
 

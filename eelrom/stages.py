@@ -419,7 +419,7 @@ def _run_train(store: ArtifactStore, job: Job, force: bool, log: Callable[[str],
             rom = fit_lopinf(states, us, ys, dt=dt, r=r, basis=basis, eps=opts["eps"],
                              tol=opts["tol"], max_iterations=opts["max_iterations"])
         elif method == "dmdc":
-            rom = fit_dmdc(states, us, ys, r=r, q=opts["q"], dt=dt, basis=basis)
+            rom = fit_dmdc(states, us, ys, r=r, q=opts["q"], dt=dt, basis=basis, snapshots=opts["snapshots"])
         else:
             rom = fit_era(us, ys, r=r, dt=dt, hankel_size=opts["hankel_size"], order=opts["order"],
                           markov=opts["markov"], ridge=opts["ridge"])

@@ -249,6 +249,33 @@ def test_dmdc_in_pod_coordinates_equals_full_state_dmdc():
                            full.C @ np.linalg.matrix_power(full.A, k) @ full.B, atol=1e-7)
 
 
+def test_dmdc_with_delay_or_velocity_snapshots_recovers_a_second_order_chain():
+    # positions of a mass-spring-damper chain are not a Markov state; [q_k; q_{k-1}] is
+    k_mat, d_mat = chain()
+    n = len(k_mat)
+    ac = np.block([[np.zeros((n, n)), np.eye(n)], [-k_mat, -d_mat]])
+    bc = np.vstack([np.zeros((n, 2)), np.eye(n)[:, [0, 3]]])
+    ad, bd = zero_order_hold(ac, bc, 0.01)
+    rng = np.random.default_rng(4)
+    u = np.repeat(rng.standard_normal((2, 150)), 8, axis=1)  # piecewise-constant forces
+    x = np.zeros((2 * n, u.shape[1]))
+    for i in range(u.shape[1] - 1):
+        x[:, i + 1] = ad @ x[:, i] + bd @ u[:, i]
+    q = x[:n]
+    true = np.sort_complex(np.linalg.eigvals(ad))
+    errors = {}
+    for snap, r in (("delay", 2 * n), ("velocity", 2 * n), ("positions", n)):
+        rom = fit_dmdc(q, u, q, r=r, snapshots=snap, q=r + 2)
+        assert rom.metadata["snapshots"] == snap and rom.metadata["projection_rank"] == n
+        if r == 2 * n:  # the chain's 8 eigenvalues (delay: approximately, since C B_d != 0 couples u_{k-1})
+            assert np.abs(np.sort_complex(np.linalg.eigvals(rom.A)) - true).max() < 5e-3
+        errors[snap] = np.linalg.norm(rom.simulate(u) - q) / np.linalg.norm(q)
+    # measured: delay 0.037, velocity 0.023, positions 1.08 (no better than predicting zero)
+    assert errors["delay"] < 0.1 and errors["velocity"] < 0.1 and errors["positions"] > 0.5
+    with pytest.raises(ValueError, match="snapshots"):
+        fit_dmdc(q, u, q, r=2, snapshots="accel")
+
+
 def test_dmdc_refuses_impossible_r():
     x = np.random.default_rng(0).standard_normal((3, 50))
     with pytest.raises(ValueError, match="exceeds the rank"):

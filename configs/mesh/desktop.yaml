@@ -1,4 +1,4 @@
-# about 35k DOF (35,469 measured)
+# desktop scale: 45,258 DOF, 56,029 tets measured with the ribbed chambers
 name: desktop
 size: 18.0
 size_chamber: 9.0

@@ -16,14 +16,22 @@ are kept (``Omega Omega^T``, ``X' X'^T``, ``X' Omega^T``, ``Y X^T``): memory and
 time grow with k, not with the number of snapshots, and nothing n x n, p x n or
 K x K is formed. Since ``Omega = Ut S Vt^T``, ``X' Vt S^-1 = (X' Omega^T) Ut S^-2``,
 and ``X^+ = X^T Ux Sx^-2 Ux^T``.
+
+Positions alone are not a Markov state of a second-order system, so the snapshots
+may be augmented (``snapshots``): ``velocity`` stacks ``[z; dz/dt]`` (8th-order
+differences), ``delay`` stacks ``[z_k; z_{k-1}]`` (the first sample of each trial
+is dropped); the ROM dimension r is still the rank kept of the augmented data.
 """
 
 from __future__ import annotations
+
+from typing import Literal
 
 import numpy as np
 
 from .base import LinearROM, as_trial_list, trial_arrays
 from .basis import PODBasis, pod_basis
+from .ddt import derivative
 
 
 def _eig_desc(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -33,7 +41,8 @@ def _eig_desc(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: float = 1e-7,
-             dt: float = 0.01, basis: PODBasis | None = None) -> LinearROM:
+             dt: float = 0.01, basis: PODBasis | None = None,
+             snapshots: Literal["positions", "velocity", "delay"] = "positions") -> LinearROM:
     """DMDc ROM of dimension ``r``.
 
     Parameters
@@ -47,7 +56,10 @@ def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: flo
         values from a Gram matrix are accurate to about sqrt(machine eps) relative,
         so ``rtol`` should not go below ~1e-7)
     basis : POD basis of the states; the fit runs on ``Phi^T X`` (exact when it spans them)
+    snapshots : ``positions`` (the study's), ``velocity`` or ``delay`` augmentation
     """
+    if snapshots not in ("positions", "velocity", "delay"):
+        raise ValueError(f"snapshots must be positions, velocity or delay, got {snapshots!r}")
     us, ys = (as_trial_list(a) for a in (inputs, outputs))
     if basis is None:
         states = [states] if isinstance(states, np.ndarray) else list(states)
@@ -59,6 +71,11 @@ def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: flo
     k = None
     for x, u, y in zip(trial_arrays(states), us, ys):
         z = x if phi is None else phi.T @ x
+        proj_rank = z.shape[0]
+        if snapshots == "velocity":
+            z = np.vstack([z, derivative(z, dt, 1)])
+        elif snapshots == "delay":
+            z, u, y = np.vstack([z[:, 1:], z[:, :-1]]), u[:, 1:], y[:, 1:]
         if k is None:
             k, m = z.shape[0], u.shape[0]
             g_o, g_h, p_ho, y_x, n_pairs = (np.zeros((k + m, k + m)), np.zeros((k, k)), np.zeros((k, k + m)),
@@ -86,6 +103,6 @@ def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: flo
     kx = int((s_x > rtol * s_x[0]).sum())
     s_x, ux = s_x[:kx], ux[:, :kx]
     c = y_x @ (ux / s_x**2) @ (ux.T @ uh)
-    meta = {"projection_rank": k, "q_requested": q_req, "q": q_used,
+    meta = {"projection_rank": proj_rank, "snapshots": snapshots, "q_requested": q_req, "q": q_used,
             "omega_rank": rank_o, "x_rank": kx, "singular_values": s_h.tolist()}
     return LinearROM(a, b, c, np.zeros((c.shape[0], b.shape[1])), dt, "dmdc", meta)
