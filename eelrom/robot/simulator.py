@@ -124,12 +124,11 @@ class LinearSolver:
         def cb(_):
             count[0] += 1
 
-        factor = m
         with np.errstate(all="ignore"):
             x, info = spla.cg(a, b, x0=guess, rtol=self.tol, atol=0.0, maxiter=maxiter, M=m, callback=cb)
         self.stats.cg_iterations += count[0]
         ok = info == 0 and bool(np.isfinite(x).all())
-        return (x if ok or factor is None else guess), ok
+        return (x if ok or m is None else guess), ok
 
 
 @dataclass
