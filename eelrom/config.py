@@ -333,6 +333,8 @@ class ControlConfig(Strict):
         "(kept for estimation) makes the observer fast enough to pass model error straight into the plan; "
         "on the quick testbench [0.6, 0.9] halves the LOpInf tracking error")
     _inside = field_validator("poles")(classmethod(lambda cls, v: _poles_inside(v)))
+    disturbance_gain: float = Field(0.0, ge=0, lt=1, description="offset-free MPC: gain of a constant "
+                                    "output-disturbance estimate (0: the study's loop)")
     experiments: list[ControlExperiment] = Field(
         default=[], description="the study's sweeps, each the settings above with some replaced; "
         "empty: one experiment with the settings above")

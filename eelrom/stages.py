@@ -645,7 +645,8 @@ def _run_control(store: ArtifactStore, job: Job, force: bool, log: Callable[[str
     sim = build_simulator(mesh, sim_cfg)
     plant = FullOrderPlant(sim, output_matrix(mesh.control_nodes, sim.model.n_dof), y_neutral)
     logd = run_closed_loop(plant, mpc, gain, reference, steps,
-                           progress=lambda k: log(f"control step {k + 1}/{steps}") if (k + 1) % 100 == 0 else None)
+                           progress=lambda k: log(f"control step {k + 1}/{steps}") if (k + 1) % 100 == 0 else None,
+                           disturbance_gain=mpc_cfg["disturbance_gain"])
     if logd.diverged_at is not None:
         log(f"control {cfg['controller']} on {spec}: the robot diverged at step {logd.diverged_at}")
     ref = reference[:, : steps + 1]

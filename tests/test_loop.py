@@ -60,3 +60,22 @@ def test_a_diverging_plant_ends_the_run_as_a_result():
     assert log.diverged_at == 5 and "inverted" in log.divergence
     assert np.isfinite(log.outputs[:, :6]).all() and np.isnan(log.outputs[:, 6:]).all()
     assert np.isnan(tracking_error(ref[:, :11], log.outputs))
+
+
+def test_disturbance_estimate_removes_the_offset_of_a_wrong_steady_state_gain():
+    # the plant's input gain is 30% above the ROM's; the reference is the plant's own response to a
+    # constant input (feasible for the plant). The study's loop keeps a steady error; the offset-free
+    # loop (output-disturbance estimate) drives it towards zero.
+    rom = plant_rom(3)
+    plant_model = LinearROM(rom.A, 1.3 * rom.B, rom.C, rom.D, rom.dt)
+    steps, horizon = 400, 20
+    w = np.tile(np.array([[0.4], [-0.3], [0.2]]), (1, steps + horizon + 1))
+    reference = plant_model.simulate(antagonistic_map(6) @ w)
+    late = slice(300, steps + 1)
+    errors = {}
+    for g in (0.0, 0.2):
+        mpc = MPC(rom, horizon=horizon, output_weights=np.ones(40), input_weight=1e-3, rate_weight=1e-3, u_max=5.0)
+        log = run_closed_loop(LinearPlant(plant_model), mpc, luenberger_gain(rom), reference, steps,
+                              disturbance_gain=g)
+        errors[g] = tracking_error(reference[:, late], log.outputs[:, late])
+    assert errors[0.2] < 0.1 * errors[0.0] and errors[0.2] < 0.01, errors

@@ -4,6 +4,13 @@ At step k the observer's estimate ``x^_k`` (predictor form, built from outputs u
 to k-1) seeds the MPC with the reference ``y*_{k+1..k+T}`` and the previous input;
 the first planned input ``u_k`` drives the plant; then the observer takes ``y_k``:
 ``x^_{k+1} = A x^_k + B u_k + L (y_k - C x^_k - D u_k)``. Outputs are centered.
+
+Optionally (``disturbance_gain`` g > 0, offset-free MPC) a constant output
+disturbance ``d`` is estimated from the observer's residual,
+``d^_{k+1} = d^_k + g (y_k - d^_k - C x^_k - D u_k)``; the observer then works on
+``y_k - d^_k`` and the MPC tracks ``y* - d^_k``. A ROM whose steady-state gain
+is wrong otherwise settles the plant into a constant offset (or winds its inputs
+up to the bound trying to remove one); the estimate of d gives the loop integral action.
 """
 
 from __future__ import annotations
@@ -64,8 +71,13 @@ class LinearPlant:
 
 
 def run_closed_loop(plant: Plant, mpc: MPC, gain: np.ndarray, reference: np.ndarray, steps: int,
-                    progress: Callable[[int], None] = lambda k: None) -> LoopLog:
-    """Track ``reference`` (p, steps + T + 1), columns indexed by time step, for ``steps`` steps."""
+                    progress: Callable[[int], None] = lambda k: None, disturbance_gain: float = 0.0) -> LoopLog:
+    """Track ``reference`` (p, steps + T + 1), columns indexed by time step, for ``steps`` steps.
+
+    ``disturbance_gain`` in [0, 1): 0 is the study's loop; > 0 adds the output-disturbance estimate above.
+    """
+    if not 0.0 <= disturbance_gain < 1.0:
+        raise ValueError(f"disturbance_gain must be in [0, 1), got {disturbance_gain}")
     rom, horizon = mpc.rom, mpc.T
     if reference.shape[1] < steps + horizon + 1:
         raise ValueError(f"the reference needs {steps + horizon + 1} columns, has {reference.shape[1]}")
@@ -76,12 +88,13 @@ def run_closed_loop(plant: Plant, mpc: MPC, gain: np.ndarray, reference: np.ndar
     secs = np.full(steps, np.nan)
     status = np.ones(steps, np.int8)
     u_prev = np.zeros(rom.m)
+    d = np.zeros(rom.p)
     a_lc, b_ld = rom.A - gain @ rom.C, rom.B - gain @ rom.D
     for k in range(steps):
         y[:, k] = plant.output()
         failures = mpc.stats.failures
         t0 = time.perf_counter()
-        plan = mpc.solve(xh[:, k], reference[:, k + 1:k + 1 + horizon], u_prev)
+        plan = mpc.solve(xh[:, k], reference[:, k + 1:k + 1 + horizon] - d[:, None], u_prev)
         secs[k] = time.perf_counter() - t0
         status[k] = 0 if mpc.stats.failures > failures else 1
         u[:, k] = plan[:, 0]
@@ -89,7 +102,9 @@ def run_closed_loop(plant: Plant, mpc: MPC, gain: np.ndarray, reference: np.ndar
             plant.step(u[:, k])
         except SimulationDiverged as exc:  # the controller destabilized the robot: a result, not a crash
             return LoopLog(y, u, xh, secs, status, diverged_at=k, divergence=str(exc))
-        xh[:, k + 1] = a_lc @ xh[:, k] + b_ld @ u[:, k] + gain @ y[:, k]
+        if disturbance_gain:
+            d += disturbance_gain * (y[:, k] - d - rom.C @ xh[:, k] - rom.D @ u[:, k])
+        xh[:, k + 1] = a_lc @ xh[:, k] + b_ld @ u[:, k] + gain @ (y[:, k] - d)
         u_prev = u[:, k]
         progress(k)
     y[:, steps] = plant.output()
