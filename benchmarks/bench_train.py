@@ -15,7 +15,7 @@ baseline: ``np.linalg.svd`` of the concatenated snapshot matrix held in memory (
           the snapshots alone would exceed ``--baseline-max-gib``.
 
     python benchmarks/bench_train.py --dof 35469 --trials 1,3,10,37
-    python benchmarks/bench_train.py --dof 243789 --trials 3
+    python benchmarks/bench_train.py --dof 223392 --trials 3,10 --baseline-max-gib 6
 
 The measured table is in README.md (Performance).
 """
@@ -99,7 +99,9 @@ def main():
     ap.add_argument("--dof", type=int, default=35469)
     ap.add_argument("--trials", default="1,3,10")
     ap.add_argument("--data", default="/tmp/eelrom-bench-train", help="where the synthetic zarr trials go")
-    ap.add_argument("--baseline-max-gib", type=float, default=8.0)
+    ap.add_argument("--baseline-max-gib", type=float, default=1.0,
+                    help="skip the baseline above this much snapshot data (its SVD is O(n K^2): 3 desktop trials "
+                    "took 188 s, 10 did not finish in 28 min)")
     ap.add_argument("--keep", action="store_true", help="keep the synthetic store")
     ap.add_argument("--case", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
