@@ -159,6 +159,12 @@ class Assembler:
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
 
+def _edge_matrices(x: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """Edge matrices (E, 3, 3) with columns x1 - x0, x2 - x0, x3 - x0 of each element."""
+    p = x[tets]
+    return np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]], axis=2)
+
+
 class CorotationalModel:
     """Corotational linear elasticity on a tetrahedral mesh.
 
@@ -190,6 +196,7 @@ class CorotationalModel:
         self.assembler = Assembler(self.tets, self.n_dof, self.fixed_dofs)
         self.free = self.assembler.free
         self.mass_dof = np.repeat(self.mass, 3)
+        self.dm_inv = np.linalg.inv(_edge_matrices(self.nodes, self.tets))  # (E, 3, 3) rest edges, inverted
 
     def force_and_tangent(self, x: np.ndarray, want_matrix: bool = True) -> tuple[np.ndarray, sp.csr_matrix | None]:
         """Elastic force (3N,) and corotational stiffness over the free DOFs at ``x`` (3N,)."""
@@ -207,12 +214,7 @@ class CorotationalModel:
     def nodal_rotations(self, x: np.ndarray) -> np.ndarray:
         """Rotation (N, 3, 3) of each node's neighbourhood: polar factor of the volume-weighted
         mean deformation gradient of the elements around it."""
-        if not hasattr(self, "_dm_inv"):
-            p = self.nodes[self.tets]
-            self._dm_inv = np.linalg.inv(np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]], axis=2))
-        p = x.reshape(-1, 3)[self.tets]
-        ds = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]], axis=2)
-        f = (ds @ self._dm_inv).reshape(-1, 9) * self.volumes[:, None]
+        f = (_edge_matrices(x.reshape(-1, 3), self.tets) @ self.dm_inv).reshape(-1, 9) * self.volumes[:, None]
         fn = np.stack([np.bincount(self.tets.ravel(), weights=np.repeat(f[:, c], 4), minlength=self.n_nodes)
                        for c in range(9)], axis=1).reshape(-1, 3, 3)
         from .kernels import polar_rotations

@@ -65,12 +65,12 @@ class LinearSolver:
         self.refactor_iterations, self.cg_max_iterations = refactor_iterations, cg_max_iterations
         self.factor = None
         self.free = free
-        self._rot_f = self._warp = None
+        self._rot_f = None
         self.stats = SolverStats()
 
     def _refactor(self, a, rotations=None):
         self.factor = factorize(a)
-        self._rot_f, self._warp = rotations, None
+        self._rot_f = rotations
         self.stats.factorizations += 1
 
     def _preconditioner(self, shape, rotations):

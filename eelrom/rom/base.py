@@ -6,7 +6,6 @@ Convention everywhere (DESIGN.md §3): ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-
 from typing import Iterator
 
 import numpy as np
@@ -42,9 +41,7 @@ def zero_order_hold(ac: np.ndarray, bc: np.ndarray, dt: float) -> tuple[np.ndarr
 
 def as_trial_list(a) -> list[np.ndarray]:
     """One (dim, K) array or a list of them (one per trial) -> list of float arrays."""
-    if isinstance(a, np.ndarray) and a.ndim == 2:
-        return [np.asarray(a, float)]
-    return [np.asarray(x, float) for x in a]
+    return list(trial_arrays(a))
 
 
 def trial_arrays(a) -> Iterator[np.ndarray]:

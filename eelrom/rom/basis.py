@@ -19,6 +19,8 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
+from .base import trial_arrays
+
 
 @dataclass
 class PODBasis:
@@ -65,8 +67,7 @@ def pod_basis(trials: Iterable[np.ndarray] | Sequence[Callable[[], np.ndarray]],
     """
     us = s = None
     keep = max(rank, per_trial_rank)
-    for t in trials:
-        x = np.asarray(t() if callable(t) else t, float)
+    for x in trial_arrays(trials):
         part, _ = _gram_svd(x, per_trial_rank, rtol)
         del x
         us, s = _gram_svd(part if us is None else np.concatenate([us, part], axis=1), keep, rtol)
