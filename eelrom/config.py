@@ -116,6 +116,10 @@ class IntegratorConfig(Strict):
     rayleigh_mass: float = Field(0.1, ge=0)
     rayleigh_stiffness: float = Field(0.1, ge=0)
     rotation: Literal["large", "polar"] = Field("polar", description="polar: rotation-invariant, moment-free (default); large: SOFA's edge frame")
+    tangent: Literal["projected", "corotational"] = Field(
+        "projected", description="projected: R K0 R^T with the element's rigid motions projected out, so the "
+        "step and the stiffness damping conserve angular momentum about the pivot line (default); "
+        "corotational: R K0 R^T as SOFA, whose damping forces spin the body about the pivots")
     newton_iterations: int = Field(1, ge=1, le=50, description="1 = one linearized solve per step")
     newton_tol: float = Field(1e-6, gt=0)
     linear_solver: Literal["direct", "pcg", "sofa_cg"] = Field(

@@ -46,9 +46,10 @@ def test_kernel_matches_numpy_reference():
     rng = np.random.default_rng(1)
     q = Rotation.from_rotvec([0.4, -0.9, 0.3]).as_matrix()
     x = (model.nodes @ q.T + 0.01 * rng.standard_normal(model.nodes.shape)).ravel()
-    for rot in ("polar", "large"):
+    for rot, tangent in [("polar", "projected"), ("polar", "corotational"), ("large", "projected"),
+                         ("large", "corotational")]:
         m = CorotationalModel(model.nodes, model.tets, np.full(len(model.tets), E), NU, model.mass,
-                              model.fixed_nodes, rot)
+                              model.fixed_nodes, rot, tangent)
         f, k = m.force_and_tangent(x)
         f_ref, k_ref = reference_force(m, x)
         assert np.allclose(f, f_ref, rtol=1e-10, atol=1e-12 * np.abs(f_ref).max())
@@ -206,3 +207,36 @@ def test_nodal_rotations_and_warped_preconditioner_follow_a_rigid_rotation():
         counts[warp] = (solver.stats.factorizations - before[0], solver.stats.cg_iterations - before[1])
     assert counts[True][0] == 0 and counts[True][1] <= 2  # no refactorization, one or two CG steps
     assert counts[False][0] == 1  # the stale, unrotated factor was not good enough
+
+
+def test_pinned_beam_conserves_angular_momentum_about_the_pivot_line():
+    """A beam pinned at two nodes on the y axis, released from a bent shape: with no external
+    moment the implicit step gives H_{n+1} = H_n / (1 + h alpha) exactly for the projected
+    tangent (here H_0 = 0, so H stays 0); SOFA's R K0 R^T tangent lets the stiffness damping
+    and the linearization spin the beam about the pivots."""
+    nodes, tets = box_mesh(12, 3, 2, 4.0, 1.0, 0.5)
+    pivots = np.flatnonzero(np.isclose(nodes[:, 0], 0) & np.isclose(nodes[:, 2], 0) & (np.isclose(nodes[:, 1], 0)
+                                                                                       | np.isclose(nodes[:, 1], 1.0)))
+    assert len(pivots) == 2
+    mass = np.full(len(nodes), 1e-2)  # h^2 K and M of one order, so roundoff does not hide H
+    bend = Rotation.from_rotvec([0.0, 0.3, 0.0])  # bend the posterior half about y, in the x-z plane
+    x0 = nodes.copy()
+    back = nodes[:, 0] > 2.0
+    x0[back] = bend.apply(nodes[back] - [2.0, 0, 0]) + [2.0, 0, 0]
+    spin = {}
+    for tangent in ("projected", "corotational"):
+        model = CorotationalModel(nodes, tets, np.full(len(tets), E), NU, mass, pivots, tangent=tangent)
+        sim = Simulator(model, np.zeros((0, 3), int), np.zeros(0, int),
+                        IntegratorConfig(dt=0.01, rayleigh_mass=0.1, rayleigh_stiffness=0.1, linear_solver="direct"))
+        sim.state.x[:] = x0.ravel()
+        h_max, scale = 0.0, 0.0
+        for _ in range(20):
+            s = sim.step(np.zeros(0))
+            r, v = s.x.reshape(-1, 3), s.v.reshape(-1, 3)
+            h_y = (mass * (r[:, 2] * v[:, 0] - r[:, 0] * v[:, 2])).sum()  # about the y axis through the pivots
+            h_max = max(h_max, abs(h_y))
+            scale = max(scale, (mass * np.linalg.norm(r, axis=1) * np.linalg.norm(v, axis=1)).sum())
+        spin[tangent] = h_max / scale
+    print("max |H_y| / sum m |r||v|:", spin)
+    assert spin["projected"] < 1e-10
+    assert spin["corotational"] > 1e-4

@@ -177,9 +177,15 @@ class CorotationalModel:
     mass : (N,) lumped nodal masses (kg)
     fixed_nodes : (F,) nodes with all three DOFs fixed
     rotation : 'polar' (default) or 'large'
+    tangent : 'projected' (default: ``P^T R K0 R^T P``, P off each element's current rigid
+        motions, so the tangent's forces carry no net moment) or 'corotational' (``R K0 R^T``)
     """
 
-    def __init__(self, nodes, tets, young, poisson, mass, fixed_nodes, rotation: str = "polar"):
+    def __init__(self, nodes, tets, young, poisson, mass, fixed_nodes, rotation: str = "polar",
+                 tangent: str = "projected"):
+        if tangent not in ("projected", "corotational"):
+            raise ValueError(f"tangent must be 'projected' or 'corotational', got {tangent!r}")
+        self.tangent_kind = tangent
         self.nodes = np.asarray(nodes, float)
         self.tets = np.asarray(tets, np.int64)
         self.rotation = rotation
@@ -203,7 +209,8 @@ class CorotationalModel:
         from .kernels import corotational_pass
 
         f, data, ok = corotational_pass(x.reshape(-1, 3), self.tets, self.rest, self.rotation == "polar",
-                                        self.k0, self.nodes, self.assembler.slots, self.assembler.nnz, want_matrix)
+                                        self.k0, self.nodes, self.assembler.slots, self.assembler.nnz, want_matrix,
+                                        self.tangent_kind == "projected")
         if not ok:
             f[:] = np.nan  # an element inverted: the caller's finiteness check reports it
         if not want_matrix:
@@ -242,4 +249,22 @@ def reference_force(model: CorotationalModel, x: np.ndarray) -> tuple[np.ndarray
     fe = np.einsum("eij,eaj->eai", r, fl)
     edof = (3 * model.tets[:, :, None] + np.arange(3)).ravel()
     f = np.bincount(edof, weights=fe.ravel(), minlength=model.n_dof)
-    return f, model.assembler.matrix(block_rotate(r, model.k0))
+    ke = block_rotate(r, model.k0)
+    if model.tangent_kind == "projected":
+        q = rigid_modes(xn[model.tets])
+        proj = np.eye(12) - q @ np.swapaxes(q, 1, 2)
+        ke = proj @ ke @ proj
+    return f, model.assembler.matrix(ke)
+
+
+def rigid_modes(xe: np.ndarray) -> np.ndarray:
+    """Orthonormal infinitesimal rigid motions (E, 12, 6) of elements at positions ``xe`` (E, 4, 3)."""
+    d = xe - xe.mean(axis=1, keepdims=True)
+    e = len(xe)
+    q = np.zeros((e, 4, 3, 6))
+    q[:, :, [0, 1, 2], [0, 1, 2]] = 1.0
+    for k in range(3):  # spin about axis k: omega_k e_k x d
+        axis = np.zeros(3)
+        axis[k] = 1.0
+        q[:, :, :, 3 + k] = np.cross(axis, d)
+    return np.linalg.qr(q.reshape(e, 12, 6))[0]

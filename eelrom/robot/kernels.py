@@ -61,7 +61,57 @@ def polar_rotation(f, r):
 
 
 @njit(cache=True)
-def corotational_pass(x, tets, rest, polar, k0, x_rest, slots, nnz, want_matrix):
+def _project_rigid(x, tet, ke, rot, jac, jinv, y, w):
+    """``ke <- P ke P`` in place, ``P = I - T T^T / 4 - Rot J^-1 Rot^T`` (rigid motions of the element at x).
+
+    ``ke`` annihilates translations (``ke T = 0``), so with ``Y = ke Rot``,
+    ``W = Rot J^-1`` and ``Z = Rot^T Y``: ``P ke P = ke - Y W^T - W Y^T + W Z W^T``.
+    The result has zero net force and moment about the current configuration, so
+    the implicit step and the stiffness-proportional damping conserve angular momentum.
+    """
+    c0 = 0.25 * (x[tet[0], 0] + x[tet[1], 0] + x[tet[2], 0] + x[tet[3], 0])
+    c1 = 0.25 * (x[tet[0], 1] + x[tet[1], 1] + x[tet[2], 1] + x[tet[3], 1])
+    c2 = 0.25 * (x[tet[0], 2] + x[tet[1], 2] + x[tet[2], 2] + x[tet[3], 2])
+    for a in range(4):  # velocity of node a under spin omega: omega x d_a = Rot_a omega, Rot_a = -skew(d_a)
+        d0, d1, d2 = x[tet[a], 0] - c0, x[tet[a], 1] - c1, x[tet[a], 2] - c2
+        rot[3 * a, 0], rot[3 * a, 1], rot[3 * a, 2] = 0.0, d2, -d1
+        rot[3 * a + 1, 0], rot[3 * a + 1, 1], rot[3 * a + 1, 2] = -d2, 0.0, d0
+        rot[3 * a + 2, 0], rot[3 * a + 2, 1], rot[3 * a + 2, 2] = d1, -d0, 0.0
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for k in range(12):
+                s += rot[k, i] * rot[k, j]
+            jac[i, j] = s
+    _inv3(jac, jinv)
+    for i in range(12):
+        for j in range(3):
+            sy = 0.0
+            for k in range(12):
+                sy += ke[i, k] * rot[k, j]
+            y[i, j] = sy
+            w[i, j] = rot[i, 0] * jinv[0, j] + rot[i, 1] * jinv[1, j] + rot[i, 2] * jinv[2, j]
+    z = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for k in range(12):
+                s += rot[k, i] * y[k, j]
+            z[i, j] = s
+    wz = np.empty((12, 3))
+    for i in range(12):
+        for j in range(3):
+            wz[i, j] = w[i, 0] * z[0, j] + w[i, 1] * z[1, j] + w[i, 2] * z[2, j]
+    for i in range(12):
+        for j in range(12):
+            s = 0.0
+            for k in range(3):
+                s += -y[i, k] * w[j, k] - w[i, k] * y[j, k] + wz[i, k] * w[j, k]
+            ke[i, j] += s
+
+
+@njit(cache=True)
+def corotational_pass(x, tets, rest, polar, k0, x_rest, slots, nnz, want_matrix, project):
     """Forces (3N,) and tangent CSR data (nnz,) at positions ``x`` (N, 3).
 
     Parameters
@@ -75,6 +125,10 @@ def corotational_pass(x, tets, rest, polar, k0, x_rest, slots, nnz, want_matrix)
     slots : (E, 144) CSR data position of each element entry, -1 for fixed DOFs
     nnz : int
     want_matrix : bool
+    project : bool
+        Tangent ``P^T R K0 R^T P`` with ``P`` the projector off the element's
+        infinitesimal rigid motions at ``x`` (as in element-independent
+        corotational formulations) instead of ``R K0 R^T``.
 
     Returns
     -------
@@ -92,6 +146,12 @@ def corotational_pass(x, tets, rest, polar, k0, x_rest, slots, nnz, want_matrix)
     local = np.empty(12)
     fl = np.empty(12)
     rk = np.empty((3, 3))
+    ke = np.empty((12, 12))
+    rot = np.empty((12, 3))
+    jac = np.empty((3, 3))
+    jinv = np.empty((3, 3))
+    y = np.empty((12, 3))
+    w = np.empty((12, 3))
     for e in range(n_el):
         n0, n1, n2, n3 = tets[e, 0], tets[e, 1], tets[e, 2], tets[e, 3]
         for i in range(3):
@@ -139,16 +199,23 @@ def corotational_pass(x, tets, rest, polar, k0, x_rest, slots, nnz, want_matrix)
         if want_matrix:
             for a in range(4):
                 for b in range(4):
-                    # rk = R K0_ab
+                    # rk = R K0_ab, ke_ab = R K0_ab R^T
                     for i in range(3):
                         for j in range(3):
                             rk[i, j] = (r[i, 0] * k0[e, 3 * a, 3 * b + j] + r[i, 1] * k0[e, 3 * a + 1, 3 * b + j]
                                         + r[i, 2] * k0[e, 3 * a + 2, 3 * b + j])
                     for i in range(3):
                         for j in range(3):
+                            ke[3 * a + i, 3 * b + j] = rk[i, 0] * r[j, 0] + rk[i, 1] * r[j, 1] + rk[i, 2] * r[j, 2]
+            if project:
+                _project_rigid(x, tets[e], ke, rot, jac, jinv, y, w)
+            for a in range(4):
+                for b in range(4):
+                    for i in range(3):
+                        for j in range(3):
                             slot = slots[e, (3 * a + i) * 12 + 3 * b + j]
                             if slot >= 0:
-                                data[slot] += rk[i, 0] * r[j, 0] + rk[i, 1] * r[j, 1] + rk[i, 2] * r[j, 2]
+                                data[slot] += ke[3 * a + i, 3 * b + j]
     return force, data, ok
 
 

@@ -44,7 +44,8 @@ def trial_inputs(trial: int, a_high: float, cfg: TrialsConfig, steps: int, dt: f
     return u
 
 
-def build_model(mesh: EelMesh, material: MaterialConfig, rotation: str = "polar") -> CorotationalModel:
+def build_model(mesh: EelMesh, material: MaterialConfig, rotation: str = "polar",
+                tangent: str = "projected") -> CorotationalModel:
     """The corotational model of the robot: moduli per region, lumped mass, pivots fixed."""
     young = np.empty(len(mesh.tets))
     young[mesh.region == SILICONE] = material.young_silicone
@@ -58,11 +59,11 @@ def build_model(mesh: EelMesh, material: MaterialConfig, rotation: str = "polar"
 
         vol = tet_volumes(mesh.nodes, mesh.tets)
         mass = np.bincount(mesh.tets.ravel(), weights=np.repeat(vol * material.density / 4, 4), minlength=n)
-    return CorotationalModel(mesh.nodes, mesh.tets, young, material.poisson, mass, mesh.pivots, rotation)
+    return CorotationalModel(mesh.nodes, mesh.tets, young, material.poisson, mass, mesh.pivots, rotation, tangent)
 
 
 def build_simulator(mesh: EelMesh, cfg: SimulateConfig) -> Simulator:
-    model = build_model(mesh, cfg.material, cfg.integrator.rotation)
+    model = build_model(mesh, cfg.material, cfg.integrator.rotation, cfg.integrator.tangent)
     return Simulator(model, mesh.tris, mesh.tri_chamber.astype(np.int64), cfg.integrator)
 
 
