@@ -39,24 +39,6 @@ def antagonistic_map(m: int) -> np.ndarray:
     return t
 
 
-def excited_input_basis(inputs, antagonistic: bool = True, tol: float = 1e-6) -> np.ndarray:
-    """Orthonormal basis (m/2, q) of the independent-channel directions that ``inputs`` excite.
-
-    ``inputs`` is a sequence of (m, K_i) input records (the ROM's training trials).
-    A ROM learns nothing about input directions its data never contain (the
-    study's training trials drive the three segments with phases 0/120/240 degrees,
-    so their sum is always zero), and an MPC free to use them acts on a guess.
-    Directions with singular value below ``tol`` times the largest are dropped.
-    """
-    mats = [np.asarray(u, float) for u in inputs]
-    tmap = antagonistic_map(mats[0].shape[0]) if antagonistic else np.eye(mats[0].shape[0])
-    w = np.concatenate([np.linalg.lstsq(tmap, u, rcond=None)[0] for u in mats], axis=1)
-    left, s, _ = np.linalg.svd(w, full_matrices=False)
-    if not s.size or s[0] == 0:
-        raise EelromError("the training inputs are all zero: no input direction is excited")
-    return left[:, s > tol * s[0]]
-
-
 @njit(cache=True)
 def _adjoint(at: np.ndarray, z: np.ndarray) -> np.ndarray:
     """``lam_n = z_n + A^T lam_{n+1}`` backward over columns n = T-1..0 of z (r, T)."""
@@ -96,14 +78,10 @@ class MPC:
     rate_weight : scalar c_du (W_du = c_du I)
     u_max : bound on |u_i|_inf
     antagonistic : optimize the m/2 independent channels of antagonistic pairs
-    input_basis : (m/2, q) or (m, q) orthonormal columns, optional
-        Restrict the independent channels to ``w = input_basis v`` (the input
-        directions the ROM was identified on, see :func:`excited_input_basis`);
-        the bound on |u| then becomes 2 m/2 general constraints per step.
     """
 
     def __init__(self, rom: LinearROM, *, horizon: int, output_weights, input_weight: float, rate_weight: float,
-                 u_max: float, antagonistic: bool = True, input_basis=None):
+                 u_max: float, antagonistic: bool = True):
         if horizon < 1:
             raise EelromError("the MPC horizon must be at least 1")
         if u_max <= 0:
@@ -118,14 +96,6 @@ class MPC:
         if (w_y < 0).any():
             raise EelromError("output weights must be non-negative")
         self.tmap = antagonistic_map(m) if antagonistic else np.eye(m)
-        general = input_basis is not None
-        if general:
-            basis = np.asarray(input_basis, float)
-            if basis.ndim != 2 or basis.shape[0] != self.tmap.shape[1] or basis.shape[1] < 1:
-                raise EelromError(f"input_basis must be ({self.tmap.shape[1]}, q) with q >= 1, got {basis.shape}")
-            if not np.allclose(basis.T @ basis, np.eye(basis.shape[1]), atol=1e-8):
-                raise EelromError("input_basis must have orthonormal columns")
-            self.tmap = self.tmap @ basis
         nw = self.tmap.shape[1]
         self.nw = nw
         self.has_d = bool(np.abs(d).max() > 0)
@@ -159,7 +129,7 @@ class MPC:
                 hy[ls, :, ls - dd, :] = np.swapaxes(blocks, 1, 2)
         hy[0, :, 0, :] -= mk[0].T @ (w_y[:, None] * mk[0])  # y_0 is not in the cost
         h = hy.reshape(n, n)
-        tt = self.tmap.T @ self.tmap  # 2 I for antagonistic pairs (and for an orthonormal input basis)
+        tt = self.tmap.T @ self.tmap  # 2 I for antagonistic pairs
         ru = np.kron(np.eye(tu), input_weight * tt)
         if self.has_d:
             ru[-nw:, -nw:] = 0.0  # u_T is not penalized
@@ -184,13 +154,8 @@ class MPC:
         if not np.isfinite(self.H).all() or not np.isfinite(self.fx).all():
             raise EelromError(self._ill_posed())
         self.qp = daqp.Model()
-        if general:  # |tmap v_i|_inf <= u_max on each block; the pairs' second rows repeat the first, so use those
-            rows = self.tmap[::2] if antagonistic else self.tmap
-            cons = np.kron(np.eye(tu), rows)
-        else:
-            cons = np.zeros((0, n))
-        lim = np.full(cons.shape[0] or n, self.u_max)
-        flag = self.qp.setup(self.H, np.zeros(n), cons, lim, -lim)[0]
+        lim = np.full(n, self.u_max)
+        flag = self.qp.setup(self.H, np.zeros(n), np.zeros((0, n)), lim, -lim)[0]
         if flag < 0:
             raise EelromError(self._ill_posed(f" (DAQP setup exit flag {flag})"))
 
