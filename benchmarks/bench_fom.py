@@ -1,8 +1,10 @@
 """Full-order model step time: eelrom's simulator against a plain baseline, in the same run.
 
-eelrom:   compiled element loop + CG preconditioned by a reused sparse factorization,
-          rotated to the current nodal frames (refactored only when CG needs more than
-          `refactor_iterations`); also timed without the rotation ("no warp").
+eelrom:   compiled element loop + CG preconditioned by a reused sparse factorization
+          (MKL PARDISO with its symbolic analysis reused, where pypardiso is installed),
+          rotated to the current nodal frames and refactored once a solve costs more CG
+          iterations than the average since the last factorization; also timed with
+          SciPy's SuperLU as the factorization (eelrom before PARDISO).
 baseline: the numpy reference assembly of the same tangent and scipy's `spsolve`
           (SuperLU, default ordering) every step.
 
@@ -13,6 +15,7 @@ steps (refactorizations included), i.e. what a trial costs per step.
 
     python benchmarks/bench_fom.py                 # tiny, quick, desktop
     python benchmarks/bench_fom.py --paper         # also one step at paper scale (slow)
+    python benchmarks/bench_fom.py --mesh-store S  # keep the meshes in an eelrom store S (desktop: 3 min)
 """
 
 from __future__ import annotations
@@ -59,20 +62,37 @@ def time_steps(step, n):
     return np.array(times)
 
 
-def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float) -> dict:
+def load_or_build(name: str, mesh_store: str | None):
+    """Mesh a preset (and keep it in ``mesh_store`` when given); returns (mesh, seconds to mesh)."""
     t0 = time.perf_counter()
-    mesh = build_mesh(preset(name))
-    t_mesh = time.perf_counter() - t0
+    if mesh_store is None:
+        return build_mesh(preset(name)), time.perf_counter() - t0
+    from eelrom.stages import _job, load_mesh, write_mesh
+    from eelrom.store import ArtifactStore
+
+    store, job = ArtifactStore(mesh_store), _job("mesh", preset(name).model_dump(mode="json"), {}, "eelrom mesh")
+    if not store.exists(job.ref):
+        mesh = build_mesh(preset(name))
+        with store.writer(job.ref, config=job.config, upstream={}) as w:
+            write_mesh(w, mesh)
+    return load_mesh(store.open(job.ref)), time.perf_counter() - t0
+
+
+def with_integrator(cfg: SimulateConfig, **update) -> SimulateConfig:
+    return cfg.model_copy(update={"integrator": cfg.integrator.model_copy(update=update)})
+
+
+def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store: str | None) -> dict:
+    mesh, t_mesh = load_or_build(name, mesh_store)
     cfg = SimulateConfig()
     u = trial_inputs(40, a_high, cfg.trials, max(n_eelrom, n_base) + 1, cfg.integrator.dt)
-    sim = build_simulator(mesh, cfg)
-    sim.step(u[:, 0])  # compile the kernels, first factorization
-    ts = time_steps(lambda k: sim.step(u[:, k + 1]), n_eelrom)
-    x_e = sim.state.x.copy()
-    plain = build_simulator(mesh, cfg.model_copy(update={"integrator": cfg.integrator.model_copy(
-        update={"warp_preconditioner": False})}))
-    plain.step(u[:, 0])
-    tp = time_steps(lambda k: plain.step(u[:, k + 1]), n_eelrom)
+    runs = {}
+    for label, c in (("eelrom", cfg), ("superlu", with_integrator(cfg, factorization="superlu"))):
+        sim = build_simulator(mesh, c)
+        sim.step(u[:, 0])  # compile the kernels, first factorization
+        ts = time_steps(lambda k: sim.step(u[:, k + 1]), n_eelrom)
+        runs[label] = (sim, ts)
+    sim, ts = runs["eelrom"]
     base = build_simulator(mesh, cfg)
     base.step(u[:, 0])
     tb = time_steps(lambda k: baseline_step(base, u[:, k + 1]), n_base)
@@ -82,18 +102,20 @@ def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float) -> dict:
     for k in range(n_base):
         check.step(u[:, k + 1])
     err = np.abs(check.state.x - base.state.x).max() / max(np.abs(base.state.x - mesh.nodes.ravel()).max(), 1e-30)
+    st, sl = sim.solver.stats, runs["superlu"][0].solver.stats
     return {"mesh": name, "dof": mesh.n_dof, "tets": len(mesh.tets), "mesh_s": t_mesh,
-            "eelrom_ms": 1e3 * np.mean(ts), "baseline_ms": 1e3 * np.mean(tb), "nowarp_ms": 1e3 * np.mean(tp),
-            "nowarp_factorizations": plain.solver.stats.factorizations,
-            "cg_per_step": sim.solver.stats.cg_iterations / sim.solver.stats.solves,
-            "factorizations": sim.solver.stats.factorizations, "steps": n_eelrom, "rel_diff": err,
-            "moved_mm": float(np.abs(x_e - mesh.nodes.ravel()).max())}
+            "factorization": sim.solver.factorization,
+            "eelrom_ms": 1e3 * np.mean(ts), "baseline_ms": 1e3 * np.mean(tb),
+            "superlu_ms": 1e3 * np.mean(runs["superlu"][1]), "superlu_factorizations": sl.factorizations,
+            "cg_per_step": st.cg_iterations / st.solves, "factorizations": st.factorizations, "steps": n_eelrom,
+            "rel_diff": err, "moved_mm": float(np.abs(sim.state.x - mesh.nodes.ravel()).max())}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--paper", action="store_true", help="also time one step on the paper-scale mesh")
     ap.add_argument("--meshes", default="tiny,quick,desktop")
+    ap.add_argument("--mesh-store", default=None, help="eelrom store to keep the meshes in between runs")
     ap.add_argument("--a-high", type=float, default=None,
                     help="A_H (kPa) of the trial-40 inputs (default: 10 on tiny's smooth chambers, else 80)")
     args = ap.parse_args()
@@ -103,11 +125,12 @@ def main() -> None:
     plan = {"tiny": (200, 20, 10.0), "quick": (200, 10, 80.0), "desktop": (60, 2, 80.0)}
     for name in args.meshes.split(","):
         n_e, n_b, a_high = plan.get(name, (30, 2, 80.0))
-        rows.append(bench_mesh(name, n_e, n_b, args.a_high or a_high))
+        rows.append(bench_mesh(name, n_e, n_b, args.a_high or a_high, args.mesh_store))
         r = rows[-1]
-        print(f"{r['mesh']:8s} {r['dof']:7d} DOF {r['tets']:7d} tets | eelrom {r['eelrom_ms']:8.1f} ms/step "
-              f"(CG {r['cg_per_step']:.1f}/step, {r['factorizations']} factorizations in {r['steps']} steps; "
-              f"no warp {r['nowarp_ms']:.1f} ms, {r['nowarp_factorizations']} factorizations) | "
+        print(f"{r['mesh']:8s} {r['dof']:7d} DOF {r['tets']:7d} tets | eelrom ({r['factorization']}) "
+              f"{r['eelrom_ms']:8.1f} ms/step (CG {r['cg_per_step']:.1f}/step, {r['factorizations']} "
+              f"factorizations in {r['steps']} steps; with SuperLU {r['superlu_ms']:.1f} ms, "
+              f"{r['superlu_factorizations']} factorizations) | "
               f"baseline {r['baseline_ms']:9.1f} ms/step | speed-up {r['baseline_ms'] / r['eelrom_ms']:6.1f}x | "
               f"state diff {r['rel_diff']:.1e} | mesh {r['mesh_s']:.1f} s", flush=True)
     if len(rows) >= 3:
@@ -116,10 +139,8 @@ def main() -> None:
         bb = np.polyfit(dof, np.log([r["baseline_ms"] for r in rows]), 1)[0]
         print(f"time-per-step scaling exponent (vs DOF): eelrom {ee:.2f}, baseline {bb:.2f}")
     if args.paper:
-        t0 = time.perf_counter()
-        mesh = build_mesh(preset("paper"))
-        print(f"paper mesh: {mesh.n_dof} DOF, {len(mesh.tets)} tets, meshed in {time.perf_counter() - t0:.0f} s",
-              flush=True)
+        mesh, t_mesh = load_or_build("paper", args.mesh_store)
+        print(f"paper mesh: {mesh.n_dof} DOF, {len(mesh.tets)} tets, meshed or loaded in {t_mesh:.0f} s", flush=True)
         cfg = SimulateConfig()
         sim = build_simulator(mesh, cfg)
         u = trial_inputs(40, args.a_high or 80.0, cfg.trials, 3, cfg.integrator.dt)

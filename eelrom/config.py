@@ -127,7 +127,13 @@ class IntegratorConfig(Strict):
         "sofa_cg: unpreconditioned CG truncated at cg_max_iterations (SOFA-like)"
     )
     tol: float = Field(1e-8, gt=0, lt=1, description="relative residual of each linear solve")
-    refactor_iterations: int = Field(25, ge=1, description="pcg: refactor when CG needed more")
+    factorization: Literal["auto", "pardiso", "superlu"] = Field(
+        "auto", description="sparse factorization of direct and pcg: MKL PARDISO (multithreaded Cholesky, "
+        "symbolic analysis reused) where pypardiso is installed, else SciPy's SuperLU")
+    refactor_iterations: int = Field(25, ge=1, description="pcg: refactor when CG needs more")
+    refactor_cost: float | None = Field(None, gt=0, description="pcg: a factorization's cost in CG iterations; "
+                                        "refactor once a solve costs more than the average since the last "
+                                        "factorization (null: the backend's default)")
     warp_preconditioner: bool = Field(True, description="pcg: rotate the stored factor to the current "
                                       "nodal frames (fewer refactorizations under large motion)")
     cg_max_iterations: int = Field(25, ge=1, description="sofa_cg: iteration cap")

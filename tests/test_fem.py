@@ -240,3 +240,47 @@ def test_pinned_beam_conserves_angular_momentum_about_the_pivot_line():
     print("max |H_y| / sum m |r||v|:", spin)
     assert spin["projected"] < 1e-10
     assert spin["corotational"] > 1e-4
+
+
+def test_pardiso_cholesky_matches_superlu_and_reuses_its_analysis():
+    pytest.importorskip("pypardiso")
+    from eelrom.robot.simulator import PardisoCholesky, factorize
+
+    model, _ = cantilever(8, 2, 2, density=1e-3)
+    import scipy.sparse as sp
+
+    def lhs(x):
+        return (model.tangent(x) * 1e-3 + sp.diags(model.mass_dof[model.free])).tocsr()
+
+    rhs = np.random.default_rng(3).standard_normal(len(model.free))
+    a0 = lhs(model.nodes.ravel())
+    chol = PardisoCholesky(a0)
+    assert np.abs(chol.solve(rhs) - factorize(a0).solve(rhs)).max() <= 1e-10 * np.abs(factorize(a0).solve(rhs)).max()
+    pattern = chol._pattern
+    a1 = lhs((model.nodes @ Rotation.from_rotvec([0.1, 0.5, -0.2]).as_matrix().T).ravel())
+    chol.refactor(a1)  # same pattern: numerical factorization only
+    assert chol._pattern is pattern
+    x1 = chol.solve(rhs)
+    assert np.linalg.norm(a1 @ x1 - rhs) <= 1e-10 * np.linalg.norm(rhs)
+
+
+def test_pcg_refactors_when_a_solve_costs_more_than_the_average_since_the_factor():
+    import scipy.sparse as sp
+
+    from eelrom.robot.simulator import LinearSolver
+
+    model, _ = cantilever(8, 2, 2, density=1e-3)
+    rhs = np.random.default_rng(0).standard_normal(len(model.free))
+    angles = np.linspace(0, 0.6, 13)
+    mats = [(model.tangent((model.nodes @ Rotation.from_rotvec([0, 0, t]).as_matrix().T
+                            + 0.02 * np.sin(model.nodes) * t).ravel()) * 1e-3
+             + sp.diags(model.mass_dof[model.free])).tocsr() for t in angles]
+    counts = {}
+    for cost in (1.0, 1e6):  # factorizations cheap: refactor often; dear: only when CG fails
+        solver = LinearSolver("pcg", tol=1e-10, refactor_iterations=50, factorization="superlu", refactor_cost=cost)
+        for a in mats:
+            x = solver.solve(a, rhs)
+            assert np.linalg.norm(a @ x - rhs) <= 1.01e-10 * np.linalg.norm(rhs)
+        counts[cost] = solver.stats.factorizations
+    # dear: refactored only when CG ran out of iterations; cheap: whenever a solve got costlier than average
+    assert counts[1e6] <= 2 and counts[1.0] >= counts[1e6] + 2, counts

@@ -116,7 +116,9 @@ def test_interrupted_sweep_computes_only_the_rest(tmp_path, tiny_mesh_store, mon
 
 
 def test_sequential_and_dask_local_cluster_give_identical_artifacts(tmp_path, tiny_mesh_store):
-    plan = _plan("simulate.steps=4", "simulate.run_trials=[40,17,36]")
+    # SuperLU: PARDISO's multithreaded factorization differs in the last bits with the thread count
+    # (2 threads in this process, 1 per Dask worker; measured 1e-10 relative on the quick mesh)
+    plan = _plan("simulate.steps=4", "simulate.run_trials=[40,17,36]", "simulate.integrator.factorization=superlu")
     a = _copy_store(tiny_mesh_store, tmp_path / "a")
     b = _copy_store(tiny_mesh_store, tmp_path / "b")
     with Executor("sequential", quiet=True) as ex:

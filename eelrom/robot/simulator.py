@@ -21,15 +21,70 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..config import IntegratorConfig
-from ..errors import SimulationDiverged
+from ..errors import EelromError, SimulationDiverged
 from .fem import CorotationalModel
 from .pressure import pressure_force, pressure_stiffness
 
 
 def factorize(a: sp.spmatrix):
-    """Sparse LU of a symmetric positive definite matrix with a symmetric fill-reducing order."""
+    """Sparse LU of a symmetric positive definite matrix with a symmetric fill-reducing order (SuperLU)."""
     return spla.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                      options={"SymmetricMode": True})
+
+
+def pardiso_available() -> bool:
+    try:
+        import pypardiso  # noqa: F401  (MKL; x86_64 only)
+    except (ImportError, OSError):
+        return False
+    return True
+
+
+class PardisoCholesky:
+    """Cholesky of SPD matrices of one sparsity pattern by MKL PARDISO (through pypardiso).
+
+    The fill-reducing order and symbolic analysis (phase 11) are done for the
+    first matrix only; :meth:`refactor` repeats just the numerical factorization
+    (phase 22), and :meth:`solve` the triangular solves (phase 33). Both use every core.
+    """
+
+    def __init__(self, a: sp.csr_matrix):
+        import pypardiso
+
+        self._solver = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
+        self._pattern = None
+        self.refactor(a)
+
+    def _upper(self, a: sp.spmatrix) -> sp.csr_matrix:
+        up = sp.triu(a, format="csr")
+        up.sort_indices()
+        return up
+
+    def refactor(self, a: sp.spmatrix) -> None:
+        up = self._upper(a)
+        ps = self._solver
+        ps._check_A(up)
+        same = (self._pattern is not None and np.array_equal(up.indptr, self._pattern[0])
+                and np.array_equal(up.indices, self._pattern[1]))
+        dummy = np.zeros((up.shape[0], 1))
+        if not same:
+            ps.set_phase(11)
+            ps._call_pardiso(up, dummy)
+            self._pattern = (up.indptr.copy(), up.indices.copy())
+        ps.set_phase(22)
+        ps._call_pardiso(up, dummy)
+        self._a = up
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        ps = self._solver
+        ps.set_phase(33)
+        return ps._call_pardiso(self._a, np.asfortranarray(b, dtype=float))
+
+    def __del__(self):
+        try:
+            self._solver.free_memory(everything=True)
+        except Exception:  # interpreter shutdown
+            pass
 
 
 @dataclass
@@ -46,11 +101,20 @@ class SolverStats:
         return dict(self.__dict__)
 
 
+#: a numerical factorization's cost in preconditioned CG iterations, measured on the
+#: desktop mesh (benchmarks/bench_fom.py prints the timings): PARDISO reuses its
+#: symbolic analysis, SuperLU orders and factors from scratch
+REFACTOR_COST = {"pardiso": 6.0, "superlu": 40.0}
+
+
 class LinearSolver:
     """Solves ``A v = b`` for a slowly changing SPD ``A``.
 
     ``direct`` factors every call; ``pcg`` runs CG preconditioned by the last
-    factorization and refactors when CG needs more than ``refactor_iterations``.
+    factorization and refactors when a solve needs more CG iterations than the
+    average per solve since that factorization, counting the factorization as
+    ``refactor_cost`` iterations (default per backend, :data:`REFACTOR_COST`), or
+    when CG needs more than ``refactor_iterations``.
     With ``rotations`` (nodal rotations, (N, 3, 3)) given at each solve, the stored
     factor of ``A_f`` is rotated to the current frame, ``P^-1 = W A_f^-1 W^T`` with
     ``W = R R_f^T`` per node: a corotational ``A = (R K0 R^T)`` changes mostly by
@@ -60,16 +124,31 @@ class LinearSolver:
     """
 
     def __init__(self, kind: str = "pcg", tol: float = 1e-8, refactor_iterations: int = 25,
-                 cg_max_iterations: int = 25, free: np.ndarray | None = None):
+                 cg_max_iterations: int = 25, free: np.ndarray | None = None, factorization: str = "auto",
+                 refactor_cost: float | None = None):
         self.kind, self.tol = kind, tol
+        if factorization == "auto":
+            factorization = "pardiso" if pardiso_available() else "superlu"
+        elif factorization == "pardiso" and not pardiso_available():
+            raise EelromError("integrator.factorization: pardiso needs pypardiso and MKL (x86_64); "
+                              "use superlu or auto")
+        self.factorization = factorization
+        self.refactor_cost = REFACTOR_COST[factorization] if refactor_cost is None else float(refactor_cost)
         self.refactor_iterations, self.cg_max_iterations = refactor_iterations, cg_max_iterations
         self.factor = None
         self.free = free
         self._rot_f = None
+        self._stale, self._since = False, [0, 0]
         self.stats = SolverStats()
 
     def _refactor(self, a, rotations=None):
-        self.factor = factorize(a)
+        if self.factorization == "pardiso":
+            if self.factor is None:
+                self.factor = PardisoCholesky(a)
+            else:
+                self.factor.refactor(a)
+        else:
+            self.factor = factorize(a)
         self._rot_f = rotations
         self.stats.factorizations += 1
 
@@ -103,15 +182,25 @@ class LinearSolver:
             x, _ = self._cg(a, b, guess, None, self.cg_max_iterations)
         else:
             x = None
-            if self.factor is not None:
+            if self.factor is not None and not self._stale:
+                before = self.stats.cg_iterations
                 x, ok = self._cg(a, b, guess, self._preconditioner(a.shape, rotations), self.refactor_iterations)
                 if not ok:
                     x = None
+                else:
+                    # refactor once a solve costs more than the average solve since the last factorization,
+                    # the factorization included (costs in CG iterations; one factorization = refactor_cost):
+                    # from then on a fresh factor lowers the average. Deterministic, unlike wall time.
+                    cost = self.stats.cg_iterations - before
+                    self._since[0] += cost
+                    self._since[1] += 1
+                    self._stale = cost * self._since[1] > self.refactor_cost + self._since[0]
             if x is None:
                 self._refactor(a, rotations)
                 x = self.factor.solve(b)
                 # polish with a few CG steps so the residual meets tol even for ill-conditioned A
                 x, _ = self._cg(a, b, x, self._preconditioner(a.shape, None), self.refactor_iterations)
+                self._since, self._stale = [0, 0], False
         res = np.linalg.norm(a @ x - b) / nb
         self.stats.max_relative_residual = max(self.stats.max_relative_residual, float(res))
         self.stats.seconds += time.perf_counter() - t0
@@ -162,7 +251,8 @@ class Simulator:
         c = self.integrator
         m = self.model
         self.solver = LinearSolver(c.linear_solver, c.tol, c.refactor_iterations, c.cg_max_iterations,
-                                   free=m.free if c.warp_preconditioner else None)
+                                   free=m.free if c.warp_preconditioner else None, factorization=c.factorization,
+                                   refactor_cost=c.refactor_cost)
         self.mass_free = m.mass_dof[m.free]
         self.gravity_force = (m.mass[:, None] * np.asarray(c.gravity)[None, :]).ravel()
         self.state = State(x=m.nodes.ravel().copy(), v=np.zeros(m.n_dof))
