@@ -1,10 +1,10 @@
 """Full-order model step time: eelrom's simulator against a plain baseline, in the same run.
 
-eelrom:   compiled element loop + CG preconditioned by a reused sparse factorization
-          (MKL PARDISO with its symbolic analysis reused, where pypardiso is installed),
+eelrom:   compiled element loop + CG preconditioned by a reused sparse factorization,
           rotated to the current nodal frames and refactored once a solve costs more CG
-          iterations than the average since the last factorization; also timed with
-          SciPy's SuperLU as the factorization (eelrom before PARDISO).
+          iterations than the average since the last factorization; timed with each
+          factorization backend (MKL PARDISO where pypardiso is installed, SciPy's
+          SuperLU); the speed-up is that of the backend `factorization: auto` picks.
 baseline: the numpy reference assembly of the same tangent and scipy's `spsolve`
           (SuperLU, default ordering) every step.
 
@@ -33,6 +33,7 @@ import scipy.sparse.linalg as spla
 from eelrom.config import MeshConfig, SimulateConfig, load_yaml, package_data_dir
 from eelrom.robot.fem import reference_force
 from eelrom.robot.geometry import build_mesh
+from eelrom.robot.simulator import pardiso_available, resolve_factorization
 from eelrom.robot.trials import build_simulator, trial_inputs
 
 
@@ -87,12 +88,14 @@ def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store:
     cfg = SimulateConfig()
     u = trial_inputs(40, a_high, cfg.trials, max(n_eelrom, n_base) + 1, cfg.integrator.dt)
     runs = {}
-    for label, c in (("eelrom", cfg), ("superlu", with_integrator(cfg, factorization="superlu"))):
-        sim = build_simulator(mesh, c)
+    backends = ("pardiso", "superlu") if pardiso_available() else ("superlu",)
+    for label in backends:
+        sim = build_simulator(mesh, with_integrator(cfg, factorization=label))
         sim.step(u[:, 0])  # compile the kernels, first factorization
         ts = time_steps(lambda k: sim.step(u[:, k + 1]), n_eelrom)
         runs[label] = (sim, ts)
-    sim, ts = runs["eelrom"]
+    chosen = resolve_factorization(cfg.integrator.factorization, len(build_simulator(mesh, cfg).model.free))
+    sim, ts = runs[chosen]
     base = build_simulator(mesh, cfg)
     base.step(u[:, 0])
     tb = time_steps(lambda k: baseline_step(base, u[:, k + 1]), n_base)
@@ -102,13 +105,12 @@ def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store:
     for k in range(n_base):
         check.step(u[:, k + 1])
     err = np.abs(check.state.x - base.state.x).max() / max(np.abs(base.state.x - mesh.nodes.ravel()).max(), 1e-30)
-    st, sl = sim.solver.stats, runs["superlu"][0].solver.stats
-    return {"mesh": name, "dof": mesh.n_dof, "tets": len(mesh.tets), "mesh_s": t_mesh,
-            "factorization": sim.solver.factorization,
-            "eelrom_ms": 1e3 * np.mean(ts), "baseline_ms": 1e3 * np.mean(tb),
-            "superlu_ms": 1e3 * np.mean(runs["superlu"][1]), "superlu_factorizations": sl.factorizations,
-            "cg_per_step": st.cg_iterations / st.solves, "factorizations": st.factorizations, "steps": n_eelrom,
-            "rel_diff": err, "moved_mm": float(np.abs(sim.state.x - mesh.nodes.ravel()).max())}
+    per_backend = {b: {"ms": 1e3 * np.mean(t), "factorizations": sm.solver.stats.factorizations,
+                       "cg_per_step": sm.solver.stats.cg_iterations / sm.solver.stats.solves}
+                   for b, (sm, t) in runs.items()}
+    return {"mesh": name, "dof": mesh.n_dof, "tets": len(mesh.tets), "mesh_s": t_mesh, "factorization": chosen,
+            "eelrom_ms": 1e3 * np.mean(ts), "baseline_ms": 1e3 * np.mean(tb), "backends": per_backend,
+            "steps": n_eelrom, "rel_diff": err, "moved_mm": float(np.abs(sim.state.x - mesh.nodes.ravel()).max())}
 
 
 def main() -> None:
@@ -116,6 +118,7 @@ def main() -> None:
     ap.add_argument("--paper", action="store_true", help="also time one step on the paper-scale mesh")
     ap.add_argument("--meshes", default="tiny,quick,desktop")
     ap.add_argument("--mesh-store", default=None, help="eelrom store to keep the meshes in between runs")
+    ap.add_argument("--paper-steps", type=int, default=20, help="steps timed at paper scale after the first")
     ap.add_argument("--a-high", type=float, default=None,
                     help="A_H (kPa) of the trial-40 inputs (default: 10 on tiny's smooth chambers, else 80)")
     args = ap.parse_args()
@@ -127,12 +130,12 @@ def main() -> None:
         n_e, n_b, a_high = plan.get(name, (30, 2, 80.0))
         rows.append(bench_mesh(name, n_e, n_b, args.a_high or a_high, args.mesh_store))
         r = rows[-1]
-        print(f"{r['mesh']:8s} {r['dof']:7d} DOF {r['tets']:7d} tets | eelrom ({r['factorization']}) "
-              f"{r['eelrom_ms']:8.1f} ms/step (CG {r['cg_per_step']:.1f}/step, {r['factorizations']} "
-              f"factorizations in {r['steps']} steps; with SuperLU {r['superlu_ms']:.1f} ms, "
-              f"{r['superlu_factorizations']} factorizations) | "
-              f"baseline {r['baseline_ms']:9.1f} ms/step | speed-up {r['baseline_ms'] / r['eelrom_ms']:6.1f}x | "
-              f"state diff {r['rel_diff']:.1e} | mesh {r['mesh_s']:.1f} s", flush=True)
+        backends = "; ".join(f"{b} {v['ms']:.1f} ms ({v['factorizations']} factorizations, CG {v['cg_per_step']:.1f}"
+                             f"/step)" for b, v in r["backends"].items())
+        print(f"{r['mesh']:8s} {r['dof']:7d} DOF {r['tets']:7d} tets | {backends}, {r['steps']} steps | "
+              f"baseline {r['baseline_ms']:9.1f} ms/step | eelrom (auto: {r['factorization']}) speed-up "
+              f"{r['baseline_ms'] / r['eelrom_ms']:6.1f}x | state diff {r['rel_diff']:.1e} | mesh {r['mesh_s']:.1f} s",
+              flush=True)
     if len(rows) >= 3:
         dof = np.log([r["dof"] for r in rows])
         ee = np.polyfit(dof, np.log([r["eelrom_ms"] for r in rows]), 1)[0]
@@ -143,14 +146,17 @@ def main() -> None:
         print(f"paper mesh: {mesh.n_dof} DOF, {len(mesh.tets)} tets, meshed or loaded in {t_mesh:.0f} s", flush=True)
         cfg = SimulateConfig()
         sim = build_simulator(mesh, cfg)
-        u = trial_inputs(40, args.a_high or 80.0, cfg.trials, 3, cfg.integrator.dt)
+        n = args.paper_steps
+        u = trial_inputs(40, args.a_high or 80.0, cfg.trials, n + 1, cfg.integrator.dt)
         t0 = time.perf_counter()
         sim.step(u[:, 0])
-        t1 = time.perf_counter()
-        sim.step(u[:, 1])
-        t2 = time.perf_counter()
+        first = time.perf_counter() - t0
+        ts = time_steps(lambda k: sim.step(u[:, k + 1]), n)
+        st = sim.solver.stats
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-        print(f"paper scale: first step (with factorization) {t1 - t0:.1f} s, next step {t2 - t1:.2f} s, "
+        print(f"paper scale ({sim.solver.factorization}): first step (ordering + factorization) {first:.1f} s; "
+              f"next {n} steps mean {ts.mean():.2f} s, median {np.median(ts):.2f} s "
+              f"({st.factorizations} factorizations, CG {st.cg_iterations / st.solves:.1f}/step); "
               f"peak RSS {peak:.2f} GiB (goal: <= 3 s per step)")
 
 

@@ -129,7 +129,8 @@ class IntegratorConfig(Strict):
     tol: float = Field(1e-8, gt=0, lt=1, description="relative residual of each linear solve")
     factorization: Literal["auto", "pardiso", "superlu"] = Field(
         "auto", description="sparse factorization of direct and pcg: MKL PARDISO (multithreaded Cholesky, "
-        "symbolic analysis reused) where pypardiso is installed, else SciPy's SuperLU")
+        "symbolic analysis reused) on meshes of 20,000 free DOFs or more where pypardiso is installed, "
+        "else SciPy's SuperLU")
     refactor_iterations: int = Field(25, ge=1, description="pcg: refactor when CG needs more")
     refactor_cost: float | None = Field(None, gt=0, description="pcg: a factorization's cost in CG iterations; "
                                         "refactor once a solve costs more than the average since the last "
@@ -342,9 +343,7 @@ class ControlConfig(Strict):
     study_input_scale: float = Field(0.08, gt=0, description="A_H on the study's (SOFA) input scale: weights "
                                      "c on that scale become c (scale / A_H)^2 on kPa")
     poles: Poles = Field(
-        (0.6, 0.9), description="observer poles: r real poles evenly in this range. The study's [-0.5, 0.5] "
-        "(kept for estimation) makes the observer fast enough to pass model error straight into the plan; "
-        "on the quick testbench [0.6, 0.9] cut LOpInf's e_r on trial 39 from 1.28 to 0.16 over 300 steps")
+        (-0.5, 0.5), description="observer poles: r real poles evenly in this range (the study's)")
     disturbance_gain: float = Field(0.0, ge=0, lt=1, description="offset-free MPC: gain of a constant "
                                     "output-disturbance estimate (0: the study's loop)")
     experiments: list[ControlExperiment] = Field(

@@ -52,6 +52,9 @@ class PardisoCholesky:
         import pypardiso
 
         self._solver = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
+        # no iterative refinement (its default is 2 steps, each a matvec and another solve: 3x the
+        # cost of a solve); CG around the factor takes care of the residual
+        self._solver.set_iparm(8, 0)
         self._pattern = None
         self.refactor(a)
 
@@ -105,6 +108,23 @@ class SolverStats:
 #: desktop mesh (benchmarks/bench_fom.py prints the timings): PARDISO reuses its
 #: symbolic analysis, SuperLU orders and factors from scratch
 REFACTOR_COST = {"pardiso": 6.0, "superlu": 40.0}
+#: ``factorization: auto`` takes PARDISO from this many free DOFs on (bench_fom: SuperLU was faster
+#: on the 6,372-DOF quick mesh, 94.8 against 120.3 ms per step)
+PARDISO_MIN_DOF = 20_000
+
+
+def resolve_factorization(factorization: str, n_free: int | None = None) -> str:
+    """'pardiso' or 'superlu' for a configured 'auto' | 'pardiso' | 'superlu' and a system size.
+
+    'auto' takes PARDISO where pypardiso is installed and the system has at least
+    :data:`PARDISO_MIN_DOF` unknowns (its threads and call overhead only pay off on large meshes).
+    """
+    if factorization == "auto":
+        large = n_free is None or n_free >= PARDISO_MIN_DOF
+        return "pardiso" if large and pardiso_available() else "superlu"
+    if factorization == "pardiso" and not pardiso_available():
+        raise EelromError("integrator.factorization: pardiso needs pypardiso and MKL (x86_64); use superlu or auto")
+    return factorization
 
 
 class LinearSolver:
@@ -127,13 +147,8 @@ class LinearSolver:
                  cg_max_iterations: int = 25, free: np.ndarray | None = None, factorization: str = "auto",
                  refactor_cost: float | None = None):
         self.kind, self.tol = kind, tol
-        if factorization == "auto":
-            factorization = "pardiso" if pardiso_available() else "superlu"
-        elif factorization == "pardiso" and not pardiso_available():
-            raise EelromError("integrator.factorization: pardiso needs pypardiso and MKL (x86_64); "
-                              "use superlu or auto")
-        self.factorization = factorization
-        self.refactor_cost = REFACTOR_COST[factorization] if refactor_cost is None else float(refactor_cost)
+        self.factorization = resolve_factorization(factorization)
+        self.refactor_cost = REFACTOR_COST[self.factorization] if refactor_cost is None else float(refactor_cost)
         self.refactor_iterations, self.cg_max_iterations = refactor_iterations, cg_max_iterations
         self.factor = None
         self.free = free
@@ -251,7 +266,8 @@ class Simulator:
         c = self.integrator
         m = self.model
         self.solver = LinearSolver(c.linear_solver, c.tol, c.refactor_iterations, c.cg_max_iterations,
-                                   free=m.free if c.warp_preconditioner else None, factorization=c.factorization,
+                                   free=m.free if c.warp_preconditioner else None,
+                                   factorization=resolve_factorization(c.factorization, len(m.free)),
                                    refactor_cost=c.refactor_cost)
         self.mass_free = m.mass_dof[m.free]
         self.gravity_force = (m.mass[:, None] * np.asarray(c.gravity)[None, :]).ravel()
