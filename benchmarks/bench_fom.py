@@ -94,7 +94,7 @@ def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store:
         sim.step(u[:, 0])  # compile the kernels, first factorization
         ts = time_steps(lambda k: sim.step(u[:, k + 1]), n_eelrom)
         runs[label] = (sim, ts)
-    chosen = resolve_factorization(cfg.integrator.factorization, len(build_simulator(mesh, cfg).model.free))
+    chosen = resolve_factorization(cfg.integrator.factorization)
     sim, ts = runs[chosen]
     base = build_simulator(mesh, cfg)
     base.step(u[:, 0])

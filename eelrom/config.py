@@ -129,8 +129,7 @@ class IntegratorConfig(Strict):
     tol: float = Field(1e-8, gt=0, lt=1, description="relative residual of each linear solve")
     factorization: Literal["auto", "pardiso", "superlu"] = Field(
         "auto", description="sparse factorization of direct and pcg: MKL PARDISO (multithreaded Cholesky, "
-        "symbolic analysis reused) on meshes of 20,000 free DOFs or more where pypardiso is installed, "
-        "else SciPy's SuperLU")
+        "symbolic analysis reused) where pypardiso is installed, else SciPy's SuperLU")
     refactor_iterations: int = Field(25, ge=1, description="pcg: refactor when CG needs more")
     refactor_cost: float | None = Field(None, gt=0, description="pcg: a factorization's cost in CG iterations; "
                                         "refactor once a solve costs more than the average since the last "

@@ -108,20 +108,16 @@ class SolverStats:
 #: desktop mesh (benchmarks/bench_fom.py prints the timings): PARDISO reuses its
 #: symbolic analysis, SuperLU orders and factors from scratch
 REFACTOR_COST = {"pardiso": 6.0, "superlu": 40.0}
-#: ``factorization: auto`` takes PARDISO from this many free DOFs on (bench_fom: SuperLU was faster
-#: on the 6,372-DOF quick mesh, 94.8 against 120.3 ms per step)
-PARDISO_MIN_DOF = 20_000
 
 
-def resolve_factorization(factorization: str, n_free: int | None = None) -> str:
-    """'pardiso' or 'superlu' for a configured 'auto' | 'pardiso' | 'superlu' and a system size.
+def resolve_factorization(factorization: str) -> str:
+    """'pardiso' or 'superlu' for a configured 'auto' | 'pardiso' | 'superlu'.
 
-    'auto' takes PARDISO where pypardiso is installed and the system has at least
-    :data:`PARDISO_MIN_DOF` unknowns (its threads and call overhead only pay off on large meshes).
+    'auto' takes PARDISO where pypardiso is installed (faster on every mesh measured:
+    32.0 vs 37.6 ms per step on tiny, 67.2 vs 85.0 on quick, 1.47 vs 3.26 s on desktop).
     """
     if factorization == "auto":
-        large = n_free is None or n_free >= PARDISO_MIN_DOF
-        return "pardiso" if large and pardiso_available() else "superlu"
+        return "pardiso" if pardiso_available() else "superlu"
     if factorization == "pardiso" and not pardiso_available():
         raise EelromError("integrator.factorization: pardiso needs pypardiso and MKL (x86_64); use superlu or auto")
     return factorization
@@ -267,7 +263,7 @@ class Simulator:
         m = self.model
         self.solver = LinearSolver(c.linear_solver, c.tol, c.refactor_iterations, c.cg_max_iterations,
                                    free=m.free if c.warp_preconditioner else None,
-                                   factorization=resolve_factorization(c.factorization, len(m.free)),
+                                   factorization=c.factorization,
                                    refactor_cost=c.refactor_cost)
         self.mass_free = m.mass_dof[m.free]
         self.gravity_force = (m.mass[:, None] * np.asarray(c.gravity)[None, :]).ravel()
