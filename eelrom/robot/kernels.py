@@ -60,6 +60,17 @@ def polar_rotation(f, r):
     return True
 
 
+@njit(cache=True, inline="always")
+def _at_b(a, b, out):
+    """``out = a^T b`` for a, b (12, 3)."""
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for k in range(12):
+                s += a[k, i] * b[k, j]
+            out[i, j] = s
+
+
 @njit(cache=True)
 def _project_rigid(x, tet, ke, rot, jac, jinv, y, w):
     """``ke <- P ke P`` in place, ``P = I - T T^T / 4 - Rot J^-1 Rot^T`` (rigid motions of the element at x).
@@ -77,12 +88,7 @@ def _project_rigid(x, tet, ke, rot, jac, jinv, y, w):
         rot[3 * a, 0], rot[3 * a, 1], rot[3 * a, 2] = 0.0, d2, -d1
         rot[3 * a + 1, 0], rot[3 * a + 1, 1], rot[3 * a + 1, 2] = -d2, 0.0, d0
         rot[3 * a + 2, 0], rot[3 * a + 2, 1], rot[3 * a + 2, 2] = d1, -d0, 0.0
-    for i in range(3):
-        for j in range(3):
-            s = 0.0
-            for k in range(12):
-                s += rot[k, i] * rot[k, j]
-            jac[i, j] = s
+    _at_b(rot, rot, jac)
     _inv3(jac, jinv)
     for i in range(12):
         for j in range(3):
@@ -92,12 +98,7 @@ def _project_rigid(x, tet, ke, rot, jac, jinv, y, w):
             y[i, j] = sy
             w[i, j] = rot[i, 0] * jinv[0, j] + rot[i, 1] * jinv[1, j] + rot[i, 2] * jinv[2, j]
     z = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            s = 0.0
-            for k in range(12):
-                s += rot[k, i] * y[k, j]
-            z[i, j] = s
+    _at_b(rot, y, z)
     wz = np.empty((12, 3))
     for i in range(12):
         for j in range(3):

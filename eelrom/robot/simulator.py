@@ -13,6 +13,7 @@ zero velocity. Linear systems are solved to a relative residual ``tol``.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -33,6 +34,9 @@ def factorize(a: sp.spmatrix):
 
 
 def pardiso_available() -> bool:
+    # MKL's OpenMP threads spin 200 ms after each parallel region by default; on a busy machine
+    # that made a quick-mesh step 936 ms instead of 350 ms (0 here) or 217 ms with SuperLU
+    os.environ.setdefault("KMP_BLOCKTIME", "0")
     try:
         import pypardiso  # noqa: F401  (MKL; x86_64 only)
     except (ImportError, OSError):
@@ -104,9 +108,11 @@ class SolverStats:
         return dict(self.__dict__)
 
 
-#: a numerical factorization's cost in preconditioned CG iterations, measured on the
-#: desktop mesh (benchmarks/bench_fom.py prints the timings): PARDISO reuses its
-#: symbolic analysis, SuperLU orders and factors from scratch
+#: a numerical factorization's cost in preconditioned CG iterations, from timings on the
+#: desktop mesh (PARDISO, which reuses its symbolic analysis: about 1.1 s per factorization
+#: against 0.17 s per iteration, measured before its iterative refinement was turned off,
+#: which made iterations about 3x cheaper; not retuned since. SuperLU orders and factors from
+#: scratch each time)
 REFACTOR_COST = {"pardiso": 6.0, "superlu": 40.0}
 
 
