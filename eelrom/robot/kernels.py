@@ -72,13 +72,14 @@ def _at_b(a, b, out):
 
 
 @njit(cache=True)
-def _project_rigid(x, tet, ke, rot, jac, jinv, y, w):
+def _project_rigid(x, tet, ke, rot, jac, jinv, y, w, z, wz):
     """``ke <- P ke P`` in place, ``P = I - T T^T / 4 - Rot J^-1 Rot^T`` (rigid motions of the element at x).
 
     ``ke`` annihilates translations (``ke T = 0``), so with ``Y = ke Rot``,
     ``W = Rot J^-1`` and ``Z = Rot^T Y``: ``P ke P = ke - Y W^T - W Y^T + W Z W^T``.
     The result has zero net force and moment about the current configuration, so
     the implicit step and the stiffness-proportional damping conserve angular momentum.
+    ``rot, y, w, wz`` (12, 3) and ``jac, jinv, z`` (3, 3) are scratch, allocated once per pass.
     """
     c0 = 0.25 * (x[tet[0], 0] + x[tet[1], 0] + x[tet[2], 0] + x[tet[3], 0])
     c1 = 0.25 * (x[tet[0], 1] + x[tet[1], 1] + x[tet[2], 1] + x[tet[3], 1])
@@ -97,9 +98,7 @@ def _project_rigid(x, tet, ke, rot, jac, jinv, y, w):
                 sy += ke[i, k] * rot[k, j]
             y[i, j] = sy
             w[i, j] = rot[i, 0] * jinv[0, j] + rot[i, 1] * jinv[1, j] + rot[i, 2] * jinv[2, j]
-    z = np.empty((3, 3))
     _at_b(rot, y, z)
-    wz = np.empty((12, 3))
     for i in range(12):
         for j in range(3):
             wz[i, j] = w[i, 0] * z[0, j] + w[i, 1] * z[1, j] + w[i, 2] * z[2, j]
@@ -153,6 +152,8 @@ def corotational_pass(x, tets, rest, polar, k0, x_rest, slots, nnz, want_matrix,
     jinv = np.empty((3, 3))
     y = np.empty((12, 3))
     w = np.empty((12, 3))
+    z = np.empty((3, 3))
+    wz = np.empty((12, 3))
     for e in range(n_el):
         n0, n1, n2, n3 = tets[e, 0], tets[e, 1], tets[e, 2], tets[e, 3]
         for i in range(3):
@@ -209,7 +210,7 @@ def corotational_pass(x, tets, rest, polar, k0, x_rest, slots, nnz, want_matrix,
                         for j in range(3):
                             ke[3 * a + i, 3 * b + j] = rk[i, 0] * r[j, 0] + rk[i, 1] * r[j, 1] + rk[i, 2] * r[j, 2]
             if project:
-                _project_rigid(x, tets[e], ke, rot, jac, jinv, y, w)
+                _project_rigid(x, tets[e], ke, rot, jac, jinv, y, w, z, wz)
             for a in range(4):
                 for b in range(4):
                     for i in range(3):
