@@ -3,8 +3,9 @@
 eelrom:   compiled element loop + CG preconditioned by a reused sparse factorization,
           rotated to the current nodal frames and refactored once a solve costs more CG
           iterations than the average since the last factorization; timed with each
-          factorization backend (MKL PARDISO where pypardiso is installed, SciPy's
-          SuperLU); the speed-up is that of the backend `factorization: auto` picks.
+          factorization backend (MKL PARDISO where pypardiso is installed, with a double
+          and a single precision factor, and SciPy's SuperLU); the speed-up is that of
+          the default configuration.
 baseline: the numpy reference assembly of the same tangent and scipy's `spsolve`
           (SuperLU, default ordering) every step.
 
@@ -88,13 +89,17 @@ def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store:
     cfg = SimulateConfig()
     u = trial_inputs(40, a_high, cfg.trials, max(n_eelrom, n_base) + 1, cfg.integrator.dt)
     runs = {}
-    backends = ("pardiso", "superlu") if pardiso_available() else ("superlu",)
-    for label in backends:
-        sim = build_simulator(mesh, with_integrator(cfg, factorization=label))
+    backends = {"superlu": ("superlu", "double")}
+    if pardiso_available():
+        backends = {"pardiso": ("pardiso", "double"), "pardiso-f32": ("pardiso", "single"), **backends}
+    for label, (factorization, precision) in backends.items():
+        sim = build_simulator(mesh, with_integrator(cfg, factorization=factorization, factor_precision=precision))
         sim.step(u[:, 0])  # compile the kernels, first factorization
         ts = time_steps(lambda k: sim.step(u[:, k + 1]), n_eelrom)
         runs[label] = (sim, ts)
     chosen = resolve_factorization(cfg.integrator.factorization)
+    if chosen == "pardiso" and cfg.integrator.factor_precision == "single":
+        chosen = "pardiso-f32"
     sim, ts = runs[chosen]
     base = build_simulator(mesh, cfg)
     base.step(u[:, 0])
@@ -119,6 +124,8 @@ def main() -> None:
     ap.add_argument("--meshes", default="tiny,quick,desktop")
     ap.add_argument("--mesh-store", default=None, help="eelrom store to keep the meshes in between runs")
     ap.add_argument("--paper-steps", type=int, default=20, help="steps timed at paper scale after the first")
+    ap.add_argument("--paper-precision", default=SimulateConfig().integrator.factor_precision,
+                    choices=["double", "single"], help="factor precision at paper scale")
     ap.add_argument("--a-high", type=float, default=None,
                     help="A_H (kPa) of the trial-40 inputs (default: 10 on tiny's smooth chambers, else 80)")
     args = ap.parse_args()
@@ -126,7 +133,7 @@ def main() -> None:
           f"python {platform.python_version()}")
     rows = []
     plan = {"tiny": (200, 20, 10.0), "quick": (200, 10, 80.0), "desktop": (60, 2, 80.0)}
-    for name in args.meshes.split(","):
+    for name in [m for m in args.meshes.split(",") if m]:
         n_e, n_b, a_high = plan.get(name, (30, 2, 80.0))
         rows.append(bench_mesh(name, n_e, n_b, args.a_high or a_high, args.mesh_store))
         r = rows[-1]
@@ -145,7 +152,7 @@ def main() -> None:
         mesh, t_mesh = load_or_build("paper", args.mesh_store)
         print(f"paper mesh: {mesh.n_dof} DOF, {len(mesh.tets)} tets, meshed or loaded in {t_mesh:.0f} s", flush=True)
         cfg = SimulateConfig()
-        sim = build_simulator(mesh, cfg)
+        sim = build_simulator(mesh, with_integrator(cfg, factor_precision=args.paper_precision))
         n = args.paper_steps
         u = trial_inputs(40, args.a_high or 80.0, cfg.trials, n + 1, cfg.integrator.dt)
         t0 = time.perf_counter()
@@ -154,7 +161,7 @@ def main() -> None:
         ts = time_steps(lambda k: sim.step(u[:, k + 1]), n)
         st = sim.solver.stats
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-        print(f"paper scale ({sim.solver.factorization}): first step (ordering + factorization) {first:.1f} s; "
+        print(f"paper scale ({sim.solver.factorization}, {args.paper_precision} factor): first step (ordering + factorization) {first:.1f} s; "
               f"next {n} steps mean {ts.mean():.2f} s, median {np.median(ts):.2f} s "
               f"({st.factorizations} factorizations, CG {st.cg_iterations / st.solves:.1f}/step); "
               f"peak RSS {peak:.2f} GiB (goal: <= 3 s per step)")

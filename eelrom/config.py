@@ -130,6 +130,10 @@ class IntegratorConfig(Strict):
     factorization: Literal["auto", "pardiso", "superlu"] = Field(
         "auto", description="sparse factorization of direct and pcg: MKL PARDISO (multithreaded Cholesky, "
         "symbolic analysis reused) where pypardiso is installed, else SciPy's SuperLU")
+    factor_precision: Literal["double", "single"] = Field(
+        "single", description="pcg with PARDISO: precision of the factor that preconditions CG (single: half "
+        "the memory traffic per solve, CG still converges to tol in double; falls back to double if the "
+        "float32 factorization breaks down)")
     refactor_iterations: int = Field(25, ge=1, description="pcg: refactor when CG needs more")
     refactor_cost: float | None = Field(None, gt=0, description="pcg: a factorization's cost in CG iterations; "
                                         "refactor once a solve costs more than the average since the last "

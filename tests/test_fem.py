@@ -56,6 +56,27 @@ def test_kernel_matches_numpy_reference():
         assert abs(k - k_ref).max() <= 1e-10 * abs(k_ref).max()
 
 
+def test_nodal_rotations_and_volume_ratio_kernels_match_numpy():
+    from eelrom.robot.fem import _edge_matrices
+
+    model, _ = cantilever(4, 2, 2)
+    rng = np.random.default_rng(2)
+    xn = model.nodes @ Rotation.from_rotvec([0.3, 0.2, -1.1]).as_matrix().T + 0.05 * rng.standard_normal(
+        model.nodes.shape)
+    # numpy: volume-weighted mean deformation gradient per node, then its polar rotation
+    f = _edge_matrices(xn, model.tets) @ model.dm_inv * model.volumes[:, None, None]
+    fn = np.zeros((model.n_nodes, 3, 3))
+    np.add.at(fn, model.tets.ravel(), np.repeat(f, 4, axis=0))
+    u, _, vt = np.linalg.svd(fn)
+    assert np.abs(model.nodal_rotations(xn.ravel()) - u @ vt).max() < 1e-10
+    p = xn[model.tets]
+    vol = np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6
+    assert model.min_volume_ratio(xn.ravel()) == pytest.approx((vol / model.volumes).min(), rel=1e-12)
+    flipped = xn.copy()
+    flipped[model.tets[0, 0]] = 2 * p[0, 1:].mean(axis=0) - p[0, 0]  # mirror one node through its opposite face
+    assert model.min_volume_ratio(flipped.ravel()) < 0
+
+
 def test_cantilever_converges_to_timoshenko():
     p = 1e-3
     exact = timoshenko_tip(p)
@@ -262,6 +283,45 @@ def test_pardiso_cholesky_matches_superlu_and_reuses_its_analysis():
     assert chol._pattern is pattern
     x1 = chol.solve(rhs)
     assert np.linalg.norm(a1 @ x1 - rhs) <= 1e-10 * np.linalg.norm(rhs)
+    assert chol._iparm[6] == 0  # no iterative refinement steps were taken (PARDISO's default does two)
+
+
+def test_single_precision_factor_preconditions_cg_to_the_double_tolerance():
+    pytest.importorskip("pypardiso")
+    import scipy.sparse as sp
+
+    from eelrom.robot.simulator import LinearSolver, PardisoCholesky
+
+    model, _ = cantilever(8, 2, 2, density=1e-3)
+    a = (model.tangent(model.nodes.ravel()) * 1e-2 + sp.diags(model.mass_dof[model.free])).tocsr()
+    rhs = np.random.default_rng(4).standard_normal(len(model.free))
+    rel = {}
+    for single in (False, True):
+        x = PardisoCholesky(a, single=single).solve(rhs)
+        assert x.dtype == np.float64
+        rel[single] = np.linalg.norm(a @ x - rhs) / np.linalg.norm(rhs)
+    assert rel[False] < 1e-12 and 1e-9 < rel[True] < 1e-2  # a float32 factor is a preconditioner, not a solver
+    solver = LinearSolver("pcg", tol=1e-10, factorization="pardiso", factor_precision="single")
+    x = solver.solve(a, rhs)
+    assert np.linalg.norm(a @ x - rhs) <= 1e-10 * np.linalg.norm(rhs)
+    assert solver.stats.factorizations == 1 and solver.stats.cg_iterations <= 10
+
+
+def test_single_precision_factor_falls_back_to_double_where_float32_breaks_down():
+    pytest.importorskip("pypardiso")
+    import scipy.sparse as sp
+
+    from eelrom.errors import EelromError
+    from eelrom.robot.simulator import LinearSolver, PardisoCholesky
+
+    near = np.array([[1.0, 1 - 1e-9], [1 - 1e-9, 1.0]])  # SPD, but singular once rounded to float32
+    a = sp.block_diag([near] * 20 + [2 * np.eye(2)] * 20, format="csr")
+    with pytest.raises(EelromError, match="not positive definite"):
+        PardisoCholesky(a, single=True)
+    solver = LinearSolver("pcg", tol=1e-10, factorization="pardiso", factor_precision="single")
+    b = np.ones(a.shape[0])
+    x = solver.solve(a, b)
+    assert not solver.single and np.linalg.norm(a @ x - b) <= 1e-10 * np.linalg.norm(b)
 
 
 def test_pcg_refactors_when_a_solve_costs_more_than_the_average_since_the_factor():

@@ -141,7 +141,7 @@ class Assembler:
         uniq, inv = np.unique(key, return_inverse=True)
         self.keep = keep
         self.scatter = inv
-        slots = -np.ones(len(tets) * 144, np.int64)
+        slots = -np.ones(len(tets) * 144, np.int32)  # (int32: half the bytes the element pass reads)
         slots[keep] = inv
         self.slots = slots.reshape(len(tets), 144)
         self.nnz = len(uniq)
@@ -194,7 +194,12 @@ class CorotationalModel:
         grads, self.volumes = shape_gradients(self.nodes, self.tets)
         if (self.volumes <= 0).any():
             raise ValueError("elements must be positively oriented with nonzero volume")
-        self.k0 = element_stiffness(grads, self.volumes, isotropic_elasticity(young, poisson))
+        self.grads = grads
+        young = np.broadcast_to(np.asarray(young, float), self.volumes.shape)
+        nu = np.broadcast_to(np.asarray(poisson, float), self.volumes.shape)
+        self._young_poisson = (young, nu)
+        self.lam_v = young * nu / ((1 + nu) * (1 - 2 * nu)) * self.volumes  # Lame parameters times volume
+        self.mu_v = young / (2 * (1 + nu)) * self.volumes
         self.rest = rest_data(self.nodes, self.tets, rotation)
         self.mass = np.asarray(mass, float)
         self.fixed_nodes = np.asarray(fixed_nodes, np.int64)
@@ -209,8 +214,8 @@ class CorotationalModel:
         from .kernels import corotational_pass
 
         f, data, ok = corotational_pass(x.reshape(-1, 3), self.tets, self.rest, self.rotation == "polar",
-                                        self.k0, self.nodes, self.assembler.slots, self.assembler.nnz, want_matrix,
-                                        self.tangent_kind == "projected")
+                                        self.grads, self.lam_v, self.mu_v, self.nodes, self.assembler.slots,
+                                        self.assembler.nnz, want_matrix, self.tangent_kind == "projected")
         if not ok:
             f[:] = np.nan  # an element inverted: the caller's finiteness check reports it
         if not want_matrix:
@@ -221,12 +226,14 @@ class CorotationalModel:
     def nodal_rotations(self, x: np.ndarray) -> np.ndarray:
         """Rotation (N, 3, 3) of each node's neighbourhood: polar factor of the volume-weighted
         mean deformation gradient of the elements around it."""
-        f = (_edge_matrices(x.reshape(-1, 3), self.tets) @ self.dm_inv).reshape(-1, 9) * self.volumes[:, None]
-        fn = np.stack([np.bincount(self.tets.ravel(), weights=np.repeat(f[:, c], 4), minlength=self.n_nodes)
-                       for c in range(9)], axis=1).reshape(-1, 3, 3)
-        from .kernels import polar_rotations
+        from .kernels import nodal_rotations
 
-        return polar_rotations(np.ascontiguousarray(fn))
+        return nodal_rotations(x.reshape(-1, 3), self.tets, self.dm_inv, self.volumes, self.n_nodes)
+
+    @property
+    def k0(self) -> np.ndarray:
+        """Rest-frame element stiffness ``V B^T D B`` (E, 12, 12), for the numpy reference (the kernel never stores it)."""
+        return element_stiffness(self.grads, self.volumes, isotropic_elasticity(*self._young_poisson))
 
     def internal_force(self, x: np.ndarray) -> np.ndarray:
         return self.force_and_tangent(x, want_matrix=False)[0]
@@ -235,9 +242,10 @@ class CorotationalModel:
         return self.force_and_tangent(x)[1]
 
     def min_volume_ratio(self, x: np.ndarray) -> float:
-        p = x.reshape(-1, 3)[self.tets]
-        v = np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6.0
-        return float((v / self.volumes).min())
+        """Smallest current-to-rest element volume ratio at ``x`` (3N,) (<= 0: an element inverted)."""
+        from .kernels import min_volume_ratio
+
+        return float(min_volume_ratio(x.reshape(-1, 3), self.tets, self.volumes))
 
 
 def reference_force(model: CorotationalModel, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
@@ -245,11 +253,12 @@ def reference_force(model: CorotationalModel, x: np.ndarray) -> tuple[np.ndarray
     xn = x.reshape(-1, 3)
     r = rotations(xn, model.rest, model.tets, model.rotation)
     local = np.einsum("eji,eaj->eai", r, xn[model.tets]) - model.nodes[model.tets]  # R^T x - X
-    fl = -np.einsum("eij,ej->ei", model.k0, local.reshape(len(model.tets), 12)).reshape(-1, 4, 3)
+    k0 = model.k0
+    fl = -np.einsum("eij,ej->ei", k0, local.reshape(len(model.tets), 12)).reshape(-1, 4, 3)
     fe = np.einsum("eij,eaj->eai", r, fl)
     edof = (3 * model.tets[:, :, None] + np.arange(3)).ravel()
     f = np.bincount(edof, weights=fe.ravel(), minlength=model.n_dof)
-    ke = block_rotate(r, model.k0)
+    ke = block_rotate(r, k0)
     if model.tangent_kind == "projected":
         q = rigid_modes(xn[model.tets])
         proj = np.eye(12) - q @ np.swapaxes(q, 1, 2)

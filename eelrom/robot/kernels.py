@@ -4,8 +4,10 @@
 numpy (and is tested against it): the rotation ``R`` ('polar' by scaled Newton
 iteration on the deformation gradient, or SOFA's 'large' edge frame), the force
 ``-R K0 (R^T x_e - X_e)``, and ``R K0 R^T`` summed straight into the CSR data of
-the fixed pattern. One pass over the elements replaces several batched numpy
-kernels and their (E, 12, 12) temporaries.
+the fixed pattern. ``K0`` is never stored: for isotropic linear tetrahedra both
+products follow from the shape-function gradients and the Lame parameters
+(stress times gradient; ``R K0_ab R^T`` from the rotated gradients), which keeps
+the pass to about 100 bytes of element data instead of K0's 1,152.
 """
 
 from __future__ import annotations
@@ -33,10 +35,10 @@ def _inv3(a, out):
     return det
 
 
-@njit(cache=True)
-def polar_rotation(f, r):
-    """Rotation factor of the 3x3 matrix ``f`` (det > 0) by scaled Newton iteration; writes ``r``."""
-    inv = np.empty((3, 3))
+@njit(cache=True, inline="always")
+def polar_rotation(f, r, inv):
+    """Rotation factor of the 3x3 matrix ``f`` (det > 0) by scaled Newton iteration; writes ``r``
+    (``inv`` is (3, 3) scratch)."""
     r[:, :] = f
     for _ in range(30):
         det = _inv3(r, inv)
@@ -48,7 +50,7 @@ def polar_rotation(f, r):
             for j in range(3):
                 nr += r[i, j] * r[i, j]
                 ni += inv[i, j] * inv[i, j]
-        g = (ni / nr) ** 0.25
+        g = np.sqrt(np.sqrt(ni / nr))
         change = 0.0
         for i in range(3):
             for j in range(3):
@@ -61,57 +63,155 @@ def polar_rotation(f, r):
 
 
 @njit(cache=True, inline="always")
-def _at_b(a, b, out):
-    """``out = a^T b`` for a, b (12, 3)."""
-    for i in range(3):
-        for j in range(3):
-            s = 0.0
-            for k in range(12):
-                s += a[k, i] * b[k, j]
-            out[i, j] = s
-
-
-@njit(cache=True)
-def _project_rigid(x, tet, ke, rot, jac, jinv, y, w, z, wz):
+def _project_rigid(x, tet, ke, rot, jac, jinv, z, y, w, v):
     """``ke <- P ke P`` in place, ``P = I - T T^T / 4 - Rot J^-1 Rot^T`` (rigid motions of the element at x).
 
-    ``ke`` annihilates translations (``ke T = 0``), so with ``Y = ke Rot``,
-    ``W = Rot J^-1`` and ``Z = Rot^T Y``: ``P ke P = ke - Y W^T - W Y^T + W Z W^T``.
-    The result has zero net force and moment about the current configuration, so
-    the implicit step and the stiffness-proportional damping conserve angular momentum.
-    ``rot, y, w, wz`` (12, 3) and ``jac, jinv, z`` (3, 3) are scratch, allocated once per pass.
+    ``ke`` (12, 12) symmetric, annihilates translations (``ke T = 0``). With ``Y = ke Rot``,
+    ``W = Rot J^-1``, ``Z = Rot^T Y`` (symmetric) and ``V = W Z / 2 - Y``:
+    ``P ke P = ke - Y W^T - W Y^T + W Z W^T = ke + V W^T + W V^T``; only the upper
+    triangle (j >= i) is updated. The result has zero net force and moment about the
+    current configuration, so the implicit step and the stiffness-proportional damping
+    conserve angular momentum. ``rot, y, w, v`` (12, 3) and ``jac, jinv, z`` (3, 3) are scratch,
+    allocated once per pass.
     """
     c0 = 0.25 * (x[tet[0], 0] + x[tet[1], 0] + x[tet[2], 0] + x[tet[3], 0])
     c1 = 0.25 * (x[tet[0], 1] + x[tet[1], 1] + x[tet[2], 1] + x[tet[3], 1])
     c2 = 0.25 * (x[tet[0], 2] + x[tet[1], 2] + x[tet[2], 2] + x[tet[3], 2])
-    for a in range(4):  # velocity of node a under spin omega: omega x d_a = Rot_a omega, Rot_a = -skew(d_a)
+    # velocity of node a under spin omega: omega x d_a = Rot_a omega, Rot_a = -skew(d_a); J = Rot^T Rot
+    j00 = j11 = j22 = j01 = j02 = j12 = 0.0
+    for a in range(4):
         d0, d1, d2 = x[tet[a], 0] - c0, x[tet[a], 1] - c1, x[tet[a], 2] - c2
         rot[3 * a, 0], rot[3 * a, 1], rot[3 * a, 2] = 0.0, d2, -d1
         rot[3 * a + 1, 0], rot[3 * a + 1, 1], rot[3 * a + 1, 2] = -d2, 0.0, d0
         rot[3 * a + 2, 0], rot[3 * a + 2, 1], rot[3 * a + 2, 2] = d1, -d0, 0.0
-    _at_b(rot, rot, jac)
+        j00 += d1 * d1 + d2 * d2
+        j11 += d0 * d0 + d2 * d2
+        j22 += d0 * d0 + d1 * d1
+        j01 -= d0 * d1
+        j02 -= d0 * d2
+        j12 -= d1 * d2
+    jac[0, 0], jac[0, 1], jac[0, 2] = j00, j01, j02
+    jac[1, 0], jac[1, 1], jac[1, 2] = j01, j11, j12
+    jac[2, 0], jac[2, 1], jac[2, 2] = j02, j12, j22
     _inv3(jac, jinv)
-    for i in range(12):
+    for i in range(12):  # Y = ke Rot, using Rot's zeros
+        y0 = y1 = y2 = 0.0
+        for a in range(4):
+            k0_, k1_, k2_ = ke[i, 3 * a], ke[i, 3 * a + 1], ke[i, 3 * a + 2]
+            y0 += k1_ * rot[3 * a + 1, 0] + k2_ * rot[3 * a + 2, 0]
+            y1 += k0_ * rot[3 * a, 1] + k2_ * rot[3 * a + 2, 1]
+            y2 += k0_ * rot[3 * a, 2] + k1_ * rot[3 * a + 1, 2]
+        y[i, 0], y[i, 1], y[i, 2] = y0, y1, y2
         for j in range(3):
-            sy = 0.0
-            for k in range(12):
-                sy += ke[i, k] * rot[k, j]
-            y[i, j] = sy
             w[i, j] = rot[i, 0] * jinv[0, j] + rot[i, 1] * jinv[1, j] + rot[i, 2] * jinv[2, j]
-    _at_b(rot, y, z)
+    for i in range(3):
+        for j in range(3):
+            t = 0.0
+            for k in range(12):
+                t += rot[k, i] * y[k, j]
+            z[i, j] = t
     for i in range(12):
         for j in range(3):
-            wz[i, j] = w[i, 0] * z[0, j] + w[i, 1] * z[1, j] + w[i, 2] * z[2, j]
+            v[i, j] = 0.5 * (w[i, 0] * z[0, j] + w[i, 1] * z[1, j] + w[i, 2] * z[2, j]) - y[i, j]
     for i in range(12):
-        for j in range(12):
-            s = 0.0
-            for k in range(3):
-                s += -y[i, k] * w[j, k] - w[i, k] * y[j, k] + wz[i, k] * w[j, k]
-            ke[i, j] += s
+        for j in range(i, 12):
+            ke[i, j] += (v[i, 0] * w[j, 0] + v[i, 1] * w[j, 1] + v[i, 2] * w[j, 2]
+                         + w[i, 0] * v[j, 0] + w[i, 1] * v[j, 1] + w[i, 2] * v[j, 2])
+
+
+@njit(cache=True, inline="always")
+def _element(e, x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, want_matrix, project, force, data,
+             ds, f, r, rg, ke, rot, jac, jinv, z, y, w, v):
+    """Element ``e``'s force into ``force`` and (if ``want_matrix``) its tangent into ``data``;
+    False if its deformation gradient has det <= 0. ``rg`` is (4, 3) scratch, the rest (3, 3),
+    (12, 12) and (12, 3)."""
+    n0, n1, n2, n3 = tets[e, 0], tets[e, 1], tets[e, 2], tets[e, 3]
+    for i in range(3):
+        ds[i, 0] = x[n1, i] - x[n0, i]
+        ds[i, 1] = x[n2, i] - x[n0, i]
+        ds[i, 2] = x[n3, i] - x[n0, i]
+    if polar:
+        for i in range(3):
+            for j in range(3):
+                f[i, j] = ds[i, 0] * rest[e, 0, j] + ds[i, 1] * rest[e, 1, j] + ds[i, 2] * rest[e, 2, j]
+        if not polar_rotation(f, r, jinv):
+            return False
+    else:
+        # current edge frame (columns e1, e2, e3) times the rest frame transposed
+        a0, a1, a2 = ds[0, 0], ds[1, 0], ds[2, 0]
+        b0, b1, b2 = ds[0, 1], ds[1, 1], ds[2, 1]
+        na = (a0 * a0 + a1 * a1 + a2 * a2) ** 0.5
+        e10, e11, e12 = a0 / na, a1 / na, a2 / na
+        c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+        nc = (c0 * c0 + c1 * c1 + c2 * c2) ** 0.5
+        e30, e31, e32 = c0 / nc, c1 / nc, c2 / nc
+        e20, e21, e22 = e31 * e12 - e32 * e11, e32 * e10 - e30 * e12, e30 * e11 - e31 * e10
+        fr = ((e10, e20, e30), (e11, e21, e31), (e12, e22, e32))
+        for i in range(3):
+            for j in range(3):
+                r[i, j] = fr[i][0] * rest[e, j, 0] + fr[i][1] * rest[e, j, 1] + fr[i][2] * rest[e, j, 2]
+    # local displacement u_a = R^T x_a - X_a, its gradient H = sum_a u_a g_a^T
+    h00 = h01 = h02 = h10 = h11 = h12 = h20 = h21 = h22 = 0.0
+    for a in range(4):
+        na_ = tets[e, a]
+        u0 = r[0, 0] * x[na_, 0] + r[1, 0] * x[na_, 1] + r[2, 0] * x[na_, 2] - x_rest[na_, 0]
+        u1 = r[0, 1] * x[na_, 0] + r[1, 1] * x[na_, 1] + r[2, 1] * x[na_, 2] - x_rest[na_, 1]
+        u2 = r[0, 2] * x[na_, 0] + r[1, 2] * x[na_, 1] + r[2, 2] * x[na_, 2] - x_rest[na_, 2]
+        g0, g1, g2 = grads[e, a, 0], grads[e, a, 1], grads[e, a, 2]
+        h00 += u0 * g0
+        h01 += u0 * g1
+        h02 += u0 * g2
+        h10 += u1 * g0
+        h11 += u1 * g1
+        h12 += u1 * g2
+        h20 += u2 * g0
+        h21 += u2 * g1
+        h22 += u2 * g2
+    # V sigma = lam V tr(H) I + mu V (H + H^T); local force on node a: -V sigma g_a, rotated by R
+    lv, mv = lam_v[e], mu_v[e]
+    tr = lv * (h00 + h11 + h22)
+    s00, s11, s22 = tr + 2 * mv * h00, tr + 2 * mv * h11, tr + 2 * mv * h22
+    s01, s02, s12 = mv * (h01 + h10), mv * (h02 + h20), mv * (h12 + h21)
+    for a in range(4):
+        na_ = tets[e, a]
+        g0, g1, g2 = grads[e, a, 0], grads[e, a, 1], grads[e, a, 2]
+        f0 = -(s00 * g0 + s01 * g1 + s02 * g2)
+        f1 = -(s01 * g0 + s11 * g1 + s12 * g2)
+        f2 = -(s02 * g0 + s12 * g1 + s22 * g2)
+        for i in range(3):
+            force[3 * na_ + i] += r[i, 0] * f0 + r[i, 1] * f1 + r[i, 2] * f2
+        # rotated gradient R g_a, for the tangent
+        for i in range(3):
+            rg[a, i] = r[i, 0] * g0 + r[i, 1] * g1 + r[i, 2] * g2
+    if want_matrix:
+        # R K0_ab R^T = lam V (R g_a)(R g_b)^T + mu V (R g_b)(R g_a)^T + mu V (g_a . g_b) I (isotropic K0);
+        # symmetric: upper blocks (b >= a) only, the lower ones are mirrored for the projection
+        for a in range(4):
+            for b in range(a, 4):
+                dot = mv * (rg[a, 0] * rg[b, 0] + rg[a, 1] * rg[b, 1] + rg[a, 2] * rg[b, 2])
+                for i in range(3):
+                    for j in range(3):
+                        ke[3 * a + i, 3 * b + j] = lv * rg[a, i] * rg[b, j] + mv * rg[b, i] * rg[a, j]
+                    ke[3 * a + i, 3 * b + i] += dot
+        if project:
+            for i in range(12):
+                for j in range(i):
+                    ke[i, j] = ke[j, i]
+            _project_rigid(x, tets[e], ke, rot, jac, jinv, z, y, w, v)
+        for i in range(12):  # upper triangle into both (i, j) and (j, i)
+            row = i * 12
+            for j in range(i, 12):
+                val = ke[i, j]
+                slot = slots[e, row + j]
+                if slot >= 0:
+                    data[slot] += val
+                    if j > i:
+                        data[slots[e, j * 12 + i]] += val
+    return True
 
 
 @njit(cache=True)
-def corotational_pass(x, tets, rest, polar, k0, x_rest, slots, nnz, want_matrix, project):
+def corotational_pass(x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, nnz, want_matrix, project):
     """Forces (3N,) and tangent CSR data (nnz,) at positions ``x`` (N, 3).
 
     Parameters
@@ -120,7 +220,8 @@ def corotational_pass(x, tets, rest, polar, k0, x_rest, slots, nnz, want_matrix,
     tets : (E, 4)
     rest : (E, 3, 3) ``Dm^{-1}`` (polar) or the rest edge frame (large)
     polar : bool
-    k0 : (E, 12, 12) rest-frame element stiffness
+    grads : (E, 4, 3) rest gradients of the shape functions
+    lam_v, mu_v : (E,) Lame parameters times element volume (isotropic rest stiffness K0)
     x_rest : (N, 3) rest positions
     slots : (E, 144) CSR data position of each element entry, -1 for fixed DOFs
     nnz : int
@@ -136,88 +237,17 @@ def corotational_pass(x, tets, rest, polar, k0, x_rest, slots, nnz, want_matrix,
     data : (nnz,)  (zeros if not ``want_matrix``)
     ok : bool  (False if an element has a non-positive determinant)
     """
-    n_el = tets.shape[0]
     force = np.zeros(x.shape[0] * 3)
     data = np.zeros(nnz if want_matrix else 1)
     ok = True
-    ds = np.empty((3, 3))
-    f = np.empty((3, 3))
-    r = np.empty((3, 3))
-    local = np.empty(12)
-    fl = np.empty(12)
-    rk = np.empty((3, 3))
-    ke = np.empty((12, 12))
-    rot = np.empty((12, 3))
-    jac = np.empty((3, 3))
-    jinv = np.empty((3, 3))
-    y = np.empty((12, 3))
-    w = np.empty((12, 3))
-    z = np.empty((3, 3))
-    wz = np.empty((12, 3))
-    for e in range(n_el):
-        n0, n1, n2, n3 = tets[e, 0], tets[e, 1], tets[e, 2], tets[e, 3]
-        for i in range(3):
-            ds[i, 0] = x[n1, i] - x[n0, i]
-            ds[i, 1] = x[n2, i] - x[n0, i]
-            ds[i, 2] = x[n3, i] - x[n0, i]
-        if polar:
-            for i in range(3):
-                for j in range(3):
-                    f[i, j] = ds[i, 0] * rest[e, 0, j] + ds[i, 1] * rest[e, 1, j] + ds[i, 2] * rest[e, 2, j]
-            if not polar_rotation(f, r):
-                ok = False
-                continue
-        else:
-            # current edge frame (columns e1, e2, e3) times the rest frame transposed
-            a0, a1, a2 = ds[0, 0], ds[1, 0], ds[2, 0]
-            b0, b1, b2 = ds[0, 1], ds[1, 1], ds[2, 1]
-            na = (a0 * a0 + a1 * a1 + a2 * a2) ** 0.5
-            e10, e11, e12 = a0 / na, a1 / na, a2 / na
-            c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
-            nc = (c0 * c0 + c1 * c1 + c2 * c2) ** 0.5
-            e30, e31, e32 = c0 / nc, c1 / nc, c2 / nc
-            e20, e21, e22 = e31 * e12 - e32 * e11, e32 * e10 - e30 * e12, e30 * e11 - e31 * e10
-            fr = ((e10, e20, e30), (e11, e21, e31), (e12, e22, e32))
-            for i in range(3):
-                for j in range(3):
-                    r[i, j] = fr[i][0] * rest[e, j, 0] + fr[i][1] * rest[e, j, 1] + fr[i][2] * rest[e, j, 2]
-        # local displacement R^T x - X
-        for a in range(4):
-            na_ = tets[e, a]
-            for i in range(3):
-                s = 0.0
-                for j in range(3):
-                    s += r[j, i] * x[na_, j]
-                local[3 * a + i] = s - x_rest[na_, i]
-        for i in range(12):
-            s = 0.0
-            for j in range(12):
-                s += k0[e, i, j] * local[j]
-            fl[i] = -s
-        for a in range(4):
-            na_ = tets[e, a]
-            for i in range(3):
-                force[3 * na_ + i] += r[i, 0] * fl[3 * a] + r[i, 1] * fl[3 * a + 1] + r[i, 2] * fl[3 * a + 2]
-        if want_matrix:
-            for a in range(4):
-                for b in range(4):
-                    # rk = R K0_ab, ke_ab = R K0_ab R^T
-                    for i in range(3):
-                        for j in range(3):
-                            rk[i, j] = (r[i, 0] * k0[e, 3 * a, 3 * b + j] + r[i, 1] * k0[e, 3 * a + 1, 3 * b + j]
-                                        + r[i, 2] * k0[e, 3 * a + 2, 3 * b + j])
-                    for i in range(3):
-                        for j in range(3):
-                            ke[3 * a + i, 3 * b + j] = rk[i, 0] * r[j, 0] + rk[i, 1] * r[j, 1] + rk[i, 2] * r[j, 2]
-            if project:
-                _project_rigid(x, tets[e], ke, rot, jac, jinv, y, w, z, wz)
-            for a in range(4):
-                for b in range(4):
-                    for i in range(3):
-                        for j in range(3):
-                            slot = slots[e, (3 * a + i) * 12 + 3 * b + j]
-                            if slot >= 0:
-                                data[slot] += ke[3 * a + i, 3 * b + j]
+    ds, f, r = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    jac, jinv, z = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    rg, ke = np.empty((4, 3)), np.empty((12, 12))
+    rot, y, w, v = np.empty((12, 3)), np.empty((12, 3)), np.empty((12, 3)), np.empty((12, 3))
+    for e in range(tets.shape[0]):
+        if not _element(e, x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, want_matrix, project, force,
+                        data, ds, f, r, rg, ke, rot, jac, jinv, z, y, w, v):
+            ok = False
     return force, data, ok
 
 
@@ -225,10 +255,51 @@ def corotational_pass(x, tets, rest, polar, k0, x_rest, slots, nnz, want_matrix,
 def polar_rotations(fs):
     """Rotation factors (N, 3, 3) of matrices ``fs`` (N, 3, 3); identity where det <= 0."""
     out = np.empty_like(fs)
-    r = np.empty((3, 3))
+    r, inv = np.empty((3, 3)), np.empty((3, 3))
     for i in range(fs.shape[0]):
-        if polar_rotation(fs[i], r):
+        if polar_rotation(fs[i], r, inv):
             out[i] = r
         else:
             out[i] = np.eye(3)
+    return out
+
+
+@njit(cache=True)
+def nodal_rotations(x, tets, dm_inv, volumes, n_nodes):
+    """Rotations (N, 3, 3): polar factor of each node's volume-weighted mean deformation gradient.
+
+    ``x`` (N, 3), ``tets`` (E, 4), ``dm_inv`` (E, 3, 3) inverse rest edge matrices, ``volumes`` (E,).
+    Identity where the mean gradient has det <= 0.
+    """
+    fn = np.zeros((n_nodes, 3, 3))
+    ds = np.empty((3, 3))
+    for e in range(tets.shape[0]):
+        n0 = tets[e, 0]
+        for i in range(3):
+            for c in range(3):
+                ds[i, c] = x[tets[e, c + 1], i] - x[n0, i]
+        for i in range(3):
+            for j in range(3):
+                fij = volumes[e] * (ds[i, 0] * dm_inv[e, 0, j] + ds[i, 1] * dm_inv[e, 1, j]
+                                    + ds[i, 2] * dm_inv[e, 2, j])
+                for a in range(4):
+                    fn[tets[e, a], i, j] += fij
+    return polar_rotations(fn)
+
+
+@njit(cache=True)
+def min_volume_ratio(x, tets, volumes):
+    """Smallest current-to-rest volume ratio over the elements; ``x`` (N, 3), ``tets`` (E, 4), ``volumes`` (E,)."""
+    out = np.inf
+    for e in range(tets.shape[0]):
+        n0, n1, n2, n3 = tets[e, 0], tets[e, 1], tets[e, 2], tets[e, 3]
+        a0, a1, a2 = x[n1, 0] - x[n0, 0], x[n1, 1] - x[n0, 1], x[n1, 2] - x[n0, 2]
+        b0, b1, b2 = x[n2, 0] - x[n0, 0], x[n2, 1] - x[n0, 1], x[n2, 2] - x[n0, 2]
+        c0, c1, c2 = x[n3, 0] - x[n0, 0], x[n3, 1] - x[n0, 1], x[n3, 2] - x[n0, 2]
+        v = (a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2) + a2 * (b0 * c1 - b1 * c0)) / 6.0
+        r = v / volumes[e]
+        if not r >= out:  # also catches NaN
+            out = r
+            if not r > 0.0:
+                return r
     return out

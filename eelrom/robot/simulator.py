@@ -13,6 +13,7 @@ zero velocity. Linear systems are solved to a relative residual ``tol``.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import time
 from dataclasses import dataclass, field
@@ -45,51 +46,85 @@ def pardiso_available() -> bool:
 
 
 class PardisoCholesky:
-    """Cholesky of SPD matrices of one sparsity pattern by MKL PARDISO (through pypardiso).
+    """Cholesky of SPD matrices of one sparsity pattern by MKL PARDISO (MKL located by pypardiso).
 
-    The fill-reducing order and symbolic analysis (phase 11) are done for the
-    first matrix only; :meth:`refactor` repeats just the numerical factorization
-    (phase 22), and :meth:`solve` the triangular solves (phase 33). Both use every core.
+    The fill-reducing order and symbolic analysis (phase 11) are done for the first
+    matrix only; :meth:`refactor` repeats just the numerical factorization (phase 22)
+    and :meth:`solve` the triangular solves (phase 33), both on every core.
+    ``single=True`` factors in float32: half the memory traffic per solve and a
+    factor good to about 1e-2, enough for a CG preconditioner.
+
+    iparm is given in full (iparm[0] = 1): with an all-zero iparm PARDISO takes its
+    defaults, among them two steps of iterative refinement in every solve.
     """
 
-    def __init__(self, a: sp.csr_matrix):
+    def __init__(self, a: sp.spmatrix, single: bool = False):
         import pypardiso
 
-        self._solver = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
-        # no iterative refinement (its default is 2 steps, each a matvec and another solve: 3x the
-        # cost of a solve); CG around the factor takes care of the residual
-        self._solver.set_iparm(8, 0)
+        self._lib = pypardiso.PyPardisoSolver(mtype=2)  # finds mkl_rt; owns the handle pt
+        self._dtype = np.float32 if single else np.float64
+        iparm = np.zeros(64, dtype=np.int32)
+        iparm[0] = 1  # iparm given, not defaults
+        iparm[1] = 2  # nested dissection (METIS) ordering
+        iparm[7] = 0  # no iterative refinement: CG around the factor takes care of the residual
+        iparm[9] = 8  # pivot perturbation 1e-8 (unused for SPD)
+        iparm[17] = -1  # report nnz(L)
+        iparm[27] = 1 if single else 0
+        iparm[34] = 1  # zero-based indices
+        self._iparm = iparm
         self._pattern = None
         self.refactor(a)
 
-    def _upper(self, a: sp.spmatrix) -> sp.csr_matrix:
-        up = sp.triu(a, format="csr")
-        up.sort_indices()
-        return up
+    @property
+    def nnz_factor(self) -> int:
+        """Nonzeros of the Cholesky factor."""
+        return int(self._iparm[17])
+
+    def _call(self, phase: int, b: np.ndarray) -> np.ndarray:
+        lib, x, err = self._lib, np.zeros_like(b), ctypes.c_int32(0)
+        i32, ptr = ctypes.POINTER(ctypes.c_int32), ctypes.c_void_p
+
+        def ref(v):
+            return ctypes.byref(ctypes.c_int32(v))
+
+        lib._mkl_pardiso(lib.pt.ctypes.data_as(ctypes.POINTER(lib._pt_type[0])), ref(1), ref(1), ref(2),
+                         ref(phase), ref(len(self._indptr) - 1), self._data.ctypes.data_as(ptr),
+                         self._indptr.ctypes.data_as(i32), self._indices.ctypes.data_as(i32),
+                         lib.perm.ctypes.data_as(i32), ref(1), self._iparm.ctypes.data_as(i32), ref(0),
+                         b.ctypes.data_as(ptr), x.ctypes.data_as(ptr), ctypes.byref(err))
+        if err.value != 0:
+            raise EelromError(f"PARDISO phase {phase} failed with error {err.value} (-4: the matrix is not "
+                              "positive definite); integrator.factorization: superlu is the alternative")
+        return x
 
     def refactor(self, a: sp.spmatrix) -> None:
-        up = self._upper(a)
-        ps = self._solver
-        ps._check_A(up)
-        same = (self._pattern is not None and np.array_equal(up.indptr, self._pattern[0])
-                and np.array_equal(up.indices, self._pattern[1]))
-        dummy = np.zeros((up.shape[0], 1))
+        """Numerical factorization of ``a`` (n, n), SPD; the analysis is redone only for a new pattern."""
+        a = sp.csr_matrix(a)
+        if not a.has_sorted_indices:
+            a = a.sorted_indices()
+        same = self._pattern is not None and (
+            (a.indices is self._pattern[1] or np.array_equal(a.indices, self._pattern[1]))
+            and np.array_equal(a.indptr, self._pattern[0]))
         if not same:
-            ps.set_phase(11)
-            ps._call_pardiso(up, dummy)
-            self._pattern = (up.indptr.copy(), up.indices.copy())
-        ps.set_phase(22)
-        ps._call_pardiso(up, dummy)
-        self._a = up
+            rows = np.repeat(np.arange(a.shape[0]), np.diff(a.indptr))
+            self._upper = np.flatnonzero(a.indices >= rows)  # CSR positions of the upper triangle
+            counts = np.bincount(rows[self._upper], minlength=a.shape[0])
+            self._indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+            self._indices = a.indices[self._upper].astype(np.int32)
+            self._pattern = (a.indptr, a.indices)
+        self._data = a.data[self._upper].astype(self._dtype)
+        zero = np.zeros(a.shape[0], self._dtype)
+        if not same:
+            self._call(11, zero)
+        self._call(22, zero)
 
     def solve(self, b: np.ndarray) -> np.ndarray:
-        ps = self._solver
-        ps.set_phase(33)
-        return ps._call_pardiso(self._a, np.asfortranarray(b, dtype=float))
+        """``A^-1 b`` for b (n,), float64 in and out."""
+        return self._call(33, np.ascontiguousarray(b, dtype=self._dtype)).astype(float, copy=False)
 
     def __del__(self):
         try:
-            self._solver.free_memory(everything=True)
+            self._call(-1, np.zeros(1, self._dtype))  # release PARDISO's memory
         except Exception:  # interpreter shutdown
             pass
 
@@ -147,8 +182,9 @@ class LinearSolver:
 
     def __init__(self, kind: str = "pcg", tol: float = 1e-8, refactor_iterations: int = 25,
                  cg_max_iterations: int = 25, free: np.ndarray | None = None, factorization: str = "auto",
-                 refactor_cost: float | None = None):
+                 refactor_cost: float | None = None, factor_precision: str = "double"):
         self.kind, self.tol = kind, tol
+        self.single = factor_precision == "single" and kind == "pcg"
         self.factorization = resolve_factorization(factorization)
         self.refactor_cost = REFACTOR_COST[self.factorization] if refactor_cost is None else float(refactor_cost)
         self.refactor_iterations, self.cg_max_iterations = refactor_iterations, cg_max_iterations
@@ -160,10 +196,16 @@ class LinearSolver:
 
     def _refactor(self, a, rotations=None):
         if self.factorization == "pardiso":
-            if self.factor is None:
-                self.factor = PardisoCholesky(a)
-            else:
-                self.factor.refactor(a)
+            try:
+                if self.factor is None:
+                    self.factor = PardisoCholesky(a, single=self.single)
+                else:
+                    self.factor.refactor(a)
+            except EelromError:
+                if not self.single:
+                    raise
+                # float32 lost positive definiteness (an ill-conditioned matrix): double from here on
+                self.single, self.factor = False, PardisoCholesky(a)
         else:
             self.factor = factorize(a)
         self._rot_f = rotations
@@ -270,7 +312,7 @@ class Simulator:
         self.solver = LinearSolver(c.linear_solver, c.tol, c.refactor_iterations, c.cg_max_iterations,
                                    free=m.free if c.warp_preconditioner else None,
                                    factorization=c.factorization,
-                                   refactor_cost=c.refactor_cost)
+                                   refactor_cost=c.refactor_cost, factor_precision=c.factor_precision)
         self.mass_free = m.mass_dof[m.free]
         self.gravity_force = (m.mass[:, None] * np.asarray(c.gravity)[None, :]).ravel()
         self.state = State(x=m.nodes.ravel().copy(), v=np.zeros(m.n_dof))
