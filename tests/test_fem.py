@@ -344,3 +344,26 @@ def test_pcg_refactors_when_a_solve_costs_more_than_the_average_since_the_factor
         counts[cost] = solver.stats.factorizations
     # dear: refactored only when CG ran out of iterations; cheap: whenever a solve got costlier than average
     assert counts[1e6] <= 2 and counts[1.0] >= counts[1e6] + 2, counts
+
+
+def test_initial_guess_is_the_galerkin_solution_over_the_recent_velocities():
+    import scipy.sparse as sp
+
+    model, _ = cantilever(4, 2, 2, density=1e-3)
+    sim = Simulator(model, np.zeros((0, 3), int), np.zeros(0, int))
+    n = len(model.free)
+    a = (model.tangent(model.nodes.ravel()) * 1e-3 + sp.diags(model.mass_dof[model.free])).tocsr()
+    rng = np.random.default_rng(5)
+    v = rng.standard_normal(n)
+    assert sim._initial_guess(a, a @ v, v) is v  # no history yet: the current velocity
+    sim._history = [rng.standard_normal(n) for _ in range(3)]
+    exact = 0.3 * sim._history[0] - 2.0 * sim._history[2]
+    assert np.abs(sim._initial_guess(a, a @ exact, v) - exact).max() < 1e-10 * np.abs(exact).max()
+    # otherwise the A-norm error is no larger than that of any combination, e.g. linear extrapolation
+    target = rng.standard_normal(n)
+    g = sim._initial_guess(a, a @ target, v)
+
+    def err(y):
+        return (y - target) @ (a @ (y - target))
+
+    assert err(g) <= err(2 * sim._history[2] - sim._history[1]) and err(g) <= err(sim._history[2])

@@ -279,6 +279,10 @@ class LinearSolver:
         return (x if ok or m is None else guess), ok
 
 
+#: velocities kept for CG's initial guess (:meth:`Simulator._initial_guess`)
+GUESS_HISTORY = 12
+
+
 @dataclass
 class State:
     """Positions and velocities, (3N,) each."""
@@ -316,7 +320,7 @@ class Simulator:
         self.mass_free = m.mass_dof[m.free]
         self.gravity_force = (m.mass[:, None] * np.asarray(c.gravity)[None, :]).ravel()
         self.state = State(x=m.nodes.ravel().copy(), v=np.zeros(m.n_dof))
-        self._v_prev = self.state.v
+        self._history: list[np.ndarray] = []
 
     def external_force(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         f = pressure_force(x, self.tris, np.asarray(u, float)[self.tri_chamber], self.model.n_dof)
@@ -324,7 +328,20 @@ class Simulator:
 
     def reset(self) -> None:
         self.state = State(x=self.model.nodes.ravel().copy(), v=np.zeros(self.model.n_dof))
-        self._v_prev = self.state.v
+        self._history = []
+
+    def _initial_guess(self, lhs: sp.csr_matrix, rhs: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """CG's start: the Galerkin solution of ``lhs v = rhs`` over the span of the last
+        :data:`GUESS_HISTORY` velocities (free DOFs), which contains every polynomial
+        extrapolation of them and is optimal among those in the energy norm; ``v`` (n,) at first."""
+        if not self._history:
+            return v
+        q = np.linalg.qr(np.column_stack(self._history))[0]  # (n, k) orthonormal
+        g = q.T @ (lhs @ q)
+        try:
+            return q @ np.linalg.solve(g, q.T @ rhs)
+        except np.linalg.LinAlgError:
+            return v
 
     def step(self, u: np.ndarray) -> State:
         """Advance one time step with input ``u`` (m,) held over the step."""
@@ -343,8 +360,7 @@ class Simulator:
             if it == 0:
                 rhs = mv + h * f
                 # SOFA's linearization about x_n uses f(x_n) and K(x_n)
-                # linear extrapolation of the velocity is a better start than v_n
-                guess = 2 * s.v[free] - self._v_prev[free] if s.step > 0 else s.v[free]
+                guess = self._initial_guess(lhs, rhs, s.v[free])
                 rot = m.nodal_rotations(s.x) if c.warp_preconditioner and c.linear_solver == "pcg" else None
                 v_free = self.solver.solve(lhs, rhs, guess=guess, rotations=rot)
             else:
@@ -356,7 +372,7 @@ class Simulator:
             v_new[free] = v_free
             x_lin = s.x + h * v_new
         x_new = s.x + h * v_new
-        self._v_prev = s.v
+        self._history = (self._history + [v_new[free]])[-GUESS_HISTORY:]
         self.state = State(x=x_new, v=v_new, time=s.time + h, step=s.step + 1)
         self._check(self.state)
         return self.state
