@@ -356,8 +356,10 @@ def test_initial_guess_is_the_galerkin_solution_over_the_recent_velocities():
     rng = np.random.default_rng(5)
     v = rng.standard_normal(n)
     assert sim._initial_guess(a, a @ v, v) is v  # no history yet: the current velocity
-    sim._history = [rng.standard_normal(n) for _ in range(3)]
-    exact = 0.3 * sim._history[0] - 2.0 * sim._history[2]
+    hist = [rng.standard_normal(n) for _ in range(3)]
+    for h in hist:
+        sim._remember(h)
+    exact = 0.3 * hist[0] - 2.0 * hist[2]
     assert np.abs(sim._initial_guess(a, a @ exact, v) - exact).max() < 1e-10 * np.abs(exact).max()
     # otherwise the A-norm error is no larger than that of any combination, e.g. linear extrapolation
     target = rng.standard_normal(n)
@@ -366,4 +368,4 @@ def test_initial_guess_is_the_galerkin_solution_over_the_recent_velocities():
     def err(y):
         return (y - target) @ (a @ (y - target))
 
-    assert err(g) <= err(2 * sim._history[2] - sim._history[1]) and err(g) <= err(sim._history[2])
+    assert err(g) <= err(2 * hist[2] - hist[1]) and err(g) <= err(hist[2])

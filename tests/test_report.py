@@ -2,17 +2,26 @@
 
 import re
 
+import pytest
 from conftest import ROOT, run_cli
 
 PNG = b"\x89PNG\r\n\x1a\n"
 GIF = b"GIF8"
 
 
-def test_tiny_plan_runs_every_stage_and_builds_the_report(tmp_path):
-    store, out = tmp_path / "store", tmp_path / "report"
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """The tiny plan run once through the CLI: (store, report directory)."""
+    tmp = tmp_path_factory.mktemp("tiny")
+    store, out = tmp / "store", tmp / "report"
     r = run_cli("run", str(ROOT / "pipelines" / "tiny.yaml"), "--store", str(store), "--out", str(out), "--quiet",
                 "--executor", "sequential")
     assert r.returncode == 0, r.stderr
+    return store, out
+
+
+def test_tiny_plan_runs_every_stage_and_builds_the_report(tiny_run):
+    store, out = tiny_run
     index = out / "index.html"
     page = index.read_text()
     for title in ("Paper vs eelrom", "The testbench mesh", "Dataset trials", "Estimation error", "Control: equal",
@@ -33,3 +42,29 @@ def test_tiny_plan_runs_every_stage_and_builds_the_report(tmp_path):
     assert summaries and all(": 0 computed" in line for line in summaries), again.stdout
     status = run_cli("status", str(ROOT / "pipelines" / "tiny.yaml"), "--store", str(store))
     assert "0 partial, 0 missing" in status.stdout
+
+
+def _browser():
+    import shutil
+
+    return next((shutil.which(b) for b in ("chromium", "chromium-browser", "google-chrome") if shutil.which(b)), None)
+
+
+def test_report_renders_in_headless_chromium(tiny_run, tmp_path):
+    """Where Chromium is installed, the page opened from disk renders with its figures (not blank)."""
+    import subprocess
+
+    from matplotlib.image import imread
+
+    browser = _browser()
+    if browser is None:
+        pytest.skip("no Chromium here; the report test above checks every linked figure instead")
+    out = tiny_run[1]
+    shot = tmp_path / "shot.png"
+    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+                    f"--screenshot={shot}", "--window-size=1200,4000", "--virtual-time-budget=5000",
+                    (out / "index.html").as_uri()], check=True, capture_output=True, timeout=120)
+    pixels = imread(shot)[..., :3]
+    ink = (pixels < 0.9).any(axis=-1).mean()  # share of non-white pixels
+    colored = (pixels.max(axis=-1) - pixels.min(axis=-1) > 0.2).mean()  # figures bring color; text is grey
+    assert ink > 0.02 and colored > 0.005, (ink, colored)

@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -320,7 +321,7 @@ class Simulator:
         self.mass_free = m.mass_dof[m.free]
         self.gravity_force = (m.mass[:, None] * np.asarray(c.gravity)[None, :]).ravel()
         self.state = State(x=m.nodes.ravel().copy(), v=np.zeros(m.n_dof))
-        self._history: list[np.ndarray] = []
+        self._history, self._next, self._filled = None, 0, 0
 
     def external_force(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         f = pressure_force(x, self.tris, np.asarray(u, float)[self.tri_chamber], self.model.n_dof)
@@ -328,20 +329,32 @@ class Simulator:
 
     def reset(self) -> None:
         self.state = State(x=self.model.nodes.ravel().copy(), v=np.zeros(self.model.n_dof))
-        self._history = []
+        self._history, self._next, self._filled = None, 0, 0
 
     def _initial_guess(self, lhs: sp.csr_matrix, rhs: np.ndarray, v: np.ndarray) -> np.ndarray:
         """CG's start: the Galerkin solution of ``lhs v = rhs`` over the span of the last
         :data:`GUESS_HISTORY` velocities (free DOFs), which contains every polynomial
-        extrapolation of them and is optimal among those in the energy norm; ``v`` (n,) at first."""
-        if not self._history:
+        extrapolation of them and is optimal among those in the energy norm; ``v`` (n,) at first.
+
+        The span's orthonormal basis is SciPy's economic Householder QR, which keeps the
+        small directions that carry the higher-order extrapolation (a Gram-matrix basis
+        loses them: twice the CG iterations); it costs under one CG iteration at every size.
+        """
+        if self._filled == 0:
             return v
-        q = np.linalg.qr(np.column_stack(self._history))[0]  # (n, k) orthonormal
-        g = q.T @ (lhs @ q)
+        q = sla.qr(self._history[:, :self._filled], mode="economic", check_finite=False)[0]  # (n, k)
         try:
-            return q @ np.linalg.solve(g, q.T @ rhs)
+            return q @ np.linalg.solve(q.T @ (lhs @ q), q.T @ rhs)
         except np.linalg.LinAlgError:
             return v
+
+    def _remember(self, v_free: np.ndarray) -> None:
+        """Keep ``v_free`` (n,) in the ring of recent velocities (the column order does not matter)."""
+        if self._history is None:
+            self._history = np.zeros((len(v_free), GUESS_HISTORY), order="F")
+        self._history[:, self._next] = v_free
+        self._next = (self._next + 1) % GUESS_HISTORY
+        self._filled = min(self._filled + 1, GUESS_HISTORY)
 
     def step(self, u: np.ndarray) -> State:
         """Advance one time step with input ``u`` (m,) held over the step."""
@@ -372,7 +385,7 @@ class Simulator:
             v_new[free] = v_free
             x_lin = s.x + h * v_new
         x_new = s.x + h * v_new
-        self._history = (self._history + [v_new[free]])[-GUESS_HISTORY:]
+        self._remember(v_new[free])
         self.state = State(x=x_new, v=v_new, time=s.time + h, step=s.step + 1)
         self._check(self.state)
         return self.state
