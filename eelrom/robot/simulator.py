@@ -130,6 +130,14 @@ class PardisoCholesky:
             pass
 
 
+def openblas_controller():
+    """threadpoolctl's controller of numpy's OpenBLAS alone (MKL excluded), or None if there is none."""
+    from threadpoolctl import ThreadpoolController
+
+    ctl = ThreadpoolController().select(internal_api="openblas")
+    return ctl if ctl.lib_controllers else None
+
+
 @dataclass
 class SolverStats:
     """Counters of the linear solver over a run."""
@@ -144,19 +152,18 @@ class SolverStats:
         return dict(self.__dict__)
 
 
-#: a numerical factorization's cost in preconditioned CG iterations, from timings on the
-#: desktop mesh (PARDISO, which reuses its symbolic analysis: about 1.1 s per factorization
-#: against 0.17 s per iteration, measured before its iterative refinement was turned off,
-#: which made iterations about 3x cheaper; not retuned since. SuperLU orders and factors from
-#: scratch each time)
+#: a numerical factorization's cost in preconditioned CG iterations. PARDISO reuses its
+#: symbolic analysis; measured on the desktop mesh (session 4, float32 factor): about 0.1-0.13 s
+#: per factorization against 20-25 ms per CG iteration (a solve, a matvec and the warp).
+#: SuperLU orders and factors from scratch each time.
 REFACTOR_COST = {"pardiso": 6.0, "superlu": 40.0}
 
 
 def resolve_factorization(factorization: str) -> str:
     """'pardiso' or 'superlu' for a configured 'auto' | 'pardiso' | 'superlu'.
 
-    'auto' takes PARDISO where pypardiso is installed (faster on every mesh measured:
-    32.0 vs 37.6 ms per step on tiny, 67.2 vs 85.0 on quick, 1.47 vs 3.26 s on desktop).
+    'auto' takes PARDISO where pypardiso is installed (faster on every mesh measured but
+    the smallest; ``benchmarks/bench_fom.py`` prints both).
     """
     if factorization == "auto":
         return "pardiso" if pardiso_available() else "superlu"
@@ -322,6 +329,7 @@ class Simulator:
         self.gravity_force = (m.mass[:, None] * np.asarray(c.gravity)[None, :]).ravel()
         self.state = State(x=m.nodes.ravel().copy(), v=np.zeros(m.n_dof))
         self._history, self._next, self._filled = None, 0, 0
+        self._blas = openblas_controller() if self.solver.factorization == "pardiso" else None
 
     def external_force(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         f = pressure_force(x, self.tris, np.asarray(u, float)[self.tri_chamber], self.model.n_dof)
@@ -358,6 +366,14 @@ class Simulator:
 
     def step(self, u: np.ndarray) -> State:
         """Advance one time step with input ``u`` (m,) held over the step."""
+        if self._blas is None:
+            return self._advance(u)
+        # numpy's OpenBLAS on one thread meanwhile: its threads spin after each call and took the
+        # cores from PARDISO's (quick mesh: 34.7 against 24.6 ms per step)
+        with self._blas.limit(limits=1):
+            return self._advance(u)
+
+    def _advance(self, u: np.ndarray) -> State:
         c, m, s = self.integrator, self.model, self.state
         h, a, b = c.dt, c.rayleigh_mass, c.rayleigh_stiffness
         free = m.free
