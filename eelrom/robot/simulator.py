@@ -185,7 +185,9 @@ class LinearSolver:
     ``W = R R_f^T`` per node: a corotational ``A = (R K0 R^T)`` changes mostly by
     rotation, so the warped factor stays a good preconditioner under large motion;
     ``sofa_cg`` is plain CG capped at ``cg_max_iterations`` (like SOFA's CGLinearSolver,
-    it may stop before reaching ``tol``).
+    it may stop before reaching ``tol``). ``factor_precision='single'`` keeps the pcg
+    factor in float32 (PARDISO only; the simulator passes ``integrator.factor_precision``,
+    whose default is single).
     """
 
     def __init__(self, kind: str = "pcg", tol: float = 1e-8, refactor_iterations: int = 25,
