@@ -97,6 +97,11 @@ def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store:
         sim.step(u[:, 0])  # compile the kernels, first factorization
         ts = time_steps(lambda k: sim.step(u[:, k + 1]), n_eelrom)
         runs[label] = (sim, ts)
+    # CG's start: the default Galerkin guess over 12 recent velocities against 2 (which contains
+    # linear extrapolation), same backend as the default
+    short = build_simulator(mesh, with_integrator(cfg, guess_history=2))
+    short.step(u[:, 0])
+    t_short = time_steps(lambda k: short.step(u[:, k + 1]), n_eelrom)
     chosen = resolve_factorization(cfg.integrator.factorization)
     if chosen == "pardiso" and cfg.integrator.factor_precision == "single":
         chosen = "pardiso-f32"
@@ -115,7 +120,9 @@ def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store:
                    for b, (sm, t) in runs.items()}
     return {"mesh": name, "dof": mesh.n_dof, "tets": len(mesh.tets), "mesh_s": t_mesh, "factorization": chosen,
             "eelrom_ms": 1e3 * np.mean(ts), "baseline_ms": 1e3 * np.mean(tb), "backends": per_backend,
-            "steps": n_eelrom, "rel_diff": err, "moved_mm": float(np.abs(sim.state.x - mesh.nodes.ravel()).max())}
+            "steps": n_eelrom, "rel_diff": err,
+            "short_guess": {"ms": 1e3 * np.mean(t_short), "factorizations": short.solver.stats.factorizations,
+                            "cg_per_step": short.solver.stats.cg_iterations / short.solver.stats.solves}, "moved_mm": float(np.abs(sim.state.x - mesh.nodes.ravel()).max())}
 
 
 def main() -> None:
@@ -143,6 +150,9 @@ def main() -> None:
               f"baseline {r['baseline_ms']:9.1f} ms/step | eelrom (auto: {r['factorization']}) speed-up "
               f"{r['baseline_ms'] / r['eelrom_ms']:6.1f}x | state diff {r['rel_diff']:.1e} | mesh {r['mesh_s']:.1f} s",
               flush=True)
+        g = r["short_guess"]
+        print(f"{'':8s} CG start over 2 velocities instead of 12: {g['ms']:.1f} ms ({g['factorizations']} "
+              f"factorizations, CG {g['cg_per_step']:.1f}/step)", flush=True)
     if len(rows) >= 3:
         dof = np.log([r["dof"] for r in rows])
         ee = np.polyfit(dof, np.log([r["eelrom_ms"] for r in rows]), 1)[0]

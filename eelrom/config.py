@@ -134,6 +134,8 @@ class IntegratorConfig(Strict):
         "single", description="pcg with PARDISO: precision of the factor that preconditions CG (single: half "
         "the memory traffic per solve, CG still converges to tol in double; falls back to double if the "
         "float32 factorization breaks down)")
+    guess_history: int = Field(12, ge=1, le=64, description="CG starts from the Galerkin solution over this "
+                               "many recent velocities (2 contains linear extrapolation)")
     refactor_iterations: int = Field(25, ge=1, description="pcg: refactor when CG needs more")
     refactor_cost: float | None = Field(None, gt=0, description="pcg: a factorization's cost in CG iterations; "
                                         "refactor once a solve costs more than the average since the last "

@@ -40,13 +40,17 @@ def shape_gradients(nodes: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np
     return g, vol
 
 
-def isotropic_elasticity(young: np.ndarray, poisson: float | np.ndarray) -> np.ndarray:
-    """Voigt elasticity matrices (E, 6, 6) for engineering shear strains."""
+def lame_parameters(young: np.ndarray, poisson: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lame parameters (lambda, mu), (E,) each, from Young's moduli (E,) and Poisson ratios."""
     young = np.asarray(young, float)
     nu = np.broadcast_to(np.asarray(poisson, float), young.shape)
-    lam = young * nu / ((1 + nu) * (1 - 2 * nu))
-    mu = young / (2 * (1 + nu))
-    d = np.zeros((len(young), 6, 6))
+    return young * nu / ((1 + nu) * (1 - 2 * nu)), young / (2 * (1 + nu))
+
+
+def isotropic_elasticity(young: np.ndarray, poisson: float | np.ndarray) -> np.ndarray:
+    """Voigt elasticity matrices (E, 6, 6) for engineering shear strains."""
+    lam, mu = lame_parameters(young, poisson)
+    d = np.zeros((len(lam), 6, 6))
     d[:, :3, :3] = lam[:, None, None]
     idx = np.arange(3)
     d[:, idx, idx] += 2 * mu[:, None]
@@ -195,11 +199,10 @@ class CorotationalModel:
         if (self.volumes <= 0).any():
             raise ValueError("elements must be positively oriented with nonzero volume")
         self.grads = grads
-        young = np.broadcast_to(np.asarray(young, float), self.volumes.shape)
-        nu = np.broadcast_to(np.asarray(poisson, float), self.volumes.shape)
-        self._young_poisson = (young, nu)
-        self.lam_v = young * nu / ((1 + nu) * (1 - 2 * nu)) * self.volumes  # Lame parameters times volume
-        self.mu_v = young / (2 * (1 + nu)) * self.volumes
+        self.young = np.broadcast_to(np.asarray(young, float), self.volumes.shape)
+        self.poisson = poisson
+        lam, mu = lame_parameters(self.young, poisson)
+        self.lam_v, self.mu_v = lam * self.volumes, mu * self.volumes  # what the element pass reads
         self.rest = rest_data(self.nodes, self.tets, rotation)
         self.mass = np.asarray(mass, float)
         self.fixed_nodes = np.asarray(fixed_nodes, np.int64)
@@ -233,7 +236,7 @@ class CorotationalModel:
     @property
     def k0(self) -> np.ndarray:
         """Rest-frame element stiffness ``V B^T D B`` (E, 12, 12), for the numpy reference (the kernel never stores it)."""
-        return element_stiffness(self.grads, self.volumes, isotropic_elasticity(*self._young_poisson))
+        return element_stiffness(self.grads, self.volumes, isotropic_elasticity(self.young, self.poisson))
 
     def internal_force(self, x: np.ndarray) -> np.ndarray:
         return self.force_and_tangent(x, want_matrix=False)[0]

@@ -69,17 +69,11 @@ class PardisoCholesky:
         iparm[1] = 2  # nested dissection (METIS) ordering
         iparm[7] = 0  # no iterative refinement: CG around the factor takes care of the residual
         iparm[9] = 8  # pivot perturbation 1e-8 (unused for SPD)
-        iparm[17] = -1  # report nnz(L)
         iparm[27] = 1 if single else 0
         iparm[34] = 1  # zero-based indices
         self._iparm = iparm
         self._pattern = None
         self.refactor(a)
-
-    @property
-    def nnz_factor(self) -> int:
-        """Nonzeros of the Cholesky factor."""
-        return int(self._iparm[17])
 
     def _call(self, phase: int, b: np.ndarray) -> np.ndarray:
         lib, x, err = self._lib, np.zeros_like(b), ctypes.c_int32(0)
@@ -289,10 +283,6 @@ class LinearSolver:
         return (x if ok or m is None else guess), ok
 
 
-#: velocities kept for CG's initial guess (:meth:`Simulator._initial_guess`)
-GUESS_HISTORY = 12
-
-
 @dataclass
 class State:
     """Positions and velocities, (3N,) each."""
@@ -343,7 +333,7 @@ class Simulator:
 
     def _initial_guess(self, lhs: sp.csr_matrix, rhs: np.ndarray, v: np.ndarray) -> np.ndarray:
         """CG's start: the Galerkin solution of ``lhs v = rhs`` over the span of the last
-        :data:`GUESS_HISTORY` velocities (free DOFs), which contains every polynomial
+        ``integrator.guess_history`` velocities (free DOFs), which contains every polynomial
         extrapolation of them and is optimal among those in the energy norm; ``v`` (n,) at first.
 
         The span's orthonormal basis is SciPy's economic Householder QR, which keeps the
@@ -361,10 +351,11 @@ class Simulator:
     def _remember(self, v_free: np.ndarray) -> None:
         """Keep ``v_free`` (n,) in the ring of recent velocities (the column order does not matter)."""
         if self._history is None:
-            self._history = np.zeros((len(v_free), GUESS_HISTORY), order="F")
+            self._history = np.zeros((len(v_free), self.integrator.guess_history), order="F")
+        k = self._history.shape[1]
         self._history[:, self._next] = v_free
-        self._next = (self._next + 1) % GUESS_HISTORY
-        self._filled = min(self._filled + 1, GUESS_HISTORY)
+        self._next = (self._next + 1) % k
+        self._filled = min(self._filled + 1, k)
 
     def step(self, u: np.ndarray) -> State:
         """Advance one time step with input ``u`` (m,) held over the step."""
