@@ -42,7 +42,10 @@ def linear_tip_deflection(model, tip, p):
 
 
 def test_kernel_matches_numpy_reference():
-    model, _ = cantilever(4, 2, 2)
+    from eelrom.robot.kernels import B
+
+    model, _ = cantilever(5, 2, 2)
+    assert len(model.tets) % B != 0  # a partly filled last block
     rng = np.random.default_rng(1)
     q = Rotation.from_rotvec([0.4, -0.9, 0.3]).as_matrix()
     x = (model.nodes @ q.T + 0.01 * rng.standard_normal(model.nodes.shape)).ravel()
@@ -54,6 +57,25 @@ def test_kernel_matches_numpy_reference():
         f_ref, k_ref = reference_force(m, x)
         assert np.allclose(f, f_ref, rtol=1e-10, atol=1e-12 * np.abs(f_ref).max())
         assert abs(k - k_ref).max() <= 1e-10 * abs(k_ref).max()
+
+
+def test_polar_rotations_match_the_svd_polar_factor():
+    """Near rotations (Newton-Schulz), far from them (scaled Newton first), scaled, and inverted (identity)."""
+    from eelrom.robot.kernels import B, polar_rotations
+
+    rng = np.random.default_rng(4)
+    n = 3 * B + 5
+    q = Rotation.random(n, random_state=5).as_matrix()
+    spread = np.repeat([0.01, 0.2, 1.5], n // 3 + 1)[:n, None, None]
+    stretch = np.eye(3) + spread * rng.standard_normal((n, 3, 3))
+    f = q @ stretch
+    f[::7] *= 1e-8  # element volume weights, as in the nodal rotations
+    f[3] = -np.eye(3)  # det < 0
+    u, _, vt = np.linalg.svd(f)
+    ok = np.linalg.det(f) > 0
+    r = polar_rotations(f)
+    assert np.abs(r[ok] - (u @ vt)[ok]).max() < 1e-12
+    assert np.array_equal(r[~ok], np.broadcast_to(np.eye(3), r[~ok].shape))
 
 
 def test_nodal_rotations_and_volume_ratio_kernels_match_numpy():
@@ -270,8 +292,10 @@ def test_pardiso_cholesky_matches_superlu_and_reuses_its_analysis():
     model, _ = cantilever(8, 2, 2, density=1e-3)
     import scipy.sparse as sp
 
-    def lhs(x):
-        return (model.tangent(x) * 1e-3 + sp.diags(model.mass_dof[model.free])).tocsr()
+    def lhs(x):  # on the tangent's own pattern, explicit zeros kept (as the simulator builds it)
+        a = model.tangent(x).tocsr() * 1e-3
+        a.setdiag(a.diagonal() + model.mass_dof[model.free])
+        return a
 
     rhs = np.random.default_rng(3).standard_normal(len(model.free))
     a0 = lhs(model.nodes.ravel())

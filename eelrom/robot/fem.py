@@ -126,7 +126,10 @@ class Assembler:
     """Sums element matrices (E, 12, 12) into a fixed CSR pattern over the free DOFs.
 
     The pattern and the scatter map are built once; each assembly is one
-    ``bincount``. Rows/columns of fixed DOFs are dropped.
+    ``bincount``. Rows/columns of fixed DOFs are dropped. For the element pass,
+    ``upper_slots`` (E, 78) holds the CSR position of each entry of an element
+    matrix's upper triangle (row <= column, -1 for fixed DOFs) and :meth:`symmetrize`
+    completes data summed there alone.
     """
 
     def __init__(self, tets: np.ndarray, n_dof: int, fixed_dofs: np.ndarray):
@@ -147,7 +150,8 @@ class Assembler:
         self.scatter = inv
         slots = -np.ones(len(tets) * 144, np.int32)  # (int32: half the bytes the element pass reads)
         slots[keep] = inv
-        self.slots = slots.reshape(len(tets), 144)
+        upper = np.array([12 * i + j for i in range(12) for j in range(i, 12)])
+        self.upper_slots = np.ascontiguousarray(slots.reshape(len(tets), 144)[:, upper])
         self.nnz = len(uniq)
         r, c = np.divmod(uniq, nf)
         indptr = np.zeros(nf + 1, np.int64)
@@ -157,6 +161,14 @@ class Assembler:
         self.n = nf
         diag_rows = np.repeat(np.arange(nf), np.diff(self.indptr))
         self.diagonal_slots = np.flatnonzero(diag_rows == self.indices)  # data positions of (i, i), in row order
+        self.transpose = np.argsort(c * nf + r, kind="stable").astype(np.int32)  # data position of (j, i) of (i, j)
+
+    def symmetrize(self, data: np.ndarray) -> np.ndarray:
+        """In place: ``data`` (nnz,), summed into either (i, j) or (j, i) of each pair, becomes the symmetric matrix's."""
+        from .kernels import symmetrize
+
+        symmetrize(data, self.transpose)
+        return data
 
     def matrix(self, ke: np.ndarray) -> sp.csr_matrix:
         data = np.bincount(self.scatter, weights=ke.reshape(-1)[self.keep], minlength=self.nnz)
@@ -217,14 +229,14 @@ class CorotationalModel:
         from .kernels import corotational_pass
 
         f, data, ok = corotational_pass(x.reshape(-1, 3), self.tets, self.rest, self.rotation == "polar",
-                                        self.grads, self.lam_v, self.mu_v, self.nodes, self.assembler.slots,
+                                        self.grads, self.lam_v, self.mu_v, self.nodes, self.assembler.upper_slots,
                                         self.assembler.nnz, want_matrix, self.tangent_kind == "projected")
         if not ok:
             f[:] = np.nan  # an element inverted: the caller's finiteness check reports it
         if not want_matrix:
             return f, None
         a = self.assembler
-        return f, sp.csr_matrix((data, a.indices, a.indptr), shape=(a.n, a.n))
+        return f, sp.csr_matrix((a.symmetrize(data), a.indices, a.indptr), shape=(a.n, a.n))
 
     def nodal_rotations(self, x: np.ndarray) -> np.ndarray:
         """Rotation (N, 3, 3) of each node's neighbourhood: polar factor of the volume-weighted

@@ -72,25 +72,30 @@ class PardisoCholesky:
         iparm[27] = 1 if single else 0
         iparm[34] = 1  # zero-based indices
         self._iparm = iparm
+        self._one, self._zero, self._mtype = (ctypes.byref(ctypes.c_int32(v)) for v in (1, 0, 2))
         self._pattern = None
         self.refactor(a)
 
     def _call(self, phase: int, b: np.ndarray) -> np.ndarray:
-        lib, x, err = self._lib, np.zeros_like(b), ctypes.c_int32(0)
-        i32, ptr = ctypes.POINTER(ctypes.c_int32), ctypes.c_void_p
-
-        def ref(v):
-            return ctypes.byref(ctypes.c_int32(v))
-
-        lib._mkl_pardiso(lib.pt.ctypes.data_as(ctypes.POINTER(lib._pt_type[0])), ref(1), ref(1), ref(2),
-                         ref(phase), ref(len(self._indptr) - 1), self._data.ctypes.data_as(ptr),
-                         self._indptr.ctypes.data_as(i32), self._indices.ctypes.data_as(i32),
-                         lib.perm.ctypes.data_as(i32), ref(1), self._iparm.ctypes.data_as(i32), ref(0),
-                         b.ctypes.data_as(ptr), x.ctypes.data_as(ptr), ctypes.byref(err))
+        x, err = np.zeros_like(b), ctypes.c_int32(0)
+        pt, n, data, indptr, indices, perm, iparm = self._args
+        one, void = self._one, ctypes.c_void_p
+        self._lib._mkl_pardiso(pt, one, one, self._mtype, ctypes.byref(ctypes.c_int32(phase)), n, data, indptr,
+                               indices, perm, one, iparm, self._zero, b.ctypes.data_as(void), x.ctypes.data_as(void),
+                               ctypes.byref(err))
         if err.value != 0:
             raise EelromError(f"PARDISO phase {phase} failed with error {err.value} (-4: the matrix is not "
                               "positive definite); integrator.factorization: superlu is the alternative")
         return x
+
+    def _pointers(self) -> None:
+        """The call's arguments that stay fixed between factorizations, as ctypes pointers (made once:
+        converting them on every solve cost about a millisecond per quick-mesh step)."""
+        lib, i32 = self._lib, ctypes.POINTER(ctypes.c_int32)
+        self._args = (lib.pt.ctypes.data_as(ctypes.POINTER(lib._pt_type[0])),
+                      ctypes.byref(ctypes.c_int32(len(self._indptr) - 1)), self._data.ctypes.data_as(ctypes.c_void_p),
+                      self._indptr.ctypes.data_as(i32), self._indices.ctypes.data_as(i32),
+                      lib.perm.ctypes.data_as(i32), self._iparm.ctypes.data_as(i32))
 
     def refactor(self, a: sp.spmatrix) -> None:
         """Numerical factorization of ``a`` (n, n), SPD; the analysis is redone only for a new pattern."""
@@ -108,6 +113,7 @@ class PardisoCholesky:
             self._indices = a.indices[self._upper].astype(np.int32)
             self._pattern = (a.indptr, a.indices)
         self._data = a.data[self._upper].astype(self._dtype)
+        self._pointers()
         zero = np.zeros(a.shape[0], self._dtype)
         if not same:
             self._call(11, zero)
