@@ -17,6 +17,10 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from .errors import EelromError
 
+#: environment of local Dask workers: one thread per BLAS/OpenMP library (each worker is one
+#: task at a time), glibc's malloc left to its defaults (see Executor._get_client)
+WORKER_ENVIRON = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}
+
 
 @contextmanager
 def progress_bar(total: int, description: str, quiet: bool = False) -> Iterator[Callable[[int], None]]:
@@ -57,8 +61,14 @@ class Executor:
             from distributed import Client, LocalCluster
 
             if self.kind == "local":
-                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                             dashboard_address=None, silence_logs=40)
+                import dask
+
+                # Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 in its workers, which fixes glibc's
+                # mmap threshold at 128 KiB: every FEM step's large arrays then come fresh from the
+                # kernel (quick mesh: 19x the page faults, 31.6 instead of 25 ms per step)
+                with dask.config.set({"distributed.nanny.pre-spawn-environ": WORKER_ENVIRON}):
+                    self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                                 dashboard_address=None, silence_logs=40)
                 self._client = Client(self._cluster)
             else:
                 try:

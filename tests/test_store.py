@@ -115,6 +115,12 @@ def test_interrupted_sweep_computes_only_the_rest(tmp_path, tiny_mesh_store, mon
     assert len(forced.computed) == 5
 
 
+def _worker_environ():
+    import os
+
+    return {k: os.environ.get(k) for k in ("MKL_NUM_THREADS", "MALLOC_TRIM_THRESHOLD_")}
+
+
 def test_sequential_and_dask_local_cluster_give_identical_artifacts(tmp_path, tiny_mesh_store):
     # SuperLU: PARDISO's multithreaded factorization differs in the last bits with the thread count
     # (2 threads in this process, 1 per Dask worker; measured 1e-10 relative on the quick mesh)
@@ -125,6 +131,9 @@ def test_sequential_and_dask_local_cluster_give_identical_artifacts(tmp_path, ti
         stages.run_stage("simulate", plan, a, ex, quiet=True)
     with Executor("local", workers=2, quiet=True) as ex:
         stages.run_stage("simulate", plan, b, ex, quiet=True)
+        # one BLAS thread per worker, and glibc's malloc without Dask's trim threshold (see WORKER_ENVIRON)
+        seen = ex.map(_worker_environ, [(), ()])
+    assert all(e["MKL_NUM_THREADS"] == "1" and e["MALLOC_TRIM_THRESHOLD_"] is None for e in seen)
     for job in stages.stage_jobs(plan, "simulate")["simulate"]:
         ra, rb = a.open(job.ref), b.open(job.ref)
         for name in ("states", "inputs", "outputs", "neutral_state"):
