@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial.transform import Rotation
 
@@ -142,6 +143,29 @@ def test_rotated_loaded_beam_gives_rotated_static_solution():
     assert np.abs(x_rot.reshape(-1, 3) - expected).max() <= 1e-6 * disp
 
 
+def test_static_solve_with_pardiso_lu_matches_superlu(monkeypatch):
+    """The large-mesh static path (PARDISO LU) gives SuperLU's equilibrium on a nonlinear cantilever."""
+    pytest.importorskip("pypardiso")
+    from eelrom.robot.simulator import GeneralLU
+
+    model, tip = cantilever(12, 3, 2)
+    f_tip = np.zeros(model.n_dof)
+    f_tip[3 * tip + 1] = -10.0 / len(tip)
+    xs = {}
+    for name, limit in [("superlu", 10**9), ("pardiso", 0)]:
+        monkeypatch.setattr(GeneralLU, "SUPERLU_MAX", limit)
+        sim = Simulator(model, np.zeros((0, 3), int), np.zeros(0, int))
+        sim.gravity_force = f_tip
+        xs[name] = sim.static_solve(np.zeros(0), tol=1e-11)
+    disp = np.abs(xs["superlu"].reshape(-1, 3) - model.nodes).max()
+    assert disp > 0.3
+    assert np.abs(xs["pardiso"] - xs["superlu"]).max() <= 1e-8 * disp
+    k = model.tangent(xs["superlu"])
+    k = k + 0.1 * sp.triu(k, 1)  # nonsymmetric, as with follower loads
+    b = np.random.default_rng(6).standard_normal(k.shape[0])
+    assert np.linalg.norm(k @ GeneralLU(k).solve(b) - b) <= 1e-10 * np.linalg.norm(b)
+
+
 def test_first_bending_frequency_from_free_vibration():
     length, height, width, rho = 4.0, 1.0, 0.5, 1e-6
     model, tip = cantilever(32, 8, 2, density=rho)
@@ -223,7 +247,6 @@ def test_pressure_stiffness_matches_finite_differences():
 
 
 def test_nodal_rotations_and_warped_preconditioner_follow_a_rigid_rotation():
-    import scipy.sparse as sp
 
     from eelrom.robot.simulator import LinearSolver
 
@@ -290,7 +313,6 @@ def test_pardiso_cholesky_matches_superlu_and_reuses_its_analysis():
     from eelrom.robot.simulator import PardisoCholesky, factorize
 
     model, _ = cantilever(8, 2, 2, density=1e-3)
-    import scipy.sparse as sp
 
     def lhs(x):  # on the tangent's own pattern, explicit zeros kept (as the simulator builds it)
         a = model.tangent(x).tocsr() * 1e-3
@@ -312,7 +334,6 @@ def test_pardiso_cholesky_matches_superlu_and_reuses_its_analysis():
 
 def test_single_precision_factor_preconditions_cg_to_the_double_tolerance():
     pytest.importorskip("pypardiso")
-    import scipy.sparse as sp
 
     from eelrom.robot.simulator import LinearSolver, PardisoCholesky
 
@@ -333,7 +354,6 @@ def test_single_precision_factor_preconditions_cg_to_the_double_tolerance():
 
 def test_single_precision_factor_falls_back_to_double_where_float32_breaks_down():
     pytest.importorskip("pypardiso")
-    import scipy.sparse as sp
 
     from eelrom.errors import EelromError
     from eelrom.robot.simulator import LinearSolver, PardisoCholesky
@@ -349,7 +369,6 @@ def test_single_precision_factor_falls_back_to_double_where_float32_breaks_down(
 
 
 def test_pcg_refactors_when_a_solve_costs_more_than_the_average_since_the_factor():
-    import scipy.sparse as sp
 
     from eelrom.robot.simulator import LinearSolver
 
@@ -371,7 +390,6 @@ def test_pcg_refactors_when_a_solve_costs_more_than_the_average_since_the_factor
 
 
 def test_initial_guess_is_the_galerkin_solution_over_the_recent_velocities():
-    import scipy.sparse as sp
 
     model, _ = cantilever(4, 2, 2, density=1e-3)
     sim = Simulator(model, np.zeros((0, 3), int), np.zeros(0, int))

@@ -35,6 +35,40 @@ def factorize(a: sp.spmatrix):
                      options={"SymmetricMode": True})
 
 
+class GeneralLU:
+    """LU of a general (nonsymmetric) sparse matrix for the static solves, whose follower-load
+    tangent is not symmetric: SuperLU up to :attr:`SUPERLU_MAX` unknowns, PARDISO (real
+    nonsymmetric, with its default pivoting, scaling and refinement) above where pypardiso is
+    installed. One static solve at 1 kPa: quick mesh SuperLU 3.1 s (0.22 s per factorization),
+    PARDISO 4.4 s (0.37 s, analysis included); desktop mesh PARDISO 77 s (1.2 s per factorization),
+    SuperLU not done in 15 minutes."""
+
+    SUPERLU_MAX = 20_000
+
+    def __init__(self, a: sp.spmatrix):
+        self._a = sp.csr_matrix(a)
+        if a.shape[0] > self.SUPERLU_MAX and pardiso_available():
+            import pypardiso
+
+            self._pardiso = pypardiso.PyPardisoSolver(mtype=11)
+            self._pardiso.factorize(self._a)
+        else:
+            self._pardiso, self._lu = None, spla.splu(self._a.tocsc(), permc_spec="MMD_AT_PLUS_A")
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """``A^-1 b`` for b (n,)."""
+        if self._pardiso is None:
+            return self._lu.solve(b)
+        return self._pardiso.solve(self._a, np.asarray(b, float))
+
+    def __del__(self):
+        if getattr(self, "_pardiso", None) is not None:
+            try:
+                self._pardiso.free_memory(everything=True)
+            except Exception:  # interpreter shutdown
+                pass
+
+
 def pardiso_available() -> bool:
     # MKL's OpenMP threads spin 200 ms after each parallel region by default; on a busy machine
     # that made a quick-mesh step 936 ms instead of 350 ms (0 here) or 217 ms with SuperLU
@@ -446,7 +480,7 @@ class Simulator:
                 fresh = lu is None or it % 10 == 0 or (last is not None and norm > 0.5 * last)
                 if fresh:
                     kp = pressure_stiffness(x, self.tris, ul[self.tri_chamber], m.n_dof)[free][:, free]
-                    lu = spla.splu((m.tangent(x) - kp + reg).tocsc(), permc_spec="MMD_AT_PLUS_A")
+                    lu = GeneralLU(m.tangent(x) - kp + reg)
                 last = norm
                 dx = lu.solve(res)
                 # backtracking: the corotational tangent misses the rotation derivative,
