@@ -194,9 +194,10 @@ def _control_section(plan, store, runs, fig_dir: Path, ours: dict, name: str = "
             if c.startswith("lopinf") and " r=18 " in c + " ":
                 vals = [a.attrs["e_r"] for a in v]
                 ours[PAPER[0][0]] = f"{np.mean(vals):.2f} +- {np.std(vals):.2f} ({c})"
-        other = [np.mean([a.attrs["e_r"] for a in v]) for c, v in by_ctrl.items() if not c.startswith("lopinf")]
+        other = [f"{np.mean([a.attrs['e_r'] for a in v]):.2f} ({c})" for c, v in sorted(by_ctrl.items())
+                 if not c.startswith("lopinf")]  # each value named: dmdc before era, as in the row's label
         if other:
-            ours[PAPER[1][0]] = ", ".join(f"{x:.2f}" for x in other)
+            ours[PAPER[1][0]] = ", ".join(other)
     return _section(f"Control: {name} ({kind} references)", note + f"{len(arts)} control artifacts", imgs,
                     table + fail_table)
 
