@@ -32,14 +32,16 @@ def main() -> None:
     ap.add_argument("--mesh", default="quick")
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--baseline-steps", type=int, default=10)
-    ap.add_argument("--a-high", type=float, default=80.0, help="A_H (kPa) of trial 40's inputs")
+    ap.add_argument("--a-high", type=float, default=None,
+                    help="A_H (kPa) of trial 40's inputs (default: 10 on tiny's smooth chambers, else 80, as bench_fom)")
     ap.add_argument("--mesh-store", default=None, help="eelrom store to keep the mesh in between runs")
     args = ap.parse_args()
     if any(os.environ.get(k) != v for k, v in ONE_THREAD.items()):
         sys.exit(subprocess.call([sys.executable, *sys.argv], env={**os.environ, **ONE_THREAD}))
     mesh, _ = load_or_build(args.mesh, args.mesh_store)
     cfg = SimulateConfig()
-    u = trial_inputs(40, args.a_high, cfg.trials, args.steps + 1, cfg.integrator.dt)
+    a_high = args.a_high or (10.0 if args.mesh == "tiny" else 80.0)
+    u = trial_inputs(40, a_high, cfg.trials, args.steps + 1, cfg.integrator.dt)
     sim = build_simulator(mesh, cfg)
     t0 = time.perf_counter()
     for k in range(args.steps):
