@@ -1,7 +1,10 @@
-"""MPC per-step solve time: eelrom's condensed QP on DAQP against the same MPC in cvxpy, same run.
+"""MPC per-step solve time: eelrom's condensed QP and active-set solver against DAQP and cvxpy, same run.
 
 r = 18, p = 40, six antagonistic inputs (three independent), |u| <= u_max, a
-receding-horizon loop on the ROM itself tracking a feasible reference. cvxpy is
+receding-horizon loop on the ROM itself tracking a feasible reference, and one
+whose reference is too large, so most planned inputs sit at a bound (as ERA's
+controllers do on the eel). The same QPs go to DAQP set up once and warm-started
+by its own working set (eelrom's solver before session 6). cvxpy is
 written with parameters (x0, reference, previous input) so it is compiled once,
 then solved with Clarabel and with OSQP (polished, tight tolerances). The same
 condensed QPs also go through qpsolvers' backends (DAQP cold, ProxSuite, OSQP
@@ -19,6 +22,7 @@ import argparse
 import os
 import platform
 import time
+import warnings
 
 import numpy as np
 
@@ -46,30 +50,13 @@ def reference(rom, steps, amp, seed=1):
     return rom.simulate(antagonistic_map(6) @ w)
 
 
-def run_eelrom(rom, horizon, steps, u_max, weights):
+def run_eelrom(rom, horizon, steps, u_max, weights, amp=1.5):
+    """A receding-horizon loop on the ROM: per-solve seconds, setup seconds, failures, the QPs' f, the plans."""
     t0 = time.perf_counter()
     mpc = MPC(rom, horizon=horizon, output_weights=weights[0], input_weight=weights[1], rate_weight=weights[2],
               u_max=u_max)
     setup = time.perf_counter() - t0
-    yref = reference(rom, steps + horizon + 1, 1.5 * u_max)
-    x, u_prev = np.zeros(rom.r), np.zeros(6)
-    for k in range(steps):
-        u = mpc.solve(x, yref[:, k + 1:k + 1 + horizon], u_prev)
-        u_prev = u[:, 0]
-        x = rom.A @ x + rom.B @ u_prev
-    return np.array(mpc.stats.seconds), setup, mpc.stats.failures
-
-
-def run_backends(rom, horizon, steps, u_max, weights, solvers):
-    """The same condensed QPs (eelrom's H and per-step f along its closed loop) through qpsolvers' backends.
-
-    Reports median time per solve and the worst objective gap to DAQP's warm-started
-    answer (relative), i.e. whether a backend is exact on this problem."""
-    import qpsolvers
-
-    mpc = MPC(rom, horizon=horizon, output_weights=weights[0], input_weight=weights[1], rate_weight=weights[2],
-              u_max=u_max)
-    yref = reference(rom, steps + horizon + 1, 1.5 * u_max)
+    yref = reference(rom, steps + horizon + 1, amp * u_max)
     x, u_prev, fs, ws = np.zeros(rom.r), np.zeros(6), [], []
     for k in range(steps):
         fs.append(mpc.gradient(x, yref[:, k + 1:k + 1 + horizon], u_prev))
@@ -77,6 +64,38 @@ def run_backends(rom, horizon, steps, u_max, weights, solvers):
         ws.append(np.linalg.lstsq(mpc.tmap, u, rcond=None)[0].T.ravel())  # the plan in the QP variables
         u_prev = u[:, 0]
         x = rom.A @ x + rom.B @ u_prev
+    return np.array(mpc.stats.seconds), setup, mpc.stats.failures, mpc, fs, ws
+
+
+def run_daqp_warm(mpc, fs, ws, u_max):
+    """The previous solver: one DAQP model, set up once, ``update(f)`` and solve each step (its own warm start).
+
+    Returns per-solve seconds and the worst relative objective gap to eelrom's plans."""
+    import daqp
+
+    h, n = mpc.H, mpc.H.shape[0]
+    lim = np.full(n, u_max)
+    model = daqp.Model()
+    model.setup(h, fs[0], np.zeros((0, n)), lim, -lim)
+    times, gaps = [], []
+    for f, w_ref in zip(fs, ws):
+        t0 = time.perf_counter()
+        model.update(f=f)
+        w = np.asarray(model.solve()[0])
+        times.append(time.perf_counter() - t0)
+        ref, val = 0.5 * w_ref @ h @ w_ref + f @ w_ref, 0.5 * w @ h @ w + f @ w
+        gaps.append((ref - val) / max(abs(val), 1e-12))  # > 0: eelrom worse than DAQP
+    return np.array(times), float(np.max(gaps))
+
+
+def run_backends(rom, horizon, steps, u_max, weights, solvers):
+    """The same condensed QPs (eelrom's H and per-step f along its closed loop) through qpsolvers' backends.
+
+    Reports median time per solve and the worst objective gap to eelrom's warm-started
+    answer (relative), i.e. whether a backend is exact on this problem."""
+    import qpsolvers
+
+    _, _, _, mpc, fs, ws = run_eelrom(rom, horizon, steps, u_max, weights)
     h, n = mpc.H, mpc.H.shape[0]
     lim = np.full(n, u_max)
 
@@ -138,7 +157,10 @@ def main():
     ap.add_argument("--horizons", default="50,499")
     ap.add_argument("--backends", default="daqp,proxqp,osqp,clarabel,highs", help="qpsolvers backends to compare")
     ap.add_argument("--backend-steps", type=int, default=10)
+    ap.add_argument("--saturated-amplitude", type=float, default=3000.0,
+                    help="reference amplitude (in units of u_max) of the saturated loop")
     args = ap.parse_args()
+    warnings.filterwarnings("ignore", message="Converted matrix")  # qpsolvers: dense H given to sparse backends
     print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
     rom = test_rom()
     # the study's weights: c_z = 0.6 on z only, c_u = 1500 and c_du = 1600 on inputs whose bound is 0.1;
@@ -146,14 +168,21 @@ def main():
     u_max = 1.0
     weights = (np.tile([0.0, 0.6], 20), 1500 * (0.1 / u_max) ** 2, 1600 * (0.1 / u_max) ** 2)
     for horizon in (int(h) for h in args.horizons.split(",")):
-        t, setup, fails = run_eelrom(rom, horizon, args.steps, u_max, weights)
-        line = (f"T = {horizon:3d}: eelrom/DAQP median {1e3 * np.median(t):7.3f} ms, p99 {1e3 * np.percentile(t, 99):7.3f} ms"
-                f" (setup {setup:.2f} s, {fails} failures, {args.steps} steps)")
-        print(line, flush=True)
+        for label, amp in (("tracking", 1.5), ("saturated", args.saturated_amplitude)):
+            t, setup, fails, mpc, fs, ws = run_eelrom(rom, horizon, args.steps, u_max, weights, amp)
+            td, gap = run_daqp_warm(mpc, fs, ws, u_max)
+            at_bound = np.mean([np.mean(np.abs(w) >= u_max * (1 - 1e-9)) for w in ws])
+            print(f"T = {horizon:3d} {label:9s} ({100 * at_bound:3.0f}% of inputs at a bound): eelrom median "
+                  f"{1e3 * np.median(t):7.3f} ms, p99 {1e3 * np.percentile(t, 99):7.3f} ms (setup {setup:.2f} s, "
+                  f"{fails} failures, {mpc.qp.fallbacks} DAQP fallbacks, {args.steps} steps); DAQP warm median "
+                  f"{1e3 * np.median(td):7.3f} ms -> {np.median(td) / np.median(t):5.1f}x; objective gap {gap:.1e}",
+                  flush=True)
+            if label == "tracking":
+                t_tracking = t
         # the same QPs through qpsolvers, each backend set up from scratch every step (no reuse)
         for name, res in run_backends(rom, horizon, args.backend_steps, u_max, weights, args.backends.split(",")).items():
             print(f"          qpsolvers/{name:9s} " + ("not installed" if res is None else
-                  f"median {1e3 * res[0]:9.2f} ms, worst objective gap to DAQP {res[1]:.1e}"), flush=True)
+                  f"median {1e3 * res[0]:9.2f} ms, worst objective gap to eelrom {res[1]:.1e}"), flush=True)
         # OSQP at tight tolerances takes tens of seconds per solve already at T = 50; skip it beyond
         for solver in ("CLARABEL", "OSQP") if horizon <= 100 else ("CLARABEL",):
             try:
@@ -162,7 +191,7 @@ def main():
                 print(f"          cvxpy/{solver}: not run ({exc})")
                 continue
             print(f"          cvxpy/{solver:8s} median {1e3 * np.median(tc):9.2f} ms  -> eelrom is "
-                  f"{np.median(tc) / np.median(t):7.0f}x faster", flush=True)
+                  f"{np.median(tc) / np.median(t_tracking):7.0f}x faster", flush=True)
 
 
 if __name__ == "__main__":

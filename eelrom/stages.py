@@ -19,8 +19,10 @@ from .errors import EelromError, SimulationDiverged
 from .parallel import Executor
 from .store import Artifact, ArtifactRef, ArtifactStore
 
+# A stage's number goes up when its results change for the same config, so older artifacts are not reused.
+# control 2: u_T (ROMs with D != 0) is penalized like every input.
 SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 1, "estimate_table": 1,
-          "control": 1}
+          "control": 2}
 METHODS = ("lopinf", "dmdc", "era")
 STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
 

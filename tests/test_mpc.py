@@ -13,6 +13,8 @@ def rom_fixture(seed=0, r=6, p=8, feedthrough=False):
     b = rng.standard_normal((r, 6))
     c = rng.standard_normal((p, r))
     d = 0.1 * rng.standard_normal((p, 6)) if feedthrough else np.zeros((p, 6))
+    if feedthrough == "deficient":  # like ERA's D: u_T reaches y_T through one channel only
+        d[:, 2:] = 0.0
     return LinearROM(a, b, c, d, 0.01)
 
 
@@ -31,12 +33,14 @@ def cvxpy_mpc(rom, horizon, w_y, c_u, c_du, u_max, x0, yref, u_prev):
         cost += c_u * cp.sum_squares(u[:, i]) + c_du * cp.sum_squares(u[:, i] - prev)
         nxt = u[:, i + 1] if i + 1 < tu else np.zeros(rom.m)
         cost += cp.sum(cp.multiply(w_y, cp.square(rom.C @ x[:, i + 1] + rom.D @ nxt - yref[:, i])))
+    if tu > horizon:  # u_T enters y_T through D and is penalized like every input
+        cost += c_u * cp.sum_squares(u[:, horizon])
     prob = cp.Problem(cp.Minimize(cost), cons)
     prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
     return prob.value, u.value
 
 
-@pytest.mark.parametrize("feedthrough", [False, True])
+@pytest.mark.parametrize("feedthrough", [False, True, "deficient"])
 @pytest.mark.parametrize("u_max, saturating", [(1e3, False), (0.05, True)])
 def test_solve_matches_cvxpy(feedthrough, u_max, saturating):
     rom = rom_fixture(feedthrough=feedthrough)

@@ -1,9 +1,10 @@
-"""Reduced-order MPC as a dense box-constrained QP, built once, solved by DAQP each step.
+"""Reduced-order MPC: a dense box-constrained QP, built once and solved every step.
 
 At step k, with estimate ``x_0 = x^_k`` and the previous input ``u_{-1}``, choose
 ``u_0 .. u_{T-1}`` (and ``u_T`` when D != 0, which only enters ``y_T``) to minimize
 
     sum_{i=1..T} |C x_i + D u_i - y*_i|^2_Wy + sum_{i=0..T-1} (|u_i|^2_Wu + |u_i - u_{i-1}|^2_Wdu)
+        [+ |u_T|^2_Wu when D != 0]
 
 subject to ``x_{i+1} = A x_i + B u_i``, ``|u_i|_inf <= u_max`` and ``u = T w`` (the
 antagonistic pairs ``u_{2j+1} = -u_{2j}``: ``w`` holds the three independent
@@ -14,7 +15,9 @@ without forming the (pT x n_w T) prediction matrix; per step only ``f`` changes,
     f = 2 [Fx x_0 - Gamma' Q y* - S' Rd e w_prev],
 
 and ``Gamma' Q y*`` is a backward (adjoint) recursion in the r-dimensional state
-space. DAQP keeps its factorization and working set between steps.
+space. The box QP is solved by the warm-started active-set method of
+``boxqp.BoxQP`` (DAQP as its fallback), starting from the previous step's
+active bounds shifted by one block.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from numba import njit
 
 from ..errors import EelromError
 from ..rom.base import LinearROM
+from .boxqp import BoxQP, QPFailed
 
 
 def antagonistic_map(m: int) -> np.ndarray:
@@ -130,9 +134,7 @@ class MPC:
         hy[0, :, 0, :] -= mk[0].T @ (w_y[:, None] * mk[0])  # y_0 is not in the cost
         h = hy.reshape(n, n)
         tt = self.tmap.T @ self.tmap  # 2 I for antagonistic pairs
-        ru = np.kron(np.eye(tu), input_weight * tt)
-        if self.has_d:
-            ru[-nw:, -nw:] = 0.0  # u_T is not penalized
+        ru = np.kron(np.eye(tu), input_weight * tt)  # includes u_T when D != 0 (keeps H definite)
         s_mat = np.eye(tu) - np.eye(tu, k=-1)
         if self.has_d:
             s_mat[-1, :] = 0.0  # no rate term for u_T
@@ -149,15 +151,10 @@ class MPC:
         self.fx = self._fx(a, c)
         self.stats = MPCStats()
         self._last = np.zeros((m, horizon))
-        import daqp
-
         if not np.isfinite(self.H).all() or not np.isfinite(self.fx).all():
             raise EelromError(self._ill_posed())
-        self.qp = daqp.Model()
-        lim = np.full(n, self.u_max)
-        flag = self.qp.setup(self.H, np.zeros(n), np.zeros((0, n)), lim, -lim)[0]
-        if flag < 0:
-            raise EelromError(self._ill_posed(f" (DAQP setup exit flag {flag})"))
+        self.qp = BoxQP(self.H, -self.u_max, self.u_max)
+        self._active = None  # the last solve's active set, shifted one block to warm-start the next
 
     def _ill_posed(self, detail: str = "") -> str:
         rho = float(np.abs(np.linalg.eigvals(self.rom.A)).max())
@@ -204,6 +201,8 @@ class MPC:
             e = rom.C @ x + rom.D @ nxt - yref[:, i]
             cost += e @ (self.w_y * e)
             prev = ui
+        if u.shape[1] > self.T:  # u_T, which only enters y_T through D
+            cost += self.c_u * u[:, self.T] @ u[:, self.T]
         return float(cost)
 
     def solve(self, x0, yref, u_prev) -> np.ndarray:
@@ -216,16 +215,21 @@ class MPC:
         if yref.shape != (self.rom.p, self.T):
             raise EelromError(f"yref must be (p, T) = ({self.rom.p}, {self.T}), got {yref.shape}")
         t0 = time.perf_counter()
-        self.qp.update(f=self.gradient(np.asarray(x0, float), yref, u_prev))
-        w, _, flag, _ = self.qp.solve()
+        f = self.gradient(np.asarray(x0, float), yref, u_prev)
+        guess = None if self._active is None else np.concatenate([self._active[self.nw:], self._active[-self.nw:]])
+        try:
+            w, self._active = self.qp.solve(f, guess)
+        except QPFailed:
+            w = None
         self.stats.solves += 1
         self.stats.seconds.append(time.perf_counter() - t0)
-        if flag < 1 or not np.all(np.isfinite(w)):
+        if w is None or not np.all(np.isfinite(w)):
             self.stats.failures += 1
+            self._active = None
             shifted = np.concatenate([self._last[:, 1:], self._last[:, -1:]], axis=1)
             self._last = shifted
             return shifted
-        wb = np.asarray(w).reshape(self.n_blocks, self.nw)
+        wb = w.reshape(self.n_blocks, self.nw)
         self.last_full = np.clip(self.tmap @ wb.T, -self.u_max, self.u_max)  # includes u_T when D != 0
         self._last = self.last_full[:, : self.T]
         return self._last

@@ -1,0 +1,143 @@
+"""Box-constrained QP with a fixed Hessian: ``min 1/2 x'Hx + f'x  s.t.  lo <= x <= hi``.
+
+The MPC solves this QP once per step with the same ``H`` and a new ``f``. The
+solver is the primal-dual active-set method (Hintermüller, Ito & Kunisch 2002,
+a semismooth Newton method): given a guess of which bounds are active, it
+solves the equality-constrained problem exactly, then moves every free
+variable that crossed a bound onto it and frees every bound whose multiplier
+has the wrong sign, until the sets repeat. The sets then satisfy the KKT
+conditions exactly (up to rounding), so a converged answer is the QP's optimum.
+
+Each iteration costs one Cholesky factorization of the smaller of two blocks:
+``H_FF`` on the free set F, or ``(H^-1)_AA`` on the active set A with
+``H^-1`` precomputed. A receding-horizon loop warm-starts from the previous
+step's sets shifted by one block; a saturated ERA plan at T = 499 (75% of
+1500 variables at a bound) converges in about five iterations where DAQP,
+which adds or drops one constraint per iteration, needed about seventy.
+
+The method can cycle on Hessians that are not M-matrices; after
+``max_iter`` iterations (or if the answer fails its KKT check) the solve is
+handed to DAQP, set up on first use, and counted in ``fallbacks``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sl
+
+from ..errors import EelromError
+
+
+class BoxQP:
+    """Warm-started primal-dual active-set solver for a fixed positive definite ``H``.
+
+    Parameters
+    ----------
+    H : (n, n) symmetric positive definite
+    lo, hi : (n,) or scalar bounds, lo < hi
+    max_iter : active-set iterations before falling back to DAQP
+    """
+
+    def __init__(self, H: np.ndarray, lo, hi, max_iter: int = 30):
+        self.H = np.ascontiguousarray(H, dtype=float)
+        n = self.H.shape[0]
+        self.lo = np.broadcast_to(np.asarray(lo, float), (n,)).copy()
+        self.hi = np.broadcast_to(np.asarray(hi, float), (n,)).copy()
+        if not (self.lo < self.hi).all():
+            raise EelromError("box QP bounds need lo < hi")
+        try:
+            chol = sl.cho_factor(self.H, lower=True)
+        except np.linalg.LinAlgError as exc:
+            raise EelromError("the MPC QP's Hessian is not positive definite") from exc
+        hinv = sl.cho_solve(chol, np.eye(n))
+        self.Hinv = 0.5 * (hinv + hinv.T)
+        self._h_max = float(np.abs(self.H).max())
+        self.max_iter = int(max_iter)
+        self.xtol = 1e-10 * (self.hi - self.lo)
+        self.iterations = 0  # over all solves
+        self.fallbacks = 0
+        self._daqp = None
+
+    def solve(self, f: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Optimum ``x`` (n,) and its active set (n,) int8 (+1 at hi, -1 at lo, 0 free).
+
+        ``active`` is the guess of the active set (e.g. the previous step's, shifted);
+        without it the guess is the unconstrained optimum's violated bounds.
+        """
+        f = np.asarray(f, float)
+        x_unc = -(self.Hinv @ f)
+        if active is None:
+            s = np.zeros(len(f), np.int8)
+            s[x_unc > self.hi] = 1
+            s[x_unc < self.lo] = -1
+        else:
+            s = np.asarray(active, np.int8).copy()
+        for _ in range(self.max_iter):
+            self.iterations += 1
+            x, mu = self._equality_solve(f, s, x_unc)
+            nxt = s.copy()
+            free = s == 0
+            nxt[free & (x > self.hi + self.xtol)] = 1
+            nxt[free & (x < self.lo - self.xtol)] = -1
+            nxt[(s == 1) & (mu < 0)] = 0
+            nxt[(s == -1) & (mu > 0)] = 0
+            if np.array_equal(nxt, s):
+                if self._kkt_ok(x, f, s):
+                    return x, s
+                break
+            s = nxt
+        return self._fallback(f)
+
+    def _equality_solve(self, f, s, x_unc):
+        """``x`` with ``x_A`` at its bounds minimizing over ``x_F``, and multipliers ``mu = -(Hx + f)`` on A."""
+        act, free = np.flatnonzero(s), np.flatnonzero(s == 0)
+        mu = np.zeros_like(f)
+        if not len(act):
+            return x_unc.copy(), mu
+        x_a = np.where(s[act] > 0, self.hi[act], self.lo[act])
+        if len(free) <= len(act):  # factor H_FF
+            x = np.empty_like(f)
+            x[act] = x_a
+            if len(free):
+                h_ff = self.H[np.ix_(free, free)]
+                rhs = -(f[free] + self.H[np.ix_(free, act)] @ x_a)
+                x[free] = sl.cho_solve(sl.cho_factor(h_ff, lower=True, check_finite=False), rhs, check_finite=False)
+            mu[act] = -(self.H[act] @ x + f[act])
+        else:  # x = x_unc - (H^-1)_{:,A} z with (H^-1)_AA z = x_unc_A - x_A, and mu_A = z
+            k_aa = self.Hinv[np.ix_(act, act)]
+            z = sl.cho_solve(sl.cho_factor(k_aa, lower=True, check_finite=False), x_unc[act] - x_a,
+                             check_finite=False)
+            x = x_unc - self.Hinv[:, act] @ z
+            x[act] = x_a
+            mu[act] = z
+        return x, mu
+
+    def _kkt_ok(self, x, f, s) -> bool:
+        """The converged point's stationarity on the free set, from the true gradient."""
+        g = self.H @ x + f
+        scale = np.abs(f).max() + self._h_max * np.abs(x).max() + 1e-300
+        return bool(np.abs(g[s == 0]).max(initial=0.0) <= 1e-8 * scale)
+
+    def _fallback(self, f):
+        import daqp
+
+        self.fallbacks += 1
+        if self._daqp is None:
+            self._daqp = daqp.Model()
+            flag = self._daqp.setup(self.H, f, np.zeros((0, len(f))), self.hi, self.lo)[0]
+            if flag < 0:
+                raise EelromError(f"DAQP could not set up the MPC QP (exit flag {flag})")
+        else:
+            self._daqp.update(f=f)
+        x, _, flag, _ = self._daqp.solve()
+        x = np.asarray(x, float)
+        if flag < 1 or not np.isfinite(x).all():
+            raise QPFailed(f"DAQP exit flag {flag}")
+        s = np.zeros(len(f), np.int8)
+        s[x >= self.hi - self.xtol] = 1
+        s[x <= self.lo + self.xtol] = -1
+        return np.clip(x, self.lo, self.hi), s
+
+
+class QPFailed(RuntimeError):
+    """Neither the active-set method nor DAQP solved this step's QP."""
