@@ -668,8 +668,10 @@ def _run_control(store: ArtifactStore, job: Job, force: bool, log: Callable[[str
         w.write("status", logd.status, ("step",))
         w.attrs.update({**metrics, "failures": int(mpc.stats.failures), "synthetic_reference": spec["kind"] == "physical",
                         "controller": cfg["controller"], "reference_spec": spec, "u_max": u_max,
-                        "weights_scale": scale, "meta": {"mpc_setup_seconds": setup,
-                                                         "loop_seconds": time.perf_counter() - t0}})
+                        "weights_scale": scale,
+                        "meta": {"mpc_setup_seconds": setup, "loop_seconds": time.perf_counter() - t0,
+                                 "qp_iterations": mpc.qp.iterations, "qp_fallbacks": mpc.qp.fallbacks,
+                                 "plant_solver": sim.solver.stats.as_dict()}})
 
 
 RUNNERS = {"mesh": _run_mesh, "calibration": _run_calibration, "simulate": _run_trial, "pod": _run_pod,
