@@ -12,8 +12,10 @@ polished, Clarabel, HiGHS) to show which are exact on this problem and how fast.
 
     python benchmarks/bench_mpc.py [--steps 200] [--cvxpy-steps 10]
 
-Measured on the 2-core machine (2026-12-13, other work running): T = 50 median 0.13 ms
-(359x cvxpy/Clarabel), T = 499 median 4.0 ms, p99 5.4 ms (137x cvxpy/Clarabel).
+Measured on the 2-core machine (2026-12-13, session 6, one BLAS thread, nothing else running):
+T = 499 tracking median 1.70 ms against DAQP warm 2.42 ms (1.4x), 249x faster than cvxpy/Clarabel;
+T = 499 saturated (72% of inputs at a bound) 9.87 ms, p99 16.3 ms, against 60.2 ms (6.1x). At T = 50
+DAQP's compiled rank-one updates win: 0.15 ms against 0.05 ms tracking, 0.22 ms against 0.04 ms saturated.
 """
 
 from __future__ import annotations

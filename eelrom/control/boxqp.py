@@ -96,20 +96,19 @@ class BoxQP:
             return x_unc.copy(), mu
         x_a = np.where(s[act] > 0, self.hi[act], self.lo[act])
         if len(free) <= len(act):  # factor H_FF
-            x = np.empty_like(f)
+            x = np.zeros_like(f)
             x[act] = x_a
-            if len(free):
+            if len(free):  # full products instead of gathering H's F x A block (fewer bytes moved)
+                rhs = -(f[free] + (self.H @ x)[free])
                 h_ff = self.H[np.ix_(free, free)]
-                rhs = -(f[free] + self.H[np.ix_(free, act)] @ x_a)
                 x[free] = sl.cho_solve(sl.cho_factor(h_ff, lower=True, check_finite=False), rhs, check_finite=False)
-            mu[act] = -(self.H[act] @ x + f[act])
+            mu[act] = -(self.H @ x + f)[act]
         else:  # x = x_unc - (H^-1)_{:,A} z with (H^-1)_AA z = x_unc_A - x_A, and mu_A = z
             k_aa = self.Hinv[np.ix_(act, act)]
-            z = sl.cho_solve(sl.cho_factor(k_aa, lower=True, check_finite=False), x_unc[act] - x_a,
-                             check_finite=False)
-            x = x_unc - self.Hinv[:, act] @ z
+            mu[act] = sl.cho_solve(sl.cho_factor(k_aa, lower=True, check_finite=False), x_unc[act] - x_a,
+                                   check_finite=False)
+            x = x_unc - self.Hinv @ mu
             x[act] = x_a
-            mu[act] = z
         return x, mu
 
     def _kkt_ok(self, x, f, s) -> bool:
