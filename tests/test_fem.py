@@ -389,6 +389,21 @@ def test_pcg_refactors_when_a_solve_costs_more_than_the_average_since_the_factor
     assert counts[1e6] <= 2 and counts[1.0] >= counts[1e6] + 2, counts
 
 
+def test_refactor_rule_compares_each_solve_with_its_cycle_average_factorization_included():
+    from eelrom.robot.simulator import LinearSolver
+
+    solver = LinearSolver("pcg", factorization="superlu", refactor_cost=6.0)
+    solver._start_cycle(3)  # factor + 3 polish iterations: 9 so far
+    solver._record_cg_cost(10)  # 10 > (9 + 10) / 2: a quickly degrading factor is renewed at once
+    assert solver._stale
+    solver._start_cycle(3)
+    for cost in (2, 3, 4):  # averages 5.5, 4.67, 4.5: each solve is cheaper
+        solver._record_cg_cost(cost)
+        assert not solver._stale
+    solver._record_cg_cost(5)  # 5 > (9 + 2 + 3 + 4 + 5) / 5 = 4.6
+    assert solver._stale
+
+
 def test_initial_guess_is_the_galerkin_solution_over_the_recent_velocities():
 
     model, _ = cantilever(4, 2, 2, density=1e-3)

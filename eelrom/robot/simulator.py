@@ -211,9 +211,9 @@ class LinearSolver:
 
     ``direct`` factors every call; ``pcg`` runs CG preconditioned by the last
     factorization and refactors when a solve needs more CG iterations than the
-    average per solve since that factorization, counting the factorization as
-    ``refactor_cost`` iterations (default per backend, :data:`REFACTOR_COST`), or
-    when CG needs more than ``refactor_iterations``.
+    average per solve since that factorization, counting the factorization (with
+    the CG polish of its own solve) as ``refactor_cost`` iterations (default per
+    backend, :data:`REFACTOR_COST`), or when CG needs more than ``refactor_iterations``.
     With ``rotations`` (nodal rotations, (N, 3, 3)) given at each solve, the stored
     factor of ``A_f`` is rotated to the current frame, ``P^-1 = W A_f^-1 W^T`` with
     ``W = R R_f^T`` per node: a corotational ``A = (R K0 R^T)`` changes mostly by
@@ -291,23 +291,31 @@ class LinearSolver:
                 if not ok:
                     x = None
                 else:
-                    # refactor once a solve costs more than the average solve since the last factorization,
-                    # the factorization included (costs in CG iterations; one factorization = refactor_cost):
-                    # from then on a fresh factor lowers the average. Deterministic, unlike wall time.
-                    cost = self.stats.cg_iterations - before
-                    self._since[0] += cost
-                    self._since[1] += 1
-                    self._stale = cost * self._since[1] > self.refactor_cost + self._since[0]
+                    # refactor once a solve costs more than the average solve of this factor's cycle
+                    # (costs in CG iterations; the cycle's first solve counts its factorization as
+                    # refactor_cost): from then on a fresh factor lowers the average. Deterministic.
+                    self._record_cg_cost(self.stats.cg_iterations - before)
             if x is None:
                 self._refactor(a, rotations)
+                before = self.stats.cg_iterations
                 x = self.factor.solve(b)
                 # polish with a few CG steps so the residual meets tol even for ill-conditioned A
                 x, _ = self._cg(a, b, x, self._preconditioner(a.shape, None), self.refactor_iterations)
-                self._since, self._stale = [0, 0], False
+                self._start_cycle(self.stats.cg_iterations - before)
         res = np.linalg.norm(a @ x - b) / nb
         self.stats.max_relative_residual = max(self.stats.max_relative_residual, float(res))
         self.stats.seconds += time.perf_counter() - t0
         return x
+
+    def _start_cycle(self, polish: int) -> None:
+        """A fresh factor: its cycle's first solve cost the factorization plus ``polish`` CG iterations."""
+        self._since, self._stale = [self.refactor_cost + polish, 1], False
+
+    def _record_cg_cost(self, cost: int) -> None:
+        """A CG solve of ``cost`` iterations; the factor is stale once a solve costs more than the cycle's average."""
+        self._since[0] += cost
+        self._since[1] += 1
+        self._stale = cost * self._since[1] > self._since[0]
 
     def _cg(self, a, b, guess, m, maxiter):
         """CG with preconditioner ``m`` (a LinearOperator, or None)."""
