@@ -44,6 +44,16 @@ def test_tiny_plan_runs_every_stage_and_builds_the_report(tiny_run):
     assert "0 partial, 0 missing" in status.stdout
 
 
+def test_a_report_of_a_partly_run_plan_says_how_much_of_each_experiment_it_covers(tiny_run, tmp_path):
+    store, out = tiny_run
+    assert "1 of 1 planned runs complete" in (out / "index.html").read_text()
+    wider = run_cli("report", "-c", str(ROOT / "pipelines" / "tiny.yaml"), "--set", "control.feasible_trials=[17,40]",
+                    "--store", str(store), "--out", str(tmp_path / "partial"), "--quiet")
+    assert wider.returncode == 0, wider.stderr
+    page = (tmp_path / "partial" / "index.html").read_text()
+    assert "1 of 2 planned runs complete (the figures and numbers cover these only)" in page
+
+
 def _browser():
     import shutil
 

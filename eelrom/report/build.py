@@ -8,6 +8,7 @@ a report of what exists.
 from __future__ import annotations
 
 import html
+from collections import Counter
 import time
 from pathlib import Path
 
@@ -91,7 +92,7 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
             sections.append(_section(f"Control: {name}", "no control artifacts yet (run `eelrom control`)"))
             continue
         sections.append(_control_section(plan, store, runs, fig_dir, ours, name, feasible_means,
-                                         animate=not any(".gif" in x for x in sections)))
+                                         animate=not any(".gif" in x for x in sections), planned=jobs))
     if len(feasible_means) > 1:
         fg.grouped_bars(feasible_means, "mean e_r on feasible references per experiment (e.g. equal vs posterior "
                         "weighting)", fig_dir / "control_experiments.png")
@@ -125,7 +126,14 @@ def _sweep_images(arts, fig_dir: Path, name: str) -> list[str]:
 
 
 def _control_section(plan, store, runs, fig_dir: Path, ours: dict, name: str = "control",
-                     feasible_means: dict | None = None, animate: bool = True) -> str:
+                     feasible_means: dict | None = None, animate: bool = True, planned: list | None = None) -> str:
+    """One control experiment from its complete ``runs`` of the ``planned`` jobs (all of them when None)."""
+    planned = runs if planned is None else planned
+    planned_by = Counter(_label(j.config["controller"]) for j in planned)
+
+    def share(c: str, n: int) -> str:  # marks a summary number taken over only part of its runs
+        return "" if n >= planned_by.get(c, n) else f", {n} of {planned_by[c]} runs"
+
     all_arts = [store.open(j.ref) for j in runs]
     failed = [a for a in all_arts if a.attrs.get("controller_error")]
     arts = [a for a in all_arts if not a.attrs.get("controller_error")]
@@ -193,13 +201,15 @@ def _control_section(plan, store, runs, fig_dir: Path, ours: dict, name: str = "
         for c, v in by_ctrl.items():
             if c.startswith("lopinf") and " r=18 " in c + " ":
                 vals = [a.attrs["e_r"] for a in v]
-                ours[PAPER[0][0]] = f"{np.mean(vals):.2f} +- {np.std(vals):.2f} ({c})"
-        other = [f"{np.mean([a.attrs['e_r'] for a in v]):.2f} ({c})" for c, v in sorted(by_ctrl.items())
+                ours[PAPER[0][0]] = f"{np.mean(vals):.2f} +- {np.std(vals):.2f} ({c}{share(c, len(v))})"
+        other = [f"{np.mean([a.attrs['e_r'] for a in v]):.2f} ({c}{share(c, len(v))})"
+                 for c, v in sorted(by_ctrl.items())
                  if not c.startswith("lopinf")]  # each value named: dmdc before era, as in the row's label
         if other:
             ours[PAPER[1][0]] = ", ".join(other)
-    return _section(f"Control: {name} ({kind} references)", note + f"{len(arts)} control artifacts", imgs,
-                    table + fail_table)
+    done = f"{len(all_arts)} of {len(planned)} planned runs complete" + (
+        "" if len(all_arts) >= len(planned) else " (the figures and numbers cover these only)")
+    return _section(f"Control: {name} ({kind} references)", note + done, imgs, table + fail_table)
 
 
 def _grid_maps(arts, fig_dir: Path, row_keys: tuple, col_key: str, tag: str) -> list[str]:
