@@ -94,3 +94,26 @@ def test_an_unstable_rom_over_a_long_horizon_is_refused_clearly():
     with pytest.raises(EelromError, match="spectral radius is 1.3"):
         MPC(rom, horizon=400, output_weights=np.ones(4), input_weight=1.0, rate_weight=1.0, u_max=1.0)
     MPC(rom, horizon=10, output_weights=np.ones(4), input_weight=1.0, rate_weight=1.0, u_max=1.0)  # short: fine
+
+
+def test_a_failed_solve_applies_the_previous_plan_shifted_and_is_counted(monkeypatch):
+    from eelrom.control.boxqp import BoxQP, QPFailed
+    from eelrom.control.loop import LinearPlant, run_closed_loop
+
+    rom = rom_fixture()
+    mpc = MPC(rom, horizon=6, output_weights=np.ones(rom.p), input_weight=0.5, rate_weight=0.5, u_max=0.3)
+    rng = np.random.default_rng(2)
+    yref = rng.standard_normal((rom.p, 6))
+    first = mpc.solve(np.zeros(rom.r), yref, np.zeros(6)).copy()
+    solve = BoxQP.solve
+
+    def fail(self, f, active=None):
+        raise QPFailed("neither method solved it")
+
+    monkeypatch.setattr(BoxQP, "solve", fail)
+    second = mpc.solve(rng.standard_normal(rom.r), yref, first[:, 0])
+    assert mpc.stats.failures == 1
+    assert np.array_equal(second[:, :-1], first[:, 1:]) and np.array_equal(second[:, -1], first[:, -1])
+    monkeypatch.setattr(BoxQP, "solve", solve)
+    log = run_closed_loop(LinearPlant(rom), mpc, np.zeros((rom.r, rom.p)), np.zeros((rom.p, 20)), 8)
+    assert log.status.all() and mpc.stats.failures == 1  # solving again once the solver works

@@ -156,9 +156,9 @@ class MPC:
         self.qp = BoxQP(self.H, -self.u_max, self.u_max)
         self._active = None  # the last solve's active set, shifted one block to warm-start the next
 
-    def _ill_posed(self, detail: str = "") -> str:
+    def _ill_posed(self) -> str:
         rho = float(np.abs(np.linalg.eigvals(self.rom.A)).max())
-        return (f"the MPC QP is ill-posed{detail}: the ROM's spectral radius is {rho:.4g}, so its predictions "
+        return (f"the MPC QP is ill-posed: the ROM's spectral radius is {rho:.4g}, so its predictions "
                 f"over T = {self.T} steps grow like {rho:.3g}^{self.T} (above 1e8); use a shorter horizon or a "
                 f"stable ROM")
 
