@@ -27,6 +27,7 @@ def test_tiny_plan_runs_every_stage_and_builds_the_report(tiny_run):
     for title in ("Paper vs eelrom", "The testbench mesh", "Dataset trials", "Estimation error", "Control: equal",
                   "Control: posterior", "Control: r_sweep", "experiments compared"):
         assert title in page, title
+    assert re.search(r"quality \(minSICN\) min [0-9.e-]+, mean 0\.[0-9]{3}, [0-9]+ tetrahedra below 0\.1", page)
     images = re.findall(r'src="(figures/[^"]+)"', page)
     assert len(images) >= 8
     for rel in images:

@@ -46,8 +46,10 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
         fg.mesh_figure(m.load("nodes"), m.load("tets"), m.load("region"), m.load("tris"), m.load("tri_chamber"),
                        m.load("control_points"), m.load("pivots"), fig_dir / "mesh.png")
         s = m.attrs["summary"]
+        quality = ("" if s.get("quality_mean") is None else f", quality (minSICN) min {s['quality_min']:.2g}, "
+                   f"mean {s['quality_mean']:.3f}, {s['quality_below_0.1']} tetrahedra below 0.1")
         sections.append(_section("The testbench mesh", f"mesh {mesh_ref.key}: {s['nodes']} nodes, {s['dof']} DOF, "
-                                 f"{s['tets']} tetrahedra, quality min {s['quality_min']:.3f}", ["mesh.png"]))
+                                 f"{s['tets']} tetrahedra" + quality, ["mesh.png"]))
     trial_imgs, trial_keys = [], []
     for job in stages.simulate_jobs(plan)[:3]:
         if store.exists(job.ref):
