@@ -8,8 +8,8 @@ a report of what exists.
 from __future__ import annotations
 
 import html
-from collections import Counter
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
