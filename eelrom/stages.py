@@ -20,8 +20,8 @@ from .parallel import Executor
 from .store import Artifact, ArtifactRef, ArtifactStore
 
 # A stage's number goes up when its results change for the same config, so older artifacts are not reused.
-# control 2: u_T (ROMs with D != 0) is penalized like every input.
-SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 1, "estimate_table": 1,
+# control 2: u_T (ROMs with D != 0) is penalized like every input. estimate 2: records input_outside.
+SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 2, "estimate_table": 1,
           "control": 2}
 METHODS = ("lopinf", "dmdc", "era")
 STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
@@ -400,6 +400,7 @@ def _run_pod(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], N
 
 
 def _run_train(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    from .estimation import input_span
     from .rom import fit_dmdc, fit_era, fit_lopinf
     from .rom.basis import PODBasis
 
@@ -427,7 +428,11 @@ def _run_train(store: ArtifactStore, job: Job, force: bool, log: Callable[[str],
                           markov=opts["markov"], ridge=opts["ridge"])
     except ValueError as exc:
         raise EelromError(f"{method} r = {r} on trials {cfg['trials']}: {exc}") from None
-    write_rom(store, job, rom, force, {"train_seconds": time.perf_counter() - t0})
+    seconds = time.perf_counter() - t0
+    k = input_span(us).shape[1]
+    log(f"{method} r = {r} on trials {cfg['trials']}: the training inputs span {k} input directions (of "
+        f"{us[0].shape[0]} channels); the ROM learns no response to inputs outside them")
+    write_rom(store, job, rom, force, {"train_seconds": seconds, "input_span_rank": k})
 
 
 def write_rom(store: ArtifactStore, job: Job, rom, force: bool, meta: dict) -> None:
@@ -450,7 +455,7 @@ def load_rom(art: Artifact):
 
 
 def _run_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
-    from .estimation import closed_loop, kalman_gain, luenberger_gain, open_loop
+    from .estimation import closed_loop, input_span, kalman_gain, luenberger_gain, open_loop, outside_fraction
     from .estimation.evaluate import pointwise_error, relative_error
     from .estimation.observer import default_poles
 
@@ -459,7 +464,9 @@ def _run_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[st
     rom = load_rom(rom_art)
     tests = cfg["test_trials"]
     arts = [store.open(job.upstream[f"trial{t}"]) for t in tests]
-    _check_same_dataset(store, rom_art, arts)
+    train_arts = training_trials(store, rom_art)
+    _check_same_dataset(rom_art, train_arts, arts)
+    span = input_span(a.load("inputs") for a in train_arts)
     gain, note = None, ""
     if "closed" in cfg["laws"]:
         try:
@@ -471,6 +478,7 @@ def _run_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[st
             note = str(exc)  # recorded; the closed-loop errors are NaN for this ROM
     e_y = np.full((len(cfg["laws"]), len(tests)), np.nan)
     per_point = np.full((len(cfg["laws"]), len(tests), rom.p // 2), np.nan)
+    outside = np.array([outside_fraction(a.load("inputs"), span) for a in arts])
     with np.errstate(over="ignore", invalid="ignore"):  # unstable ROMs overflow open loop: e_y = inf is a result
         for j, art in enumerate(arts):
             d = centered_trial(art, states=False)
@@ -487,8 +495,9 @@ def _run_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[st
         w.write("test_trials", np.array(tests), ("trial",))
         w.write("e_y", e_y, ("law", "trial"))
         w.write("e_y_point", per_point, ("law", "trial", "point"))
+        w.write("input_outside", outside, ("trial",))
         w.attrs.update({"method": rom.method, "r": rom.r, "trials": rom_art.attrs["trials"], "laws": cfg["laws"],
-                        "rom_key": rom_art.ref.key, "observer_note": note})
+                        "rom_key": rom_art.ref.key, "observer_note": note, "input_span_rank": int(span.shape[1])})
 
 
 def _dataset_identity(art: Artifact) -> str:
@@ -499,10 +508,15 @@ def _dataset_identity(art: Artifact) -> str:
                            "upstream": art.attrs.get("upstream", {})})
 
 
-def _check_same_dataset(store: ArtifactStore, rom_art: Artifact, test_arts: list[Artifact]) -> None:
+def training_trials(store: ArtifactStore, rom_art: Artifact) -> list[Artifact]:
+    """The simulate artifacts a ROM was trained on, in its training order."""
+    return [store.open(ArtifactRef("simulate", rom_art.upstream_key(f"trial{t}"), "eelrom simulate"))
+            for t in rom_art.attrs["trials"]]
+
+
+def _check_same_dataset(rom_art: Artifact, train_arts: list[Artifact], test_arts: list[Artifact]) -> None:
     """Refuse to test a ROM on trials of another dataset, or on its own training trials."""
-    train_keys = [rom_art.upstream_key(f"trial{t}") for t in rom_art.attrs["trials"]]
-    train_arts = [store.open(ArtifactRef("simulate", k, "eelrom simulate")) for k in train_keys]
+    train_keys = [a.ref.key for a in train_arts]
     ident = {_dataset_identity(a) for a in train_arts}
     for a in test_arts:
         if a.ref.key in train_keys:
@@ -515,11 +529,12 @@ def _check_same_dataset(store: ArtifactStore, rom_art: Artifact, test_arts: list
 def _estimate_rows(arts: list[Artifact]) -> list[dict]:
     rows = []
     for art in arts:
-        e = art.load("e_y")
+        e, outside = art.load("e_y"), art.load("input_outside")
         for i, law in enumerate(art.attrs["laws"]):
             for j, t in enumerate(art.load("test_trials")):
                 rows.append({"method": art.attrs["method"], "r": art.attrs["r"], "trials": art.attrs["trials"],
-                             "law": law, "test_trial": int(t), "e_y": float(e[i, j]), "key": art.ref.key})
+                             "law": law, "test_trial": int(t), "e_y": float(e[i, j]),
+                             "input_outside": float(outside[j]), "key": art.ref.key})
     return rows
 
 
@@ -540,15 +555,25 @@ def _run_estimate_table(store: ArtifactStore, job: Job, force: bool, log: Callab
         w.write("test_trial", np.array([r["test_trial"] for r in rows]), ("row",))
         w.write("law", np.array([r["law"] for r in rows]), ("row",))
         w.write("e_y", np.array([r["e_y"] for r in rows]), ("row",))
+        w.write("input_outside", np.array([r["input_outside"] for r in rows]), ("row",))
         w.write("estimate_key", np.array([r["key"] for r in rows]), ("row",))
         w.attrs["summary"] = estimation_summary(rows)
 
 
-def estimation_summary(rows: list[dict]) -> list[dict]:
-    """Mean and standard deviation of e_y per (method, number of training trials, r, law)."""
+def estimation_summary(rows: list[dict], inputs: str | None = None) -> list[dict]:
+    """Mean and standard deviation of e_y per (method, number of training trials, r, law).
+
+    ``inputs='inside'`` or ``'outside'`` keeps only the test trials whose inputs lie inside
+    (or outside) the span of their ROM's training inputs (:data:`eelrom.estimation.OUTSIDE`).
+    """
+    from .estimation import OUTSIDE
+
+    if inputs not in (None, "inside", "outside"):
+        raise ValueError(f"inputs must be None, 'inside' or 'outside', got {inputs!r}")
     groups: dict[tuple, list[float]] = {}
     for row in rows:
-        groups.setdefault((row["method"], len(row["trials"]), row["r"], row["law"]), []).append(row["e_y"])
+        if inputs is None or (row["input_outside"] > OUTSIDE) == (inputs == "outside"):
+            groups.setdefault((row["method"], len(row["trials"]), row["r"], row["law"]), []).append(row["e_y"])
     out = []
     for (method, n, r, law), vals in sorted(groups.items()):
         v = np.array(vals)

@@ -16,6 +16,10 @@ def test_estimate_table_has_a_row_per_rom_law_and_test_trial(trained):
     assert len(rows) == expected
     assert all(r["test_trial"] not in r["trials"] for r in rows)
     assert {r["law"] for r in rows} == {"open", "closed"}
+    # trials 40, 17 and 36 drive the three segments alike (phases 0/120/240): no test input leaves the span
+    assert max(r["input_outside"] for r in rows) < 1e-8
+    assert stages.estimation_summary(rows, inputs="outside") == []
+    assert stages.estimation_summary(rows, inputs="inside") == stages.estimation_summary(rows)
     summary = stages.estimation_summary(rows)
     assert {(s["method"], s["n_trials"]) for s in summary} >= {("lopinf", 1), ("lopinf", 2), ("dmdc", 1), ("era", 1)}
     # one row recomputed by hand from the laws
@@ -33,6 +37,7 @@ def test_estimate_table_has_a_row_per_rom_law_and_test_trial(trained):
     ds = xr.open_zarr(store.path(table_job.ref), consolidated=False)
     assert ds.sizes["row"] == len(rows) and set(ds["law"].values) == {"open", "closed"}
     assert np.allclose(np.sort(ds["e_y"].values), np.sort([r["e_y"] for r in rows]), equal_nan=True)
+    assert ds["input_outside"].shape == ds["e_y"].shape
     open_row = next(r for r in rows if r["key"] == row["key"] and r["law"] == "open" and r["test_trial"] == row["test_trial"])
     assert np.isclose(relative_error(d["outputs"], open_loop(rom, d["inputs"])), open_row["e_y"], rtol=1e-10)
 

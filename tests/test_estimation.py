@@ -71,3 +71,54 @@ def test_estimation_laws():
     err = np.linalg.norm(x_hat - x_true, axis=0)
     assert err[0] > 0.1 and err[-1] < 1e-12 * err[0] + 1e-12
     assert relative_error(y[:, 100:], y_hat[:, 100:]) < 1e-10
+
+
+def test_the_study_training_inputs_miss_the_common_mode_direction():
+    """Closed form: 0/120/240-degree sinusoids of equal amplitude sum to zero, so trials 40, 17, 36 span
+    2 of the 3 antagonistic directions, and a single-segment trial has 1/sqrt(3) of its norm outside."""
+    from eelrom.config import TrialsConfig
+    from eelrom.estimation import input_span, outside_fraction
+    from eelrom.robot.trials import trial_inputs
+
+    cfg = TrialsConfig()
+    u = {t: trial_inputs(t, 50.0, cfg, 1000, 0.01) for t in (40, 17, 36, 1, 22, 33, 19, 39)}
+    span = input_span(u[t] for t in (40, 17, 36))
+    assert span.shape == (6, 2)
+    assert np.allclose(span.T @ span, np.eye(2), atol=1e-12)
+    common = np.array([1, -1, 1, -1, 1, -1]) / np.sqrt(6)
+    assert np.allclose(span.T @ common, 0, atol=1e-10)
+    for t in (1, 22, 33):  # one segment driven, low or high amplitude
+        assert outside_fraction(u[t], span) == pytest.approx(1 / np.sqrt(3), rel=1e-6)
+    for t in (19, 39):  # all three segments, other frequencies
+        assert outside_fraction(u[t], span) < 1e-8
+    assert input_span(u[t] for t in (40, 1)).shape == (6, 3)  # a single-segment trial completes the span
+    assert outside_fraction(np.zeros((6, 5)), span) == 0.0 and input_span([np.zeros((6, 5))]).shape == (6, 0)
+
+
+def test_a_rom_is_exact_inside_its_training_input_span_and_blind_outside():
+    """DMDc on an exact linear system trained with inputs of rank 2 (of 3): test inputs in that span are
+    predicted to round-off, a test input along the missing direction is not predicted at all."""
+    from eelrom.estimation import input_span, outside_fraction
+    from eelrom.rom import fit_dmdc
+
+    rng = np.random.default_rng(4)
+    n, kk = 8, 400
+    a = np.linalg.qr(rng.standard_normal((n, n)))[0] * 0.95
+    b = rng.standard_normal((n, 3))
+    mix = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, -1.0]])  # u1 + u2 + u3 = 0, like the study's trials
+
+    def run(u):
+        x = np.zeros((n, u.shape[1]))
+        for i in range(u.shape[1] - 1):
+            x[:, i + 1] = a @ x[:, i] + b @ u[:, i]
+        return x
+
+    u_train = mix @ rng.standard_normal((2, kk))
+    x_train = run(u_train)
+    rom = fit_dmdc(x_train, u_train, x_train, r=n)
+    span = input_span([u_train])
+    inside = mix @ rng.standard_normal((2, 300))
+    missing = np.ones((3, 1)) @ rng.standard_normal((1, 300))
+    assert outside_fraction(inside, span) < 1e-12 and outside_fraction(missing, span) == pytest.approx(1.0)
+    assert relative_error(run(inside), open_loop(rom, inside)) < 1e-8
+    assert relative_error(run(missing), open_loop(rom, missing)) == pytest.approx(1.0, abs=1e-6)  # predicts 0

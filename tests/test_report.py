@@ -35,6 +35,10 @@ def test_tiny_plan_runs_every_stage_and_builds_the_report(tiny_run):
         assert data.startswith(PNG) or data.startswith(GIF), rel
     assert sum(i.endswith(".gif") for i in images) == 1
     assert "figures/r_sweep_sweep_r.png" in images and "figures/control_experiments.png" in images
+    # tiny's trials 40 and 17 drive all segments alike: every test input lies in the training span
+    assert "Estimation error by input coverage" in page and "figures/estimation_inside.png" in images
+    assert "figures/estimation_outside.png" not in images and "0 of " in page
+    assert "<th>reference input outside training span</th>" in page and "<td>0%</td>" in page
     # a rerun skips everything and rebuilds the same report
     again = run_cli("run", str(ROOT / "pipelines" / "tiny.yaml"), "--store", str(store), "--out", str(out),
                     "--executor", "sequential")

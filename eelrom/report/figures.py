@@ -58,7 +58,7 @@ def trial_figure(t, inputs, outputs, title: str, path: Path) -> Path:
     return _save(fig, path)
 
 
-def estimation_figure(summary: list[dict], path: Path) -> Path:
+def estimation_figure(summary: list[dict], path: Path, subtitle: str = "") -> Path:
     """The paper's Fig. 4: mean +- std of e_y vs r, per method and training-set size, open and closed loop."""
     sizes = sorted({s["n_trials"] for s in summary})
     laws = ("open", "closed")
@@ -75,7 +75,8 @@ def estimation_figure(summary: list[dict], path: Path) -> Path:
                                 ms=3, capsize=2, label=method)
             ax.axhline(1.0, color="k", ls=":", lw=1)
             ax.set_yscale("log")
-            ax.set_title(f"{law} loop, {n} training trial{'s' if n > 1 else ''}")
+            ax.set_title(f"{law} loop, {n} training trial{'s' if n > 1 else ''}" + (f"\n{subtitle}" if subtitle else ""),
+                         fontsize=10)
             ax.set_xlabel("r")
             ax.set_ylabel("e_y")
     axes[0, 0].legend(fontsize=8)

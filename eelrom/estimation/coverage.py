@@ -1,0 +1,46 @@
+"""Which input directions a ROM's training data excite, and how much of a trial lies outside them.
+
+A linear ROM learns the response to the input directions its training inputs
+span and nothing about the others: least squares, truncation or regularization
+sets those. The study's training trials (40, 17, 36) drive all three segments
+with equal amplitudes at phases 0, 120 and 240 degrees, so their three segment
+inputs sum to zero at every instant: they span 2 of the 3 independent
+directions of the six antagonistic inputs. A trial that drives one segment has
+``1/sqrt(3)`` of its input norm along the missing common-mode direction.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+#: a trial counts as outside a ROM's training span when more than this share of its input norm lies outside
+OUTSIDE = 0.01
+
+
+def input_span(inputs: Iterable[np.ndarray], rtol: float = 1e-6) -> np.ndarray:
+    """Orthonormal basis (m, k) of the space the training inputs span.
+
+    Parameters
+    ----------
+    inputs : iterable of (m, K_i) input histories
+    rtol : singular values of the stacked inputs (m, sum K_i) above ``rtol`` times the
+        largest count; k is their number (0 for all-zero inputs)
+    """
+    u = np.hstack([np.asarray(x, float) for x in inputs])
+    q, s, _ = np.linalg.svd(u, full_matrices=False)
+    keep = s > rtol * s[0] if s.size and s[0] > 0 else np.zeros(s.shape, bool)
+    return q[:, keep]
+
+
+def outside_fraction(inputs: np.ndarray, basis: np.ndarray) -> float:
+    """``||(I - Q Q^T) U||_F / ||U||_F``: the share of an input history U (m, K) outside span(Q), Q (m, k).
+
+    0 for an all-zero input.
+    """
+    u = np.asarray(inputs, float)
+    norm = np.linalg.norm(u)
+    if norm == 0:
+        return 0.0
+    return float(np.linalg.norm(u - basis @ (basis.T @ u)) / norm)
