@@ -14,6 +14,7 @@ from typing import Annotated, Optional
 
 import numpy as np
 import typer
+from rich import box
 from rich.console import Console
 from rich.table import Table
 
@@ -170,13 +171,22 @@ def estimate(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEF
     if quiet:
         return
     plan = load_plan(config, set, stage="estimate")
-    summary = stages.estimation_summary(stages.estimation_rows(plan, ArtifactStore(store)))
-    table = Table(title="e_y over the test trials (mean +- std)")
-    for col in ("method", "training trials", "r", "law", "e_y", "n"):
+    rows = stages.estimation_rows(plan, ArtifactStore(store))
+    split = {part: {(s["method"], s["n_trials"], s["r"], s["law"]): s for s in stages.estimation_summary(rows, part)}
+             for part in ("inside", "outside")}
+    table = Table(title="e_y over the test trials", box=box.SIMPLE, caption="inside / outside: the test trials whose inputs lie in "
+                  "the span of the ROM's training inputs, or not")
+    for col in ("method", "trials", "r", "law", "e_y mean +- std", "inside (n)", "outside (n)"):
         table.add_column(col)
-    for s in summary:
-        table.add_row(s["method"], str(s["n_trials"]), str(s["r"]), s["law"], f"{s['mean']:.3g} +- {s['std']:.2g}",
-                      str(s["count"]))
+
+    def part(name, key):
+        s = split[name].get(key)
+        return "" if s is None else f"{s['mean']:.3g} ({s['count']})"
+
+    for s in stages.estimation_summary(rows):
+        key = (s["method"], s["n_trials"], s["r"], s["law"])
+        table.add_row(s["method"], str(s["n_trials"]), str(s["r"]), s["law"],
+                      f"{s['mean']:.3g} +- {s['std']:.2g}", part("inside", key), part("outside", key))
     out.print(table)
 
 

@@ -59,6 +59,16 @@ def test_a_report_of_a_partly_run_plan_says_how_much_of_each_experiment_it_cover
     assert "1 of 2 planned runs complete (the figures and numbers cover these only)" in page
 
 
+def test_estimate_prints_e_y_inside_and_outside_the_training_span(tiny_run):
+    store, _ = tiny_run
+    r = run_cli("estimate", "-c", str(ROOT / "pipelines" / "tiny.yaml"), "--store", str(store), "--executor",
+                "sequential")
+    assert r.returncode == 0, r.stderr
+    assert "inside (n)" in r.stdout and "outside (n)" in r.stdout
+    # tiny's test trial 17 (or 40) drives all segments like the training trial: all inside, none outside
+    assert re.search(r"lopinf\s+1\s+2\s+open\s+\S+ \+- \S+\s+\S+ \(1\)\s*$", r.stdout, re.M), r.stdout
+
+
 def _browser():
     import shutil
 
