@@ -56,7 +56,7 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
         if store.exists(job.ref):
             a = store.open(job.ref)
             name = f"trial{a.attrs['trial']}.png"
-            fg.trial_figure(a.load("time"), a.load("inputs"), a.load("outputs"),
+            fg.trial_figure(a.load("time"), a.load("inputs"), a.load("outputs"), a.load("neutral_output"),
                             f"trial {a.attrs['trial']}: f = {a.attrs['frequency']} Hz, pattern {a.attrs['pattern']}, "
                             f"A_H = {a.attrs['amplitude_high']:.3g} kPa ({a.attrs['amplitude_high_source']})",
                             fig_dir / name)

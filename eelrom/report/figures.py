@@ -41,8 +41,9 @@ def mesh_figure(nodes, tets, region, tris, tri_chamber, control_points, pivots, 
     return _save(fig, path)
 
 
-def trial_figure(t, inputs, outputs, title: str, path: Path) -> Path:
-    """Inputs of a trial and centerline snapshots (absolute x, z)."""
+def trial_figure(t, inputs, outputs, neutral, title: str, path: Path) -> Path:
+    """Inputs (m, K) of a trial and centerline snapshots: z displacement from the neutral output (p,)
+    against x (absolute z would show mostly the mesh's few-mm neutral offsets)."""
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 3.5))
     for i in range(0, inputs.shape[0], 2):
         a0.plot(t, inputs[i], label=f"u{i}")
@@ -50,10 +51,12 @@ def trial_figure(t, inputs, outputs, title: str, path: Path) -> Path:
     a0.set_ylabel("pressure (kPa)")
     a0.legend(fontsize=7)
     for k in np.linspace(0, outputs.shape[1] - 1, 8).astype(int):
-        a1.plot(outputs[0::2, k], outputs[1::2, k], "-o", ms=2, lw=1, color=plt.cm.viridis(k / outputs.shape[1]))
+        a1.plot(outputs[0::2, k], outputs[1::2, k] - neutral[1::2], "-o", ms=2, lw=1,
+                color=plt.cm.viridis(k / outputs.shape[1]), label=f"t = {t[k]:.3g} s")
     a1.set_xlabel("x (mm)")
-    a1.set_ylabel("z (mm)")
+    a1.set_ylabel("z - neutral z (mm)")
     a1.set_title("centerline snapshots")
+    a1.legend(fontsize=6, ncol=2)
     fig.suptitle(title)
     return _save(fig, path)
 
