@@ -270,27 +270,58 @@ def run(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML or n
 @app.command()
 def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML or name (default: the embedded quick plan)")] = None,
            config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
-           quiet: Annotated[bool, typer.Option("--quiet", "-q", help="only the counts")] = False):
-    """Show, per stage, which artifacts of a plan are complete, partial or missing (it changes nothing)."""
+           quiet: Annotated[bool, typer.Option("--quiet", "-q", help="only the counts")] = False,
+           artifacts: Annotated[bool, typer.Option("--artifacts", "-a", help="list every artifact with its key "
+                                                   "instead of one row per stage")] = False):
+    """Show, per stage, how many artifacts of a plan are complete, partial or missing, the time the
+    complete ones took, and a rough estimate of the time left (it changes nothing)."""
     from . import stages
 
     try:
         plan = load_plan(plan_file or config, set)
-        rows = stages.plan_status(plan, ArtifactStore(store))
+        st = ArtifactStore(store)
+        rows = stages.plan_status(plan, st)
+        progress = None if quiet or artifacts else stages.stage_progress(plan, st)
     except EelromError as exc:
         _fail(exc)
     from rich.markup import escape
 
-    table = Table(title=f"plan '{plan.name}' in {Path(store).resolve()}")
-    for col in ("stage", "key", "state"):
-        table.add_column(col)
     colors = {"complete": "green", "partial": "yellow", "missing": "red"}
-    for stage, key, state in rows:
-        table.add_row(stage, key, f"[{colors.get(state, 'magenta')}]{escape(state)}[/]")
-    if not quiet:
+    title = f"plan '{plan.name}' in {Path(store).resolve()}"
+    if artifacts:
+        table = Table(title=title)
+        for col in ("stage", "key", "state"):
+            table.add_column(col)
+        for stage, key, state in rows:
+            table.add_row(stage, key, f"[{colors.get(state, 'magenta')}]{escape(state)}[/]")
+        out.print(table)
+    elif progress is not None:
+        workers = plan.execution.workers if plan.execution.executor == "local" else 1
+        table = Table(title=title, box=box.SIMPLE, caption=f"took: the complete jobs' wall time in one worker; "
+                      f"left: missing x median / {workers} worker(s), a rough guide (runs of one stage can "
+                      "differ several-fold)")
+        for col in ("stage", "complete", "partial", "missing", "took", "median", "left"):
+            table.add_column(col, no_wrap=True)
+        for p in progress:
+            if p["invalid"]:
+                table.add_row(p["stage"], f"[magenta]{escape(p['invalid'])}[/]", "", "", "", "", "")
+                continue
+            med = p["median_seconds"]
+            left = "" if not p["missing"] else ("?" if med is None else _duration(p["missing"] * med / workers))
+            table.add_row(p["stage"], str(p["complete"]), str(p["partial"]), str(p["missing"]),
+                          _duration(p["total_seconds"]), "" if med is None else _duration(med), left)
         out.print(table)
     counts = {s: sum(1 for r in rows if r[2] == s) for s in colors}
     out.print(", ".join(f"{v} {k}" for k, v in counts.items()))
+
+
+def _duration(seconds: float) -> str:
+    """'42 s', '12 min', '3.4 h'."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
 
 
 @app.callback(invoke_without_command=True)

@@ -712,6 +712,7 @@ def execute_job(store_root: str, job: Job, force: bool, quiet: bool = True) -> s
     for name, ref in job.upstream.items():
         if not store.exists(ref):
             store.open(ref)  # raises a MissingArtifactError naming the command
+    store.job_started = time.time()
     RUNNERS[job.ref.stage](store, job, force, (lambda s: None) if quiet else print)
     return "computed"
 
@@ -771,6 +772,38 @@ def run_plan(plan: Plan, store: ArtifactStore, executor: Executor, force: bool =
     for stage in available_stages():
         out += run_stage(stage, plan, store, executor, force, quiet)
     return out
+
+
+def job_seconds(art: Artifact) -> float:
+    """Wall time (s) of the job that made ``art``.
+
+    ``meta.seconds`` spans the whole job since eelrom sets ``store.job_started``; earlier
+    artifacts timed only their writing there, so the stage's own timers (a control
+    run's ``loop_seconds``, a trial's ``simulate_seconds``, a fit's ``train_seconds``)
+    count where larger.
+    """
+    meta = art.attrs.get("meta", {})
+    return max(float(meta.get(k) or 0.0) for k in ("seconds", "loop_seconds", "simulate_seconds", "train_seconds"))
+
+
+def stage_progress(plan: Plan, store: ArtifactStore) -> list[dict]:
+    """Per artifact kind of the plan, in pipeline order: counts of complete, partial and missing
+    artifacts, and the job seconds of the complete ones (total and median)."""
+    out: dict[str, dict] = {}
+    for name, key, state in plan_status(plan, store):
+        row = out.setdefault(name, {"stage": name, "complete": 0, "partial": 0, "missing": 0, "seconds": [],
+                                    "invalid": ""})
+        if state.startswith("invalid"):
+            row["invalid"] = state
+            continue
+        row[state] += 1
+        if state == "complete":
+            row["seconds"].append(job_seconds(store.open(ArtifactRef(name, key))))
+    for row in out.values():
+        secs = row.pop("seconds")
+        row["total_seconds"] = float(np.sum(secs)) if secs else 0.0
+        row["median_seconds"] = float(np.median(secs)) if secs else None
+    return list(out.values())
 
 
 def plan_status(plan: Plan, store: ArtifactStore) -> list[tuple[str, str, str]]:

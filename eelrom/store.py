@@ -118,6 +118,9 @@ class ArtifactStore:
 
     def __init__(self, root: str | Path):
         self.root = Path(root).resolve()
+        #: when the job writing through this store began (``time.time()``); the runner of a job sets it
+        #: so that an artifact's ``meta.seconds`` is the whole job's wall time, not only its writing
+        self.job_started: float | None = None
 
     def path(self, ref: ArtifactRef) -> Path:
         return self.root / ref.stage / ref.key
@@ -156,7 +159,7 @@ class ArtifactStore:
         if tmp.exists():
             shutil.rmtree(tmp)
         w = ArtifactWriter(tmp)
-        t0 = time.time()
+        t0 = time.time() if self.job_started is None else self.job_started
         try:
             yield w
             w.group.attrs.update(_jsonable({

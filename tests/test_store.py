@@ -157,9 +157,44 @@ def test_artifacts_open_in_xarray(tmp_path, tiny_mesh_store):
 
 def test_status_lists_every_artifact(tmp_path, tiny_mesh_store):
     store = _copy_store(tiny_mesh_store, tmp_path / "s")
-    r = run_cli("status", TINY, "--store", str(store.root))
+    r = run_cli("status", TINY, "--store", str(store.root), "--artifacts")
     assert r.returncode == 0, r.stderr
     assert "mesh" in r.stdout and "complete" in r.stdout and "missing" in r.stdout
+    mesh_key = stages.mesh_jobs(_plan())[0].ref.key
+    assert mesh_key in r.stdout
+
+
+def test_status_summarizes_each_stage(tmp_path, tiny_mesh_store):
+    store = _copy_store(tiny_mesh_store, tmp_path / "s")
+    progress = {p["stage"]: p for p in stages.stage_progress(_plan(), store)}
+    assert progress["mesh"]["complete"] == 1 and progress["mesh"]["missing"] == 0
+    assert progress["simulate"] == {"stage": "simulate", "complete": 0, "partial": 0, "missing": 2, "invalid": "",
+                                    "total_seconds": 0.0, "median_seconds": None}
+    r = run_cli("status", TINY, "--store", str(store.root))
+    assert r.returncode == 0, r.stderr
+    line = next(x for x in r.stdout.splitlines() if x.strip().startswith("simulate"))
+    assert line.split()[1:4] == ["0", "0", "2"] and line.split()[-1] == "?"  # no timing yet to estimate from
+    assert stages.mesh_jobs(_plan())[0].ref.key not in r.stdout
+
+
+def test_an_artifact_records_its_whole_job_time(tmp_path, monkeypatch):
+    store = ArtifactStore(tmp_path)
+    ref = ArtifactRef("demo", "slow", "eelrom demo")
+
+    def slow_runner(st, job, force, log):  # computes first, then writes: the write alone takes milliseconds
+        time.sleep(0.3)
+        with st.writer(job.ref, config=job.config) as w:
+            w.write("x", np.zeros(2), ("i",))
+
+    monkeypatch.setitem(stages.RUNNERS, "demo", slow_runner)
+    assert stages.execute_job(str(tmp_path), stages.Job(ref, {}), force=False) == "computed"
+    art = store.open(ref)
+    assert 0.3 <= art.attrs["meta"]["seconds"] < 5 and stages.job_seconds(art) == art.attrs["meta"]["seconds"]
+    # an artifact of an older eelrom timed only its write; the stage's own timer counts instead
+    old = ArtifactRef("demo", "old")
+    with store.writer(old, config={}) as w:
+        w.attrs["meta"] = {"loop_seconds": 123.0}
+    assert stages.job_seconds(store.open(old)) == 123.0
 
 
 def test_distributed_needs_a_reachable_scheduler():
