@@ -34,6 +34,10 @@ def test_tiny_plan_runs_every_stage_and_builds_the_report(tiny_run):
         data = (out / rel).read_bytes()
         assert data.startswith(PNG) or data.startswith(GIF), rel
     assert sum(i.endswith(".gif") for i in images) == 1
+    svgs = re.findall(r'<a href="(figures/[^"]+\.svg)">', page)  # the line plots also as SVG
+    assert "figures/estimation.svg" in svgs and "figures/mesh.svg" not in svgs
+    for rel in svgs:
+        assert b"<svg" in (out / rel).read_bytes()[:1000], rel
     assert "figures/r_sweep_sweep_r.png" in images and "figures/control_experiments.png" in images
     # tiny's trials 40 and 17 drive all segments alike: every test input lies in the training span
     assert "Estimation error by input coverage" in page and "figures/estimation_inside.png" in images

@@ -8,6 +8,7 @@ a report of what exists.
 from __future__ import annotations
 
 import html
+import re
 import time
 from collections import Counter
 from pathlib import Path
@@ -106,8 +107,17 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
     comp = _table(["quantity", "paper", "eelrom (this store)"], [[q, p, ours.get(q, "not run")] for q, p in PAPER])
     sections.insert(0, _section("Paper vs eelrom", "numbers the paper reports beside eelrom's from this store", [], comp))
     index = out / "index.html"
-    index.write_text(_page(plan, store, sections))
+    index.write_text(_link_svgs(_page(plan, store, sections), fig_dir))
     return index
+
+
+def _link_svgs(page: str, fig_dir: Path) -> str:
+    """Each PNG that has an SVG beside it becomes a link to the SVG."""
+    def link(m):
+        svg = Path(m.group(1)).with_suffix(".svg").name
+        return f'<a href="figures/{svg}">{m.group(0)}</a>' if (fig_dir / svg).is_file() else m.group(0)
+
+    return re.sub(r'<img src="figures/([^"]+\.png)"[^>]*>', link, page)
 
 
 def _coverage_section(plan: Plan, rows: list[dict], fig_dir: Path) -> str:

@@ -14,9 +14,12 @@ COLORS = {"era": "tab:red", "dmdc": "tab:blue", "lopinf": "tab:green"}
 REGION_COLORS = ("0.75", "tab:orange", "0.3")
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig, path: Path, svg: bool = True) -> Path:
+    """Write ``path`` (PNG) and, for line plots (``svg``), the same figure as an SVG beside it."""
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    if svg:
+        fig.savefig(path.with_suffix(".svg"))
     plt.close(fig)
     return path
 
@@ -38,7 +41,7 @@ def mesh_figure(nodes, tets, region, tris, tri_chamber, control_points, pivots, 
     axes[0].legend(loc="upper right", fontsize=7, ncol=3, markerscale=3)
     axes[1].set_xlabel("x (mm)")
     axes[0].set_title("mesh: regions, chambers, control points (top) and side view")
-    return _save(fig, path)
+    return _save(fig, path, svg=False)  # thousands of points: PNG only
 
 
 def trial_figure(t, inputs, outputs, neutral, title: str, path: Path) -> Path:
