@@ -67,8 +67,10 @@ class Executor:
                 # mmap threshold at 128 KiB: every FEM step's large arrays then come fresh from the
                 # kernel (quick mesh: 19x the page faults, 31.6 instead of 25 ms per step)
                 with dask.config.set({"distributed.nanny.pre-spawn-environ": WORKER_ENVIRON}):
+                    # ":0": a free port for the scheduler's HTTP server, which it starts even without a
+                    # dashboard (None means 8787, and a warning when another run holds that port)
                     self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                 dashboard_address=None, silence_logs=40)
+                                                 dashboard_address=":0", silence_logs=40)
                 self._client = Client(self._cluster)
             else:
                 try:
