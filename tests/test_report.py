@@ -97,3 +97,43 @@ def test_report_renders_in_headless_chromium(tiny_run, tmp_path):
     ink = (pixels < 0.9).any(axis=-1).mean()  # share of non-white pixels
     colored = (pixels.max(axis=-1) - pixels.min(axis=-1) > 0.2).mean()  # figures bring color; text is grey
     assert ink > 0.02 and colored > 0.005, (ink, colored)
+
+
+def test_paper_numbers_come_from_the_runs_they_are_about(tmp_path):
+    """Rows 0-2 of the paper-vs-eelrom table select runs by controller, reference and weighting over all
+    experiments, each run once, and say when only part of the planned runs is complete."""
+    import numpy as np
+
+    from eelrom.report.build import PAPER, _paper_control_numbers
+    from eelrom.stages import Job
+    from eelrom.store import ArtifactRef, ArtifactStore
+
+    store = ArtifactStore(tmp_path)
+    jobs = []
+
+    def run(method, r, trials, ref, e_r, weighting="equal", done=True, head=0.0, tail=0.0):
+        cfg = {"controller": {"method": method, "r": r, "trials": trials},
+               "reference": {"kind": "feasible", "trial": ref}, "mpc": {"weighting": weighting}}
+        job = Job(ArtifactRef("control", f"k{len(jobs)}"), cfg)
+        jobs.append(job)
+        if done:
+            with store.writer(job.ref, config=cfg) as w:
+                w.attrs.update({"e_r": e_r, "e_r_point": [head] + [0.5] * 18 + [tail],
+                                "controller": cfg["controller"]})
+
+    run("lopinf", 18, [40], 4, 0.4)
+    run("lopinf", 18, [40, 17, 36], 4, 0.6)
+    run("lopinf", 18, [40, 17, 36], 4, 0.6)  # the same run planned by a second experiment: counted once
+    jobs[-1] = jobs[-2]
+    run("lopinf", 18, [40, 17, 36], 6, 9.9, weighting="posterior")  # other weighting: not selected
+    run("lopinf", 10, [40], 6, 9.9)  # other r: not selected
+    run("dmdc", 18, [40], 4, 1.1)
+    run("dmdc", 18, [40], 6, 0.0, done=False)  # planned, not complete
+    run("dmdc", 18, [40, 17], 4, 9.9)  # two training trials: not in the 1-trial row
+    run("era", 18, [40], 4, 0.9)
+    run("lopinf", 18, [40, 17, 36], 17, 0.3, head=0.7, tail=0.2)  # training-trial references
+    run("lopinf", 18, [40, 17, 36], 36, 0.3, head=0.5, tail=0.4)
+    out = _paper_control_numbers(store, jobs)
+    assert out[PAPER[0][0]] == f"0.50 +- {np.std([0.4, 0.6]):.2f} (2 runs, 1/3 training trials)"
+    assert out[PAPER[1][0]] == "dmdc 1.10 (1 of 2 runs), era 0.90 (1 run)"
+    assert out[PAPER[2][0]] == "0.60 / 0.30 (2 runs)"

@@ -3,6 +3,9 @@
 experiments:
   # best-case controllers on the eight feasible references, equal weighting (Fig. 5)
   - name: best_feasible
+  # the same controllers on references from the training trials (Fig. 5d.i)
+  - name: best_training
+    feasible_trials: [40, 17, 36]
   # e_r vs r: each method at r = 2, 10, 18 trained on trial 40 (Fig. 5a)
   - name: r_sweep
     controllers:

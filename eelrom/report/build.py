@@ -10,7 +10,6 @@ from __future__ import annotations
 import html
 import re
 import time
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -22,10 +21,12 @@ from ..store import ArtifactStore
 from . import figures as fg
 
 PAPER = [
-    ("LOpInf e_r, feasible references, r = 18, 1-3 training trials", "0.45 +- 0.08"),
-    ("DMDc and ERA e_r, feasible references, 1 training trial", "about 1"),
-    ("best-case LOpInf e_r,0 (head) / e_r,19 (tail), training trials", "0.60 / 0.28"),
+    ("LOpInf e_r, feasible test references, r = 18, 1-3 training trials (Fig. 5b)", "0.45 +- 0.08"),
+    ("DMDc and ERA e_r, feasible test references, r = 18, 1 training trial (Fig. 5b)", "about 1"),
+    ("best-case LOpInf e_r,0 (head) / e_r,19 (tail), references from its training trials (Fig. 5d.i)",
+     "0.60 / 0.28"),
     ("DMDc open-loop e_y, 3 trials, r = 2 / r = 4", "2946.6 +- 3601.7 / 2150.3 +- 2665.9"),
+    ("LOpInf open-loop e_y, 3 trials, r = 18 (all other ROMs: about 1 or above)", "below 1 (Fig. 4a.iii)"),
 ]
 
 
@@ -81,6 +82,16 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
         d3 = [s for s in summary if s["method"] == "dmdc" and s["n_trials"] == 3 and s["law"] == "open" and s["r"] in (2, 4)]
         if d3:
             ours[PAPER[3][0]] = " / ".join(f"{s['mean']:.3g} +- {s['std']:.2g}" for s in d3)
+        lop = [r for r in rows if r["method"] == "lopinf" and len(r["trials"]) == 3 and r["r"] == 18
+               and r["law"] == "open"]
+        if lop:
+            parts = [f"{np.nanmean([r['e_y'] for r in lop]):.3g} +- {np.nanstd([r['e_y'] for r in lop]):.2g}"]
+            for part, sel in (("inside", lambda r: r["input_outside"] <= OUTSIDE),
+                              ("outside", lambda r: r["input_outside"] > OUTSIDE)):
+                v = [r["e_y"] for r in lop if sel(r)]
+                if v:
+                    parts.append(f"{np.nanmean(v):.3g} on the {len(v)} test trials {part} the training input span")
+            ours[PAPER[4][0]] = "; ".join(parts)
     else:
         sections.append(_section("Estimation error (Fig. 4)", "no estimate artifacts yet (run `eelrom estimate`)"))
 
@@ -96,7 +107,7 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
         if not runs:
             sections.append(_section(f"Control: {name}", "no control artifacts yet (run `eelrom control`)"))
             continue
-        sections.append(_control_section(plan, store, runs, fig_dir, ours, name, feasible_means,
+        sections.append(_control_section(plan, store, runs, fig_dir, name, feasible_means,
                                          animate=not any(".gif" in x for x in sections), planned=jobs))
     if len(feasible_means) > 1:
         fg.grouped_bars(feasible_means, "mean e_r on feasible references per experiment (e.g. equal vs posterior "
@@ -104,11 +115,49 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
         sections.append(_section("Control: experiments compared", "controllers that appear in several "
                                  "feasible-reference experiments", ["control_experiments.png"]))
 
+    ours.update(_paper_control_numbers(store, [j for _, jobs in experiments for j in jobs]))
     comp = _table(["quantity", "paper", "eelrom (this store)"], [[q, p, ours.get(q, "not run")] for q, p in PAPER])
     sections.insert(0, _section("Paper vs eelrom", "numbers the paper reports beside eelrom's from this store", [], comp))
     index = out / "index.html"
     index.write_text(_link_svgs(_page(plan, store, sections), fig_dir))
     return index
+
+
+def _paper_control_numbers(store: ArtifactStore, planned: list) -> dict[str, str]:
+    """The paper's control numbers (rows 0-2 of :data:`PAPER`) from the runs they are about, over all
+    experiments: feasible references with equal weighting, test references being trials the
+    controller's ROM was not trained on. Each value says over how many of its planned runs it is."""
+    jobs = {j.ref.key: j for j in planned}
+
+    def selected(method: str, r: int, n_trials: int | None, training_refs: bool) -> tuple[list, str]:
+        keys = [k for k, j in jobs.items()
+                if (c := j.config["controller"])["method"] == method and c["r"] == r
+                and (n_trials is None or len(c["trials"]) == n_trials)
+                and j.config["reference"]["kind"] == "feasible" and j.config["mpc"]["weighting"] == "equal"
+                and (j.config["reference"]["trial"] in c["trials"]) == training_refs]
+        arts = [store.open(jobs[k].ref) for k in keys if store.exists(jobs[k].ref)]
+        arts = [a for a in arts if not a.attrs.get("controller_error")]
+        count = f"{len(arts)} of {len(keys)}" if len(arts) < len(keys) else str(len(arts))
+        return arts, f"{count} run{'s' if len(keys) > 1 else ''}"
+
+    out = {}
+    arts, runs = selected("lopinf", 18, None, False)
+    if arts:
+        v = [a.attrs["e_r"] for a in arts]
+        sets = sorted({len(a.attrs["controller"]["trials"]) for a in arts})
+        out[PAPER[0][0]] = f"{np.nanmean(v):.2f} +- {np.nanstd(v):.2f} ({runs}, {'/'.join(map(str, sets))} training trials)"
+    other = []
+    for method in ("dmdc", "era"):
+        arts, runs = selected(method, 18, 1, False)
+        if arts:
+            other.append(f"{method} {np.nanmean([a.attrs['e_r'] for a in arts]):.2f} ({runs})")
+    if other:
+        out[PAPER[1][0]] = ", ".join(other)
+    arts, runs = selected("lopinf", 18, 3, True)
+    if arts:
+        pts = np.array([a.attrs["e_r_point"] for a in arts])
+        out[PAPER[2][0]] = f"{np.nanmean(pts[:, 0]):.2f} / {np.nanmean(pts[:, -1]):.2f} ({runs})"
+    return out
 
 
 def _link_svgs(page: str, fig_dir: Path) -> str:
@@ -172,14 +221,10 @@ def _sweep_images(arts, fig_dir: Path, name: str) -> list[str]:
     return out
 
 
-def _control_section(plan, store, runs, fig_dir: Path, ours: dict, name: str = "control",
+def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
                      feasible_means: dict | None = None, animate: bool = True, planned: list | None = None) -> str:
     """One control experiment from its complete ``runs`` of the ``planned`` jobs (all of them when None)."""
     planned = runs if planned is None else planned
-    planned_by = Counter(_label(j.config["controller"]) for j in planned)
-
-    def share(c: str, n: int) -> str:  # marks a summary number taken over only part of its runs
-        return "" if n >= planned_by.get(c, n) else f", {n} of {planned_by[c]} runs"
 
     all_arts = [store.open(j.ref) for j in runs]
     failed = [a for a in all_arts if a.attrs.get("controller_error")]
@@ -249,16 +294,6 @@ def _control_section(plan, store, runs, fig_dir: Path, ours: dict, name: str = "
     note = ("References labeled physical are SYNTHETIC: generated by the study's recipe (square-wave bends, "
             "first-order lag, constant-curvature arcs, 12 Hz, x3 scale), not the physical robot's tracking data. "
             if synthetic else "")
-    if kind == "feasible":
-        for c, v in by_ctrl.items():
-            if c.startswith("lopinf") and " r=18 " in c + " ":
-                vals = [a.attrs["e_r"] for a in v]
-                ours[PAPER[0][0]] = f"{np.mean(vals):.2f} +- {np.std(vals):.2f} ({c}{share(c, len(v))})"
-        other = [f"{np.mean([a.attrs['e_r'] for a in v]):.2f} ({c}{share(c, len(v))})"
-                 for c, v in sorted(by_ctrl.items())
-                 if not c.startswith("lopinf")]  # each value named: dmdc before era, as in the row's label
-        if other:
-            ours[PAPER[1][0]] = ", ".join(other)
     done = f"{len(all_arts)} of {len(planned)} planned runs complete" + (
         "" if len(all_arts) >= len(planned) else " (the figures and numbers cover these only)")
     return _section(f"Control: {name} ({kind} references)", note + done, imgs, table + fail_table)
