@@ -55,3 +55,12 @@ def test_experiments_share_identical_runs_and_differ_where_their_settings_do():
     assert {(j.config["controller"]["method"], j.config["controller"]["r"]) for j in paper["r_sweep"]} == {
         (m, r) for m in ("era", "dmdc", "lopinf") for r in (2, 10, 18)}
     assert len(paper["best_feasible"]) == 3 * 8 and len(paper["bio"]) == 3 * 12 and len(paper["physical"]) == 3 * 20
+    # Fig. 5d.i: the best-case controllers on their training trials; beyond the paper: trial 5 added
+    assert {j.config["reference"]["trial"] for j in paper["best_training"]} == {40, 17, 36}
+    assert len(paper["best_training"]) == 9 and len(paper["span_completed"]) == 8
+    assert {tuple(j.config["controller"]["trials"]) for j in paper["span_completed"]} == {(40, 17, 36, 5)}
+    assert len(stages.control_jobs(load_plan(ROOT / "pipelines" / "paper.yaml"))[2]) == 241
+    # the span plan: both training sets on the eight feasible references, nothing from ERA
+    span = load_plan(ROOT / "pipelines" / "span.yaml")
+    assert len(stages.control_jobs(span)[2]) == 16
+    assert not [j for j in stages.train_jobs(span)[1] if j.config["method"] == "era"]

@@ -6,6 +6,11 @@ experiments:
   # the same controllers on references from the training trials (Fig. 5d.i)
   - name: best_training
     feasible_trials: [40, 17, 36]
+  # beyond the paper: the best-case LOpInf with a single-segment trial (5) added to its training set,
+  # which then spans all three input directions (README, "Beyond the paper")
+  - name: span_completed
+    controllers:
+      - {method: lopinf, r: 18, trials: [40, 17, 36, 5]}
   # e_r vs r: each method at r = 2, 10, 18 trained on trial 40 (Fig. 5a)
   - name: r_sweep
     controllers:
