@@ -527,6 +527,8 @@ def _check_same_dataset(rom_art: Artifact, train_arts: list[Artifact], test_arts
 
 
 def _estimate_rows(arts: list[Artifact]) -> list[dict]:
+    from .estimation import coverage
+
     rows = []
     for art in arts:
         e, outside = art.load("e_y"), art.load("input_outside")
@@ -534,7 +536,7 @@ def _estimate_rows(arts: list[Artifact]) -> list[dict]:
             for j, t in enumerate(art.load("test_trials")):
                 rows.append({"method": art.attrs["method"], "r": art.attrs["r"], "trials": art.attrs["trials"],
                              "law": law, "test_trial": int(t), "e_y": float(e[i, j]),
-                             "input_outside": float(outside[j]), "key": art.ref.key})
+                             "input_outside": float(outside[j]), "inputs": coverage(outside[j]), "key": art.ref.key})
     return rows
 
 
@@ -564,15 +566,13 @@ def estimation_summary(rows: list[dict], inputs: str | None = None) -> list[dict
     """Mean and standard deviation of e_y per (method, number of training trials, r, law).
 
     ``inputs='inside'`` or ``'outside'`` keeps only the test trials whose inputs lie inside
-    (or outside) the span of their ROM's training inputs (:data:`eelrom.estimation.OUTSIDE`).
+    (or outside) the span of their ROM's training inputs (:func:`eelrom.estimation.coverage`).
     """
-    from .estimation import OUTSIDE
-
     if inputs not in (None, "inside", "outside"):
         raise ValueError(f"inputs must be None, 'inside' or 'outside', got {inputs!r}")
     groups: dict[tuple, list[float]] = {}
     for row in rows:
-        if inputs is None or (row["input_outside"] > OUTSIDE) == (inputs == "outside"):
+        if inputs in (None, row["inputs"]):
             groups.setdefault((row["method"], len(row["trials"]), row["r"], row["law"]), []).append(row["e_y"])
     out = []
     for (method, n, r, law), vals in sorted(groups.items()):

@@ -209,7 +209,7 @@ def test_a_sweep_runs_on_a_dask_scheduler_given_by_address(tmp_path, tiny_mesh_s
 
     plan = _plan("simulate.steps=3", "simulate.run_trials=[40,17]")
     store = _copy_store(tiny_mesh_store, tmp_path / "s")
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
         with Executor(scheduler=cluster.scheduler_address, quiet=True) as ex:
             assert ex.kind == "distributed"
             summary = stages.run_stage("simulate", plan, store, ex, quiet=True)[-1]

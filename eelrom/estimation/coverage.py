@@ -44,3 +44,8 @@ def outside_fraction(inputs: np.ndarray, basis: np.ndarray) -> float:
     if norm == 0:
         return 0.0
     return float(np.linalg.norm(u - basis @ (basis.T @ u)) / norm)
+
+
+def coverage(fraction: float) -> str:
+    """'inside' or 'outside' the training span, for a share :func:`outside_fraction` of an input."""
+    return "outside" if fraction > OUTSIDE else "inside"

@@ -86,9 +86,8 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
                and r["law"] == "open"]
         if lop:
             parts = [f"{np.nanmean([r['e_y'] for r in lop]):.3g} +- {np.nanstd([r['e_y'] for r in lop]):.2g}"]
-            for part, sel in (("inside", lambda r: r["input_outside"] <= OUTSIDE),
-                              ("outside", lambda r: r["input_outside"] > OUTSIDE)):
-                v = [r["e_y"] for r in lop if sel(r)]
+            for part in ("inside", "outside"):
+                v = [r["e_y"] for r in lop if r["inputs"] == part]
                 if v:
                     parts.append(f"{np.nanmean(v):.3g} on the {len(v)} test trials {part} the training input span")
             ours[PAPER[4][0]] = "; ".join(parts)
@@ -171,7 +170,7 @@ def _link_svgs(page: str, fig_dir: Path) -> str:
 
 def _coverage_section(plan: Plan, rows: list[dict], fig_dir: Path) -> str:
     """Fig. 4 split by whether a test trial's inputs lie in the span of its ROM's training inputs."""
-    outside = [r for r in rows if r["input_outside"] > OUTSIDE]
+    outside = [r for r in rows if r["inputs"] == "outside"]
     sets = sorted({tuple(r["trials"]) for r in outside})
     text = (f"A linear ROM learns nothing about input directions its training inputs do not excite. "
             f"{len({(r['key'], r['test_trial']) for r in outside})} of "
@@ -192,7 +191,7 @@ def _coverage_section(plan: Plan, rows: list[dict], fig_dir: Path) -> str:
         for law in ("open", "closed"):
             for part in ("inside", "outside"):
                 v = [r["e_y"] for r in rows if r["method"] == c.method and r["r"] == c.r and r["law"] == law
-                     and r["trials"] == list(c.trials) and (r["input_outside"] > OUTSIDE) == (part == "outside")]
+                     and r["trials"] == list(c.trials) and r["inputs"] == part]
                 cells.append(f"{np.nanmean(v):.3g} ({len(v)})" if v else "")
         if any(cells):
             table.append([_label(c.model_dump())] + cells)
