@@ -253,7 +253,9 @@ class EraSweep(_MethodSweep):
     trial_sets: list[TrialSet] = Field(default=[[40], [40, 17, 36]], description="training trials (pooled OKID)")
     hankel_size: int | None = Field(None, ge=1, description="T_H; default floor(K/2) - 1")
     order: int | None = Field(None, ge=1, description="OKID observer order; default max(2r, 10)")
-    markov: Literal["okid", "direct"] = Field("okid", description="direct: the paper's Y U^+ (one trial)")
+    markov: Literal["auto", "okid", "direct"] = Field(
+        "auto", description="Markov parameters: direct (the paper's Y U^+, one trial), okid (pools trials), or "
+        "auto: direct for one trial unless its realization is unstable, else okid")
     ridge: float = Field(0.0, ge=0)
 
 

@@ -6,7 +6,7 @@ from scipy.signal import cont2discrete
 
 from eelrom.rom import LinearROM, fit_dmdc, fit_era, fit_lopinf, pod_basis, zero_order_hold
 from eelrom.rom.ddt import derivative
-from eelrom.rom.era import era, okid_markov
+from eelrom.rom.era import direct_markov, era, okid_markov
 from eelrom.rom.lopinf import fit_second_order
 
 RNG = np.random.default_rng(42)
@@ -330,13 +330,46 @@ def test_era_with_six_antagonistic_inputs_reproduces_the_outputs():
     w = rng.standard_normal((3, 500))
     u6 = t6 @ w
     y = sys3.simulate(w)
-    rom = fit_era(u6, y, r=4, dt=0.01, hankel_size=30, order=8)
+    rom = fit_era(u6, y, r=4, dt=0.01, hankel_size=30, order=8, markov="okid")
     assert rom.B.shape == (4, 6) and rom.D.shape == (4, 6)
     w_new = rng.standard_normal((3, 300))
     assert np.allclose(rom.simulate(t6 @ w_new), sys3.simulate(w_new), atol=1e-7)
     # the paper's direct estimate is kept as an option (it is not OKID: no exactness claimed)
     direct = fit_era(u6, y, r=4, dt=0.01, hankel_size=30, markov="direct")
     assert direct.metadata["markov"] == "direct" and np.isfinite(direct.A).all()
+
+
+def test_direct_markov_estimate_is_exact_for_one_input():
+    """With one input the block-Toeplitz input matrix of the paper's Y U^+ is square and invertible
+    (u_0 != 0), so the estimate is the system's impulse response: closed form C A^(k-1) B."""
+    sys = random_system(m=1)
+    u = np.random.default_rng(5).standard_normal((1, 120))
+    mk = direct_markov(u, sys.simulate(u), 60)
+    assert np.allclose(mk, sys.markov_parameters(60), atol=1e-9)
+
+
+def test_era_markov_auto_takes_the_direct_estimate_while_it_is_stable(monkeypatch):
+    """One trial: the direct estimate, unless its realization is unstable; several trials: OKID."""
+    from eelrom.rom.era import STABLE_RADIUS
+
+    sys = random_system(m=1)
+    rng = np.random.default_rng(6)
+    u = rng.standard_normal((1, 120))
+    one = fit_era(u, sys.simulate(u), r=4, dt=0.01, hankel_size=30)  # exact Markov parameters: stable
+    assert one.metadata["markov"] == "direct" and one.metadata["markov_requested"] == "auto"
+    assert np.abs(np.linalg.eigvals(one.A)).max() <= STABLE_RADIUS
+    two = [rng.standard_normal((1, 120)) for _ in range(2)]
+    pooled = fit_era(two, [sys.simulate(x) for x in two], r=4, dt=0.01, hankel_size=30, order=8)
+    assert pooled.metadata["markov"] == "okid"
+
+    # a direct realization above the radius limit is replaced by OKID's
+    import eelrom.rom.era as era_module
+
+    radius = np.abs(np.linalg.eigvals(one.A)).max()
+    monkeypatch.setattr(era_module, "STABLE_RADIUS", radius - 1e-3)
+    fallback = fit_era(u, sys.simulate(u), r=4, dt=0.01, hankel_size=30, order=8)
+    assert fallback.metadata["markov"] == "okid"
+    assert np.allclose(fallback.simulate(u), sys.simulate(u), atol=1e-6)  # OKID is exact on this PE input
 
 
 def test_era_refuses_impossible_requests():

@@ -23,6 +23,11 @@ import numpy as np
 from .base import LinearROM, as_trial_list
 
 
+#: markov='auto' keeps the direct estimate while its realization's spectral radius is at most this
+#: (1.001^499 = 1.6: harmless over the MPC's horizon)
+STABLE_RADIUS = 1.001
+
+
 def input_basis(inputs: list[np.ndarray], rtol: float = 1e-9) -> np.ndarray:
     """Orthonormal basis (m, k) of the span of the input data."""
     u = np.hstack(inputs)
@@ -111,7 +116,7 @@ def era(markov: np.ndarray, r: int, hankel_size: int, dt: float) -> LinearROM:
 
 
 def fit_era(inputs, outputs, *, r: int, dt: float, hankel_size: int | None = None, order: int | None = None,
-            markov: str = "okid", ridge: float = 0.0, rtol: float = 1e-9) -> LinearROM:
+            markov: str = "auto", ridge: float = 0.0, rtol: float = 1e-9) -> LinearROM:
     """ERA/OKID ROM of dimension ``r`` from input-output data (one or several trials).
 
     Parameters
@@ -122,8 +127,23 @@ def fit_era(inputs, outputs, *, r: int, dt: float, hankel_size: int | None = Non
     dt : sampling time
     hankel_size : T_H, default ``floor(K/2) - 1`` with K the shortest trial
     order : OKID observer order, default ``max(2 r, 10)`` clipped to the data
-    markov : 'okid' or 'direct' (the paper's ``Y U^+``, one trial only)
+    markov : 'okid', 'direct' (the paper's ``Y U^+``, one trial only), or 'auto': direct for one
+        trial unless its realization's spectral radius exceeds :data:`STABLE_RADIUS`, otherwise
+        OKID. On the study's single-sinusoid trials neither estimate is the impulse response (the
+        inputs are not persistently exciting); the direct one predicts held-out trials better
+        where its realization is stable (README, "How eelrom differs from the paper").
     """
+    if markov == "auto":
+        rom = None
+        if len(as_trial_list(inputs)) == 1:
+            rom = fit_era(inputs, outputs, r=r, dt=dt, hankel_size=hankel_size, markov="direct", rtol=rtol)
+        if rom is None or np.abs(np.linalg.eigvals(rom.A)).max() > STABLE_RADIUS:
+            rom = fit_era(inputs, outputs, r=r, dt=dt, hankel_size=hankel_size, order=order, markov="okid",
+                          ridge=ridge, rtol=rtol)
+        rom.metadata["markov_requested"] = "auto"
+        return rom
+    if markov not in ("okid", "direct"):
+        raise ValueError(f"markov must be auto, okid or direct, got {markov!r}")
     us, ys = as_trial_list(inputs), as_trial_list(outputs)
     w = input_basis(us, rtol)  # (m, k)
     uw = [w.T @ u for u in us]
