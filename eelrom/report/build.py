@@ -17,7 +17,7 @@ import numpy as np
 from .. import __version__, stages
 from ..config import Plan
 from ..estimation import OUTSIDE, input_span, outside_fraction
-from ..store import ArtifactStore
+from ..store import ArtifactRef, ArtifactStore
 from . import figures as fg
 
 PAPER = [
@@ -300,9 +300,9 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
 
 def _reference_outside(store: ArtifactStore, run) -> float:
     """The share of a feasible-reference control run's reference inputs outside its ROM's training span."""
-    rom = store.open(stages.ArtifactRef("train", run.upstream_key("rom")))
+    rom = store.open(ArtifactRef("train", run.upstream_key("rom")))
     span = input_span(t.load("inputs") for t in stages.training_trials(store, rom))
-    return outside_fraction(store.open(stages.ArtifactRef("simulate", run.upstream_key("reference"))).load("inputs"), span)
+    return outside_fraction(store.open(ArtifactRef("simulate", run.upstream_key("reference"))).load("inputs"), span)
 
 
 def _grid_maps(arts, fig_dir: Path, row_keys: tuple, col_key: str, tag: str) -> list[str]:
