@@ -131,6 +131,7 @@ def test_paper_numbers_come_from_the_runs_they_are_about(tmp_path):
     run("dmdc", 18, [40], 6, 0.0, done=False)  # planned, not complete
     run("dmdc", 18, [40, 17], 4, 9.9)  # two training trials: not in the 1-trial row
     run("era", 18, [40], 4, 0.9)
+    run("lopinf", 18, [40, 17, 36, 5], 4, 9.9)  # a training set beyond the paper's: not in its rows
     run("lopinf", 18, [40, 17, 36], 17, 0.3, head=0.7, tail=0.2)  # training-trial references
     run("lopinf", 18, [40, 17, 36], 36, 0.3, head=0.5, tail=0.4)
     out = _paper_control_numbers(store, jobs)

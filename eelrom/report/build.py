@@ -128,10 +128,9 @@ def _paper_control_numbers(store: ArtifactStore, planned: list) -> dict[str, str
     controller's ROM was not trained on. Each value says over how many of its planned runs it is."""
     jobs = {j.ref.key: j for j in planned}
 
-    def selected(method: str, r: int, n_trials: int | None, training_refs: bool) -> tuple[list, str]:
+    def selected(method: str, r: int, n_trials: tuple[int, ...], training_refs: bool) -> tuple[list, str]:
         keys = [k for k, j in jobs.items()
-                if (c := j.config["controller"])["method"] == method and c["r"] == r
-                and (n_trials is None or len(c["trials"]) == n_trials)
+                if (c := j.config["controller"])["method"] == method and c["r"] == r and len(c["trials"]) in n_trials
                 and j.config["reference"]["kind"] == "feasible" and j.config["mpc"]["weighting"] == "equal"
                 and (j.config["reference"]["trial"] in c["trials"]) == training_refs]
         arts = [store.open(jobs[k].ref) for k in keys if store.exists(jobs[k].ref)]
@@ -140,19 +139,19 @@ def _paper_control_numbers(store: ArtifactStore, planned: list) -> dict[str, str
         return arts, f"{count} run{'s' if len(keys) > 1 else ''}"
 
     out = {}
-    arts, runs = selected("lopinf", 18, None, False)
+    arts, runs = selected("lopinf", 18, (1, 2, 3), False)  # the paper's training sets, not span_completed's
     if arts:
         v = [a.attrs["e_r"] for a in arts]
         sets = sorted({len(a.attrs["controller"]["trials"]) for a in arts})
         out[PAPER[0][0]] = f"{np.nanmean(v):.2f} +- {np.nanstd(v):.2f} ({runs}, {'/'.join(map(str, sets))} training trials)"
     other = []
     for method in ("dmdc", "era"):
-        arts, runs = selected(method, 18, 1, False)
+        arts, runs = selected(method, 18, (1,), False)
         if arts:
             other.append(f"{method} {np.nanmean([a.attrs['e_r'] for a in arts]):.2f} ({runs})")
     if other:
         out[PAPER[1][0]] = ", ".join(other)
-    arts, runs = selected("lopinf", 18, 3, True)
+    arts, runs = selected("lopinf", 18, (3,), True)
     if arts:
         pts = np.array([a.attrs["e_r_point"] for a in arts])
         out[PAPER[2][0]] = f"{np.nanmean(pts[:, 0]):.2f} / {np.nanmean(pts[:, -1]):.2f} ({runs})"
