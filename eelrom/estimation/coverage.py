@@ -11,27 +11,14 @@ directions of the six antagonistic inputs. A trial that drives one segment has
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-
 import numpy as np
+
+from ..rom.base import input_span  # the span basis lives with the ROMs (ERA identifies on it)
+
+__all__ = ["OUTSIDE", "input_span", "outside_fraction", "coverage"]
 
 #: a trial counts as outside a ROM's training span when more than this share of its input norm lies outside
 OUTSIDE = 0.01
-
-
-def input_span(inputs: Iterable[np.ndarray], rtol: float = 1e-6) -> np.ndarray:
-    """Orthonormal basis (m, k) of the space the training inputs span.
-
-    Parameters
-    ----------
-    inputs : iterable of (m, K_i) input histories
-    rtol : singular values of the stacked inputs (m, sum K_i) above ``rtol`` times the
-        largest count; k is their number (0 for all-zero inputs)
-    """
-    u = np.hstack([np.asarray(x, float) for x in inputs])
-    q, s, _ = np.linalg.svd(u, full_matrices=False)
-    keep = s > rtol * s[0] if s.size and s[0] > 0 else np.zeros(s.shape, bool)
-    return q[:, keep]
 
 
 def outside_fraction(inputs: np.ndarray, basis: np.ndarray) -> float:

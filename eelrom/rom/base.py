@@ -6,6 +6,7 @@ Convention everywhere (DESIGN.md §3): ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from collections.abc import Iterable
 from typing import Iterator
 
 import numpy as np
@@ -37,6 +38,21 @@ def zero_order_hold(ac: np.ndarray, bc: np.ndarray, dt: float) -> tuple[np.ndarr
     block[:r, r:] = bc
     e = expm(block * dt)
     return e[:r, :r], e[:r, r:]
+
+
+def input_span(inputs: Iterable[np.ndarray], rtol: float = 1e-6) -> np.ndarray:
+    """Orthonormal basis (m, k) of the space the training inputs span.
+
+    Parameters
+    ----------
+    inputs : iterable of (m, K_i) input histories
+    rtol : singular values of the stacked inputs (m, sum K_i) above ``rtol`` times the
+        largest count; k is their number (0 for all-zero inputs)
+    """
+    u = np.hstack([np.asarray(x, float) for x in inputs])
+    q, s, _ = np.linalg.svd(u, full_matrices=False)
+    keep = s > rtol * s[0] if s.size and s[0] > 0 else np.zeros(s.shape, bool)
+    return q[:, keep]
 
 
 def as_trial_list(a) -> list[np.ndarray]:

@@ -20,19 +20,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import LinearROM, as_trial_list
+from .base import LinearROM, as_trial_list, input_span
 
 
 #: markov='auto' keeps the direct estimate while its realization's spectral radius is at most this
 #: (1.001^499 = 1.6: harmless over the MPC's horizon)
 STABLE_RADIUS = 1.001
-
-
-def input_basis(inputs: list[np.ndarray], rtol: float = 1e-9) -> np.ndarray:
-    """Orthonormal basis (m, k) of the span of the input data."""
-    u = np.hstack(inputs)
-    uu, s, _ = np.linalg.svd(u, full_matrices=False)
-    return uu[:, s > rtol * s[0]]
 
 
 def okid_markov(inputs: list[np.ndarray], outputs: list[np.ndarray], n_markov: int, order: int,
@@ -145,7 +138,7 @@ def fit_era(inputs, outputs, *, r: int, dt: float, hankel_size: int | None = Non
     if markov not in ("okid", "direct"):
         raise ValueError(f"markov must be auto, okid or direct, got {markov!r}")
     us, ys = as_trial_list(inputs), as_trial_list(outputs)
-    w = input_basis(us, rtol)  # (m, k)
+    w = input_span(us, rtol)  # (m, k)
     uw = [w.T @ u for u in us]
     kmin = min(u.shape[1] for u in us)
     th = kmin // 2 - 1 if hankel_size is None else hankel_size
