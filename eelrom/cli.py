@@ -297,18 +297,20 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
         out.print(table)
     elif progress is not None:
         workers = plan.execution.workers if plan.execution.executor == "local" else 1
-        table = Table(title=title, box=box.SIMPLE, caption=f"took: the complete jobs' wall time in one worker; "
-                      f"left: missing x median / {workers} worker(s), a rough guide (runs of one stage can "
-                      "differ several-fold)")
+        table = Table(title=title, box=box.SIMPLE, caption=f"partial: (how far each running job is); took: the "
+                      f"complete jobs' wall time in one worker; left: (missing + the running jobs' part left) "
+                      f"x median / {workers} worker(s), a rough guide (runs of one stage can differ several-fold)")
         for col in ("stage", "complete", "partial", "missing", "took", "median", "left"):
             table.add_column(col, no_wrap=True)
         for p in progress:
             if p["invalid"]:
                 table.add_row(p["stage"], f"[magenta]{escape(p['invalid'])}[/]", "", "", "", "", "")
                 continue
-            med = p["median_seconds"]
-            left = "" if not p["missing"] else ("?" if med is None else _duration(p["missing"] * med / workers))
-            table.add_row(p["stage"], str(p["complete"]), str(p["partial"]), str(p["missing"]),
+            med, running = p["median_seconds"], p["running"]
+            todo = p["missing"] + sum(1.0 - f for f in running)
+            left = "" if not todo else ("?" if med is None else _duration(todo * med / workers))
+            partial = str(p["partial"]) + (f" ({', '.join(f'{f:.0%}' for f in running)})" if running else "")
+            table.add_row(p["stage"], str(p["complete"]), partial, str(p["missing"]),
                           _duration(p["total_seconds"]), "" if med is None else _duration(med), left)
         out.print(table)
     counts = {s: sum(1 for r in rows if r[2] == s) for s in colors}

@@ -363,6 +363,7 @@ def _run_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str],
             if j == chunk - 1 or k + 1 == steps:
                 start = (k + 1) - j
                 states[:, start:k + 2] = buf[:, : j + 1]
+                w.progress(k + 1, steps)
         f, pattern = trial_parameters(trial, cfg.trials)
         w.write("inputs", u, ("input", "time"))
         w.write("outputs", outputs, ("output", "time"))
@@ -671,20 +672,26 @@ def _run_control(store: ArtifactStore, job: Job, force: bool, log: Callable[[str
     setup = time.perf_counter() - t0
     sim = build_simulator(mesh, sim_cfg)
     plant = FullOrderPlant(sim, output_matrix(mesh.control_nodes, sim.model.n_dof), y_neutral)
-    logd = run_closed_loop(plant, mpc, gain, reference, steps,
-                           progress=lambda k: log(f"control step {k + 1}/{steps}") if (k + 1) % 100 == 0 else None,
-                           disturbance_gain=mpc_cfg["disturbance_gain"])
-    if logd.diverged_at is not None:
-        log(f"control {cfg['controller']} on {spec}: the robot diverged at step {logd.diverged_at}")
-    ref = reference[:, : steps + 1]
-    scored = slice(None) if spec["kind"] == "feasible" else last_seconds(steps + 1, dt)
-    points = list(range(2, rom.p // 2)) if spec["kind"].startswith("physical") else None
-    # a diverged run scores NaN (the report shows where it diverged)
-    metrics = {"e_r": tracking_error(ref, logd.outputs, points=points, window=scored),
-               "e_r_point": pointwise_tracking_error(ref, logd.outputs, window=scored).tolist(),
-               "e_rms_point": pointwise_rms_error(ref, logd.outputs, window=scored).tolist(),
-               "diverged_at": logd.diverged_at, "divergence": logd.divergence}
+    # the artifact is open (as a temporary) while the loop runs, so `eelrom status` shows how far it is
     with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()}, force=force) as w:
+        def progress(k: int) -> None:
+            if (k + 1) % 20 == 0:
+                w.progress(k + 1, steps)
+            if (k + 1) % 100 == 0:
+                log(f"control step {k + 1}/{steps}")
+
+        logd = run_closed_loop(plant, mpc, gain, reference, steps, progress=progress,
+                               disturbance_gain=mpc_cfg["disturbance_gain"])
+        if logd.diverged_at is not None:
+            log(f"control {cfg['controller']} on {spec}: the robot diverged at step {logd.diverged_at}")
+        ref = reference[:, : steps + 1]
+        scored = slice(None) if spec["kind"] == "feasible" else last_seconds(steps + 1, dt)
+        points = list(range(2, rom.p // 2)) if spec["kind"].startswith("physical") else None
+        # a diverged run scores NaN (the report shows where it diverged)
+        metrics = {"e_r": tracking_error(ref, logd.outputs, points=points, window=scored),
+                   "e_r_point": pointwise_tracking_error(ref, logd.outputs, window=scored).tolist(),
+                   "e_rms_point": pointwise_rms_error(ref, logd.outputs, window=scored).tolist(),
+                   "diverged_at": logd.diverged_at, "divergence": logd.divergence}
         w.write("outputs", logd.outputs, ("output", "time"))
         w.write("reference", ref, ("output", "time"))
         w.write("inputs", logd.inputs, ("input", "step"))
@@ -788,17 +795,22 @@ def job_seconds(art: Artifact) -> float:
 
 def stage_progress(plan: Plan, store: ArtifactStore) -> list[dict]:
     """Per artifact kind of the plan, in pipeline order: counts of complete, partial and missing
-    artifacts, and the job seconds of the complete ones (total and median)."""
+    artifacts, the job seconds of the complete ones (total and median), and ``running``: the
+    fraction done of each partial artifact whose job records its progress (sorted)."""
     out: dict[str, dict] = {}
     for name, key, state in plan_status(plan, store):
         row = out.setdefault(name, {"stage": name, "complete": 0, "partial": 0, "missing": 0, "seconds": [],
-                                    "invalid": ""})
+                                    "running": [], "invalid": ""})
         if state.startswith("invalid"):
             row["invalid"] = state
             continue
         row[state] += 1
         if state == "complete":
             row["seconds"].append(job_seconds(store.open(ArtifactRef(name, key))))
+        elif state == "partial" and (frac := store.progress(ArtifactRef(name, key))) is not None:
+            row["running"].append(frac)
+    for row in out.values():
+        row["running"].sort()
     for row in out.values():
         secs = row.pop("seconds")
         row["total_seconds"] = float(np.sum(secs)) if secs else 0.0

@@ -29,6 +29,9 @@ from .errors import MissingArtifactError
 
 _counter = 0
 
+#: the file in a temporary artifact in which a running job records how far it is (removed on completion)
+PROGRESS_FILE = "progress.json"
+
 
 def machine_info() -> dict[str, Any]:
     return {
@@ -105,6 +108,12 @@ class ArtifactWriter:
             self.group.create_array(name, data=data, chunks=tuple(chunks) if chunks else "auto",
                                     dimension_names=list(dims), overwrite=True)
 
+    def progress(self, done: int, total: int) -> None:
+        """Record that ``done`` of ``total`` units (e.g. time steps) are done; ``eelrom status`` shows it."""
+        tmp = self.path / f".{PROGRESS_FILE}"
+        tmp.write_text(json.dumps({"done": int(done), "total": int(total), "time": time.time()}))
+        os.replace(tmp, self.path / PROGRESS_FILE)
+
     def create(self, name: str, shape: Sequence[int], dtype: Any, dims: Sequence[str],
                chunks: Sequence[int] | None = None) -> zarr.Array:
         """An empty array to fill piecewise (e.g. states by time chunks)."""
@@ -140,6 +149,21 @@ class ArtifactStore:
         d = self.root / ref.stage
         return sorted(d.glob(f".tmp-{ref.key}-*")) if d.is_dir() else []
 
+    def progress(self, ref: ArtifactRef) -> float | None:
+        """The fraction done of the furthest running job writing ``ref`` (from its
+        :meth:`ArtifactWriter.progress`), or None if no live writer's temporary records one."""
+        best = None
+        for p in self.partial(ref):
+            if _dead_writer(p):
+                continue
+            try:
+                rec = json.loads((p / PROGRESS_FILE).read_text())
+                frac = min(max(rec["done"] / rec["total"], 0.0), 1.0)
+            except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
+                continue
+            best = frac if best is None else max(best, frac)
+        return best
+
     def open(self, ref: ArtifactRef) -> Artifact:
         if not self.exists(ref):
             how = f"; make it with `{ref.command}`" if ref.command else ""
@@ -170,6 +194,7 @@ class ArtifactStore:
                          "started": t0, "seconds": time.time() - t0, "machine": machine_info(),
                          **w.attrs.get("meta", {})},
             }))
+            (tmp / PROGRESS_FILE).unlink(missing_ok=True)
             w.group.attrs["complete"] = True  # written last
             if final.exists():
                 if not force and self.exists(ref):
@@ -186,14 +211,8 @@ class ArtifactStore:
 
     def _clean_stale(self, ref: ArtifactRef) -> None:
         """Remove temporaries of ``ref`` left by dead processes on this host."""
-        host = socket.gethostname()
         for p in self.partial(ref):
-            parts = p.name.split("-")
-            try:
-                pid = int(parts[-2])
-            except (ValueError, IndexError):
-                continue
-            if "-".join(parts[2:-2]) == host and not _pid_alive(pid):
+            if _dead_writer(p):
                 shutil.rmtree(p, ignore_errors=True)
 
     def list(self, stage: str) -> list[str]:
@@ -201,6 +220,17 @@ class ArtifactStore:
         if not d.is_dir():
             return []
         return sorted(p.name for p in d.iterdir() if not p.name.startswith("."))
+
+
+def _dead_writer(tmp: Path) -> bool:
+    """True if the temporary artifact ``tmp`` (``.tmp-<key>-<host>-<pid>-<n>``) was left by a process
+    of this host that no longer runs (a writer on another host is never judged dead)."""
+    parts = tmp.name.split("-")
+    try:
+        pid = int(parts[-2])
+    except (ValueError, IndexError):
+        return False
+    return "-".join(parts[2:-2]) == socket.gethostname() and not _pid_alive(pid)
 
 
 def _pid_alive(pid: int) -> bool:

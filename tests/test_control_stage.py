@@ -16,12 +16,17 @@ TINY = ROOT / "pipelines" / "tiny.yaml"
     ("bio", ["control.bio.alpha=[3.5]", "control.bio.frequency=[1.0]", "control.bio.wavenumber=[1.5]"]),
     ("physical", ["control.physical.wavenumber=[1.0]", "control.physical.profile=[PF]"]),
 ])
-def test_control_runs_and_scores(trained, kind, extra):
+def test_control_runs_and_scores(trained, kind, extra, monkeypatch):
+    from eelrom.store import ArtifactWriter
+
     plan0, store = trained
     plan = load_plan(TINY, ["simulate.steps=40", "simulate.run_trials=[40,17,36]", f"control.reference={kind}",
                             "control.experiments=[]", "control.steps=30", "control.horizon=8", *extra])
+    recorded = []
+    monkeypatch.setattr(ArtifactWriter, "progress", lambda self, done, total: recorded.append((done, total)))
     with Executor(quiet=True) as ex:
         stages.run_stage("control", plan, store, ex, quiet=True)
+    assert recorded == [(20, 30)], "the loop records its progress every 20 steps while it runs"
     runs = stages.stage_jobs(plan, "control")["control"]
     assert len(runs) == 1
     art = store.open(runs[0].ref)

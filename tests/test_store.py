@@ -69,11 +69,19 @@ def test_sigkill_mid_write_leaves_nothing_complete_and_rerun_completes(tmp_path,
     while time.time() < deadline and not (store.partial(ref) and any(store.partial(ref)[0].rglob("c/*"))):
         time.sleep(0.2)  # wait until state chunks are being written
     assert store.partial(ref), "the simulation never started writing"
+    deadline = time.time() + 60
+    while time.time() < deadline and not store.progress(ref):
+        time.sleep(0.2)
+    frac = store.progress(ref)
+    assert frac is not None and 0 < frac < 1, "a running trial records how far it is"
+    running = {p["stage"]: p for p in stages.stage_progress(plan, store)}["simulate"]["running"]
+    assert running and 0 < running[0] < 1
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not store.exists(ref)
     status = dict(((stage, key), state) for stage, key, state in stages.plan_status(plan, store))
     assert status[("simulate", ref.key)] == "partial"
+    assert store.progress(ref) is None, "a dead writer's progress is not reported as running"
     with pytest.raises(MissingArtifactError, match="incomplete"):
         store.open(ref)
     # rerun with a short trial of the same identity is not possible (the key differs), so rerun the same
@@ -84,6 +92,7 @@ def test_sigkill_mid_write_leaves_nothing_complete_and_rerun_completes(tmp_path,
     assert store.exists(ref) and s[-1].computed == [ref.key]
     assert not store.partial(ref), "stale temporaries of dead writers are removed"
     assert np.isfinite(store.open(ref).load("states")).all()
+    assert not (store.path(ref) / "progress.json").exists(), "a complete artifact keeps no progress record"
 
 
 def test_interrupted_sweep_computes_only_the_rest(tmp_path, tiny_mesh_store, monkeypatch):
@@ -168,8 +177,8 @@ def test_status_summarizes_each_stage(tmp_path, tiny_mesh_store):
     store = _copy_store(tiny_mesh_store, tmp_path / "s")
     progress = {p["stage"]: p for p in stages.stage_progress(_plan(), store)}
     assert progress["mesh"]["complete"] == 1 and progress["mesh"]["missing"] == 0
-    assert progress["simulate"] == {"stage": "simulate", "complete": 0, "partial": 0, "missing": 2, "invalid": "",
-                                    "total_seconds": 0.0, "median_seconds": None}
+    assert progress["simulate"] == {"stage": "simulate", "complete": 0, "partial": 0, "missing": 2, "running": [],
+                                    "invalid": "", "total_seconds": 0.0, "median_seconds": None}
     r = run_cli("status", TINY, "--store", str(store.root))
     assert r.returncode == 0, r.stderr
     line = next(x for x in r.stdout.splitlines() if x.strip().startswith("simulate"))
@@ -219,3 +228,18 @@ def test_a_sweep_runs_on_a_dask_scheduler_given_by_address(tmp_path, tiny_mesh_s
 
             with pytest.raises(EelromError, match="not visible on 2 worker"):
                 ex.check_shared_path(tmp_path / "nowhere")
+
+
+def test_status_shows_how_far_running_jobs_are(tmp_path, tiny_mesh_store):
+    store = _copy_store(tiny_mesh_store, tmp_path / "s")
+    ref = stages.stage_jobs(_plan(), "simulate")["simulate"][0].ref
+    with store.writer(ref, config={}) as w:  # a job of this (live) process, 2 of 5 steps done
+        w.progress(2, 5)
+        assert store.progress(ref) == pytest.approx(0.4)
+        r = run_cli("status", TINY, "--store", str(store.root))
+        assert r.returncode == 0, r.stderr
+        line = next(x for x in r.stdout.splitlines() if x.strip().startswith("simulate"))
+        assert line.split()[1:5] == ["0", "1", "(40%)", "1"]
+        w.write("x", np.zeros(1), ("i",))
+    assert store.exists(ref) and store.progress(ref) is None
+    assert not (store.path(ref) / "progress.json").exists()
