@@ -138,3 +138,29 @@ def test_paper_numbers_come_from_the_runs_they_are_about(tmp_path):
     assert out[PAPER[0][0]] == f"0.50 +- {np.std([0.4, 0.6]):.2f} (2 runs, 1/3 training trials)"
     assert out[PAPER[1][0]] == "dmdc 1.10 (1 of 2 runs), era 0.90 (1 run)"
     assert out[PAPER[2][0]] == "0.60 / 0.30 (2 runs)"
+
+
+def test_centerline_snapshots_span_the_reference_cycle(tiny_run):
+    """The overlay's instants cover one period of the reference (equally spaced over a run of whole
+    periods they would all show the same phase): the period comes from the trial's own frequency."""
+    from eelrom import stages
+    from eelrom.config import load_plan
+    from eelrom.report.build import _reference_frequency
+    from eelrom.robot.trials import trial_parameters
+    from eelrom.store import ArtifactStore
+
+    store = ArtifactStore(tiny_run[0])
+    plan = load_plan(ROOT / "pipelines" / "tiny.yaml")
+    runs = [store.open(j.ref) for _, jobs in stages.control_experiments(plan) for j in jobs if store.exists(j.ref)]
+    feasible = [a for a in runs if a.attrs["reference_spec"]["kind"] == "feasible"]
+    assert feasible
+    for a in feasible:
+        expected, _ = trial_parameters(a.attrs["reference_spec"]["trial"], plan.simulate.trials)
+        assert _reference_frequency(store, a) == pytest.approx(expected)
+    assert _reference_frequency(store, _Fake({"kind": "bio", "frequency": 0.5})) == 0.5
+    assert _reference_frequency(store, _Fake({"kind": "markers", "path": "x.csv"})) is None
+
+
+class _Fake:
+    def __init__(self, spec):
+        self.attrs = {"reference_spec": spec, "upstream": {}}

@@ -109,8 +109,8 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
         sections.append(_control_section(plan, store, runs, fig_dir, name, feasible_means,
                                          animate=not any(".gif" in x for x in sections), planned=jobs))
     if len(feasible_means) > 1:
-        fg.grouped_bars(feasible_means, "mean e_r on feasible references per experiment (e.g. equal vs posterior "
-                        "weighting)", fig_dir / "control_experiments.png")
+        fg.grouped_bars(feasible_means, "mean e_r on feasible references, per experiment",
+                        fig_dir / "control_experiments.png")
         sections.append(_section("Control: experiments compared", "controllers that appear in several "
                                  "feasible-reference experiments", ["control_experiments.png"]))
 
@@ -200,6 +200,19 @@ def _coverage_section(plan: Plan, rows: list[dict], fig_dir: Path) -> str:
                     imgs, extra)
 
 
+def _reference_frequency(store: ArtifactStore, art) -> float | None:
+    """The frequency (Hz) of a control run's reference: its spec's (bio, physical) or its trial's
+    (feasible); None for references without one (marker files)."""
+    spec = art.attrs["reference_spec"]
+    if spec.get("frequency"):
+        return float(spec["frequency"])
+    key = art.attrs.get("upstream", {}).get("reference")
+    if spec["kind"] == "feasible" and key:
+        trial = ArtifactRef("simulate", key)
+        return float(store.open(trial).attrs["frequency"]) if store.exists(trial) else None
+    return None
+
+
 def _sweep_images(arts, fig_dir: Path, name: str) -> list[str]:
     """e_r vs r and vs the number of training trials, where the experiment varies them for a method."""
     out = []
@@ -261,9 +274,9 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
                          f"z at head, middle, tail: reference {first_ref}")
     data = store.open(runs[0].upstream["dataset"])
     neutral = data.load("neutral_output")
-    steps = None
-    if kind == "bio":  # snapshots over the last cycle of the gait (Fig. 6)
-        period = int(round(1.0 / (first_ref["frequency"] * dt)))
+    steps, freq = None, _reference_frequency(store, a0)
+    if freq:  # snapshots over the last cycle (Fig. 6): equally spaced over the run, they would all share a phase
+        period = min(int(round(1.0 / (freq * dt))), ref.shape[1] - 1)
         steps = np.linspace(ref.shape[1] - 1 - period, ref.shape[1] - 1, 6).astype(int)
     fg.overlay_figure(neutral, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / f"{name}_overlay.png",
                       "centerlines: reference (black) and controllers" + (" over the last cycle" if steps is not None

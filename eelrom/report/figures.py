@@ -164,11 +164,14 @@ def overlay_figure(neutral, reference, runs: dict[str, np.ndarray], path: Path, 
     fig, axes = plt.subplots(len(k_all), 1, figsize=(8, 1.2 * len(k_all)), sharex=True)
     for ax, k in zip(axes, k_all):
         x0 = neutral[0::2]
-        ax.plot(x0 + reference[0::2, k], exaggerate * reference[1::2, k], "k-o", ms=2, lw=1.5)
+        ax.plot(x0 + reference[0::2, k], exaggerate * reference[1::2, k], "k-o", ms=2, lw=1.5, label="reference")
         for lab, y in runs.items():
-            ax.plot(x0 + y[0::2, k], exaggerate * y[1::2, k], "-o", ms=2, lw=1, color=COLORS.get(lab.split()[0]))
+            ax.plot(x0 + y[0::2, k], exaggerate * y[1::2, k], "-o", ms=2, lw=1, color=COLORS.get(lab.split()[0]),
+                    label=lab)
         ax.set_ylabel(f"step {k}", fontsize=7)
-    axes[-1].set_xlabel(f"x (mm); z amplified x{exaggerate:g}")
+    axes[0].legend(fontsize=6, ncol=len(runs) + 1, loc="upper center")
+    head_left = neutral[0] < neutral[-2]
+    axes[-1].set_xlabel(f"x (mm), head at the {'left' if head_left else 'right'}; z amplified x{exaggerate:g}")
     axes[0].set_title(title)
     return _save(fig, path)
 
