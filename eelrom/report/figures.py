@@ -27,7 +27,7 @@ def _save(fig, path: Path, svg: bool = True) -> Path:
 def mesh_figure(nodes, tets, region, tris, tri_chamber, control_points, pivots, path: Path) -> Path:
     """Top (x-z) and side (x-y) views: element centroids by region, chamber walls, control points, pivots."""
     c = nodes[tets].mean(axis=1)
-    fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 4.2), sharex=True)
     for ax, (i, j, lab) in zip(axes, ((0, 2, "z (mm)"), (0, 1, "y (mm)"))):
         for reg, name in enumerate(("silicone", "layer", "couple")):
             sel = region == reg
@@ -38,8 +38,8 @@ def mesh_figure(nodes, tets, region, tris, tri_chamber, control_points, pivots, 
         ax.scatter(nodes[pivots, i], nodes[pivots, j], s=40, marker="x", color="k", label="pivots")
         ax.set_ylabel(lab)
         ax.set_aspect("equal")
-    axes[0].legend(loc="upper right", fontsize=7, ncol=3, markerscale=3)
     axes[1].set_xlabel("x (mm)")
+    axes[1].legend(loc="upper center", bbox_to_anchor=(0.5, -0.3), fontsize=7, ncol=6, markerscale=3)  # below, off the body
     axes[0].set_title("mesh: regions, chambers, control points (top) and side view")
     return _save(fig, path, svg=False)  # thousands of points: PNG only
 
