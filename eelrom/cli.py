@@ -21,7 +21,7 @@ from rich.table import Table
 from . import __version__
 from .config import ConfigError, Plan, load_plan, package_data_dir
 from .errors import EelromError
-from .parallel import Executor
+from .parallel import Executor, format_duration
 from .store import ArtifactStore
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -308,22 +308,13 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
                 continue
             med, running = p["median_seconds"], p["running"]
             todo = p["missing"] + sum(1.0 - f for f in running)
-            left = "" if not todo else ("?" if med is None else _duration(todo * med / workers))
+            left = "" if not todo else ("?" if med is None else format_duration(todo * med / workers))
             partial = str(p["partial"]) + (f" ({', '.join(f'{f:.0%}' for f in running)})" if running else "")
             table.add_row(p["stage"], str(p["complete"]), partial, str(p["missing"]),
-                          _duration(p["total_seconds"]), "" if med is None else _duration(med), left)
+                          format_duration(p["total_seconds"]), "" if med is None else format_duration(med), left)
         out.print(table)
     counts = {s: sum(1 for r in rows if r[2] == s) for s in colors}
     out.print(", ".join(f"{v} {k}" for k, v in counts.items()))
-
-
-def _duration(seconds: float) -> str:
-    """'42 s', '12 min', '3.4 h'."""
-    if seconds < 90:
-        return f"{seconds:.0f} s"
-    if seconds < 5400:
-        return f"{seconds / 60:.0f} min"
-    return f"{seconds / 3600:.1f} h"
 
 
 @app.callback(invoke_without_command=True)

@@ -24,15 +24,51 @@ WORKER_ENVIRON = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THRE
 
 @contextmanager
 def progress_bar(total: int, description: str, quiet: bool = False) -> Iterator[Callable[[int], None]]:
-    """Yields ``advance(n)``; draws nothing when ``quiet`` or ``total`` is 0."""
+    """Yields ``advance(n)``; draws nothing when ``quiet`` or ``total`` is 0.
+
+    On a terminal it is a live bar. Otherwise (a log file of a long run, a batch job) a bar
+    would appear only when the stage ends, so each completed item prints one line instead:
+    ``22:41:07 control: 12/241 done, 1.4 h elapsed, about 18 h left``.
+    """
     if quiet or total == 0:
         yield lambda n=1: None
+        return
+    from rich.console import Console
+
+    if not Console().is_terminal:
+        yield _line_progress(total, description)
         return
     columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn()]
     with Progress(*columns, transient=False) as prog:
         task = prog.add_task(description, total=total)
         yield lambda n=1: prog.advance(task, n)
+
+
+def _line_progress(total: int, description: str) -> Callable[[int], None]:
+    """``advance(n)`` that prints a time-stamped line of the count done, the time taken and a linear estimate left."""
+    import time
+
+    t0, done = time.monotonic(), [0]
+
+    def advance(n: int = 1) -> None:
+        done[0] += n
+        took = time.monotonic() - t0
+        left = took / done[0] * (total - done[0])
+        tail = f", about {format_duration(left)} left" if done[0] < total else ""
+        print(f"{time.strftime('%H:%M:%S')} {description}: {done[0]}/{total} done, {format_duration(took)} elapsed{tail}",
+              flush=True)
+
+    return advance
+
+
+def format_duration(seconds: float) -> str:
+    """'42 s', '12 min', '3.4 h'."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
 
 
 class Executor:

@@ -243,3 +243,14 @@ def test_status_shows_how_far_running_jobs_are(tmp_path, tiny_mesh_store):
         w.write("x", np.zeros(1), ("i",))
     assert store.exists(ref) and store.progress(ref) is None
     assert not (store.path(ref) / "progress.json").exists()
+
+
+def test_progress_off_a_terminal_is_one_line_per_item(capsys):
+    """In a log file a live bar would print only at the stage's end: each item prints a line instead."""
+    with Executor(quiet=False) as ex:
+        assert ex.map(lambda v: v * v, [(2,), (3,), (4,)], description="squares") == [4, 9, 16]
+    lines = [x for x in capsys.readouterr().out.splitlines() if "squares" in x]
+    assert [x.split(" ", 2)[2].split(",")[0] for x in lines] == ["1/3 done", "2/3 done", "3/3 done"]
+    assert "left" in lines[0] and "left" not in lines[-1]
+    from eelrom.parallel import format_duration
+    assert [format_duration(s) for s in (42, 720, 12240)] == ["42 s", "12 min", "3.4 h"]
