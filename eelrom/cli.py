@@ -273,8 +273,9 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
            quiet: Annotated[bool, typer.Option("--quiet", "-q", help="only the counts")] = False,
            artifacts: Annotated[bool, typer.Option("--artifacts", "-a", help="list every artifact with its key "
                                                    "instead of one row per stage")] = False):
-    """Show, per stage, how many artifacts of a plan are complete, partial or missing, the time the
-    complete ones took, and a rough estimate of the time left (it changes nothing)."""
+    """Show per stage how many artifacts of a plan are complete, running or missing, and a rough time left.
+
+    It changes nothing. Time left: (missing + the running jobs' part left) x median / workers."""
     from . import stages
 
     try:
