@@ -203,15 +203,21 @@ def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
 
 
 def control_jobs(plan: Plan) -> tuple[list[Job], list[Job], list[Job]]:
-    """(POD jobs, ROM jobs, control runs) of all the plan's control experiments, each artifact once."""
+    """(POD jobs, ROM jobs, control runs) of all the plan's control experiments, each artifact once.
+
+    The runs interleave the experiments (the first run of each, then the second, ...), so that a
+    plan stopped part way has some of every experiment to report.
+    """
     pods, roms, runs = {}, {}, {}
     for _, c in plan.control.experiment_configs():
         for spec in c.controllers:
             rj = rom_job(plan, spec.method, spec.r, list(spec.trials), pods)
             roms.setdefault(rj.ref.key, rj)
-    for _, exp_runs in control_experiments(plan):
-        for job in exp_runs:
-            runs.setdefault(job.ref.key, job)
+    queues = [exp_runs for _, exp_runs in control_experiments(plan)]
+    for i in range(max(map(len, queues), default=0)):
+        for q in queues:
+            if i < len(q):
+                runs.setdefault(q[i].ref.key, q[i])
     return list(pods.values()), list(roms.values()), list(runs.values())
 
 

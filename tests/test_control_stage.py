@@ -64,7 +64,12 @@ def test_experiments_share_identical_runs_and_differ_where_their_settings_do():
     assert {j.config["reference"]["trial"] for j in paper["best_training"]} == {40, 17, 36}
     assert len(paper["best_training"]) == 9 and len(paper["span_completed"]) == 8
     assert {tuple(j.config["controller"]["trials"]) for j in paper["span_completed"]} == {(40, 17, 36, 5)}
-    assert len(stages.control_jobs(load_plan(ROOT / "pipelines" / "paper.yaml"))[2]) == 241
+    all_runs = stages.control_jobs(load_plan(ROOT / "pipelines" / "paper.yaml"))[2]
+    assert len(all_runs) == 241 and len({j.ref.key for j in all_runs}) == 241
+    # interleaved: the first eight runs start every experiment (r_sweep and data_sweep begin with runs of
+    # best_feasible, which come first and are not repeated)
+    first = {name for name, jobs in paper.items() for j in jobs if j.ref.key in {r.ref.key for r in all_runs[:8]}}
+    assert {"bio", "physical", "posterior_weighting", "best_training", "span_completed"} <= first
     # the span plan: both training sets on the eight feasible references, nothing from ERA
     span = load_plan(ROOT / "pipelines" / "span.yaml")
     assert len(stages.control_jobs(span)[2]) == 16
