@@ -100,7 +100,7 @@ def test_report_renders_in_headless_chromium(tiny_run, tmp_path):
 
 
 def test_paper_numbers_come_from_the_runs_they_are_about(tmp_path):
-    """Rows 0-2 of the paper-vs-eelrom table select runs by controller, reference and weighting over all
+    """Rows 0-2 and 5 of the paper-vs-eelrom table select runs by controller, reference and weighting over all
     experiments, each run once, and say when only part of the planned runs is complete."""
     import numpy as np
 
@@ -131,13 +131,15 @@ def test_paper_numbers_come_from_the_runs_they_are_about(tmp_path):
     run("dmdc", 18, [40], 6, 0.0, done=False)  # planned, not complete
     run("dmdc", 18, [40, 17], 4, 9.9)  # two training trials: not in the 1-trial row
     run("era", 18, [40], 4, 0.9)
-    run("lopinf", 18, [40, 17, 36, 5], 4, 9.9)  # a training set beyond the paper's: not in its rows
+    run("lopinf", 18, [40, 17, 36, 5], 4, 0.02)  # a training set beyond the paper's: not in its rows
+    run("lopinf", 18, [40, 17, 36, 5], 6, 0.04)
     run("lopinf", 18, [40, 17, 36], 17, 0.3, head=0.7, tail=0.2)  # training-trial references
     run("lopinf", 18, [40, 17, 36], 36, 0.3, head=0.5, tail=0.4)
     out = _paper_control_numbers(store, jobs)
     assert out[PAPER[0][0]] == f"0.50 +- {np.std([0.4, 0.6]):.2f} (2 runs, 1/3 training trials)"
     assert out[PAPER[1][0]] == "dmdc 1.10 (1 of 2 runs), era 0.90 (1 run)"
     assert out[PAPER[2][0]] == "0.60 / 0.30 (2 runs)"
+    assert out[PAPER[5][0]] == "0.030 +- 0.010 (2 runs, trials 40/17/36/5)"
 
 
 def test_centerline_snapshots_span_the_reference_cycle(tiny_run):

@@ -27,6 +27,8 @@ PAPER = [
      "0.60 / 0.28"),
     ("DMDc open-loop e_y, 3 trials, r = 2 / r = 4", "2946.6 +- 3601.7 / 2150.3 +- 2665.9"),
     ("LOpInf open-loop e_y, 3 trials, r = 18 (all other ROMs: about 1 or above)", "below 1 (Fig. 4a.iii)"),
+    ("beyond the paper: LOpInf e_r, feasible test references, r = 18, 4 training trials (the study's 3 and a "
+     "single-segment trial, which adds the input direction they miss)", "not studied"),
 ]
 
 
@@ -123,7 +125,7 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
 
 
 def _paper_control_numbers(store: ArtifactStore, planned: list) -> dict[str, str]:
-    """The paper's control numbers (rows 0-2 of :data:`PAPER`) from the runs they are about, over all
+    """The paper's control numbers (rows 0-2 and 5 of :data:`PAPER`) from the runs they are about, over all
     experiments: feasible references with equal weighting, test references being trials the
     controller's ROM was not trained on. Each value says over how many of its planned runs it is."""
     jobs = {j.ref.key: j for j in planned}
@@ -155,6 +157,11 @@ def _paper_control_numbers(store: ArtifactStore, planned: list) -> dict[str, str
     if arts:
         pts = np.array([a.attrs["e_r_point"] for a in arts])
         out[PAPER[2][0]] = f"{np.nanmean(pts[:, 0]):.2f} / {np.nanmean(pts[:, -1]):.2f} ({runs})"
+    arts, runs = selected("lopinf", 18, (4,), False)
+    if arts:
+        v = [a.attrs["e_r"] for a in arts]
+        sets = sorted({"/".join(map(str, a.attrs["controller"]["trials"])) for a in arts})
+        out[PAPER[5][0]] = f"{np.nanmean(v):.3f} +- {np.nanstd(v):.3f} ({runs}, trials {', '.join(sets)})"
     return out
 
 
