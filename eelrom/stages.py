@@ -163,7 +163,8 @@ def reference_specs(c: ControlConfig) -> list[dict]:
     if c.reference == "bio":
         g = c.bio
         return [{"kind": "bio", "amplitude": g.amplitude, "alpha": a, "frequency": f, "wavenumber": k,
-                 "wavenumber_unit": g.wavenumber_unit} for f in g.frequency for a in g.alpha for k in g.wavenumber]
+                 "wavenumber_unit": g.wavenumber_unit, "zero": "rest"}
+                for f in g.frequency for a in g.alpha for k in g.wavenumber]
     g = c.physical
     if g.marker_csv:
         import hashlib
@@ -175,10 +176,11 @@ def reference_specs(c: ControlConfig) -> list[dict]:
             if not p.is_file():
                 raise EelromError(f"control.physical.marker_csv: {path} does not exist")
             specs.append({"kind": "physical_csv", "path": str(p.resolve()),
-                          "sha256": hashlib.sha256(p.read_bytes()).hexdigest()[:16]})
+                          "sha256": hashlib.sha256(p.read_bytes()).hexdigest()[:16], "zero": "rest"})
         return specs
-    return [{"kind": "physical", "wavenumber": k, "profile": prof, "frequency": g.frequency, "lag": g.actuator_lag}
-            for k in g.wavenumber for prof in g.profile]
+    # "zero": what the reference is a displacement from (control_reference); it is part of the key
+    return [{"kind": "physical", "wavenumber": k, "profile": prof, "frequency": g.frequency, "lag": g.actuator_lag,
+             "zero": "rest"} for k in g.wavenumber for prof in g.profile]
 
 
 def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
@@ -602,9 +604,15 @@ class FullOrderPlant:
         self.sim.step(u)
 
 
-def control_reference(spec: dict, store: ArtifactStore, job: Job, n: int, dt: float, y_neutral: np.ndarray,
-                      geometry) -> np.ndarray:
-    """The centered reference (p, n) of a control run."""
+def control_reference(spec: dict, store: ArtifactStore, job: Job, n: int, dt: float, geometry) -> np.ndarray:
+    """The centered reference (p, n) of a control run.
+
+    A feasible reference is its trial's centered outputs. Bio and physical references are
+    centered on the straight body at rest (:func:`references.rest_outputs`), i.e. they are
+    the displacement the gait asks of each point. They are not centered on the mesh's neutral
+    output: its control points sit up to 3 mm off the midline in z, an artifact of averaging an
+    unstructured mesh's nodes, which a controller would then be asked to undo.
+    """
     from .control import references as refs
 
     if spec["kind"] == "feasible":
@@ -622,7 +630,7 @@ def control_reference(spec: dict, store: ArtifactStore, job: Job, n: int, dt: fl
                                     frequency=spec["frequency"], lag=spec["lag"], body=body)
     else:
         y = refs.load_marker_csv(spec["path"], n, dt, body)
-    return y - y_neutral[:, None]
+    return y - refs.rest_outputs(geometry.length, y.shape[0] // 2)[:, None]
 
 
 def control_weights(cfg: dict, kind: str, p: int) -> np.ndarray:
@@ -657,7 +665,7 @@ def _run_control(store: ArtifactStore, job: Job, force: bool, log: Callable[[str
     y_neutral = data.load("neutral_output")
     a_high, u_max = float(data.attrs["amplitude_high"]), float(data.attrs["u_max"])
     steps, horizon, dt = mpc_cfg["steps"], mpc_cfg["horizon"], sim_cfg.integrator.dt
-    reference = control_reference(spec, store, job, steps + horizon + 1, dt, y_neutral, geometry)
+    reference = control_reference(spec, store, job, steps + horizon + 1, dt, geometry)
     scale = (mpc_cfg["study_input_scale"] / a_high) ** 2  # the study's weights are on inputs where A_H = 0.08
     weights = control_weights(mpc_cfg, spec["kind"], rom.p)
     t0 = time.perf_counter()

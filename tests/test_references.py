@@ -89,3 +89,29 @@ def test_metrics():
     y2[0::2] += 100.0
     assert tracking_error(ref, y2) == 0.0
     assert tracking_error(ref, np.zeros_like(ref), points=range(2, 20)) == pytest.approx(1.0)
+
+
+def test_bio_and_physical_references_are_displacements_from_the_straight_body_at_rest():
+    """The control stage centers them on the body at rest, not on the mesh's neutral output (whose
+    control points sit a few mm off the midline): zero amplitude or zero bends ask for no motion,
+    and the z a bio gait asks of each point is the formula itself."""
+    from conftest import ROOT
+    from eelrom.config import load_plan
+    from eelrom.control.references import rest_outputs
+    from eelrom.stages import control_reference
+
+    geometry = load_plan(ROOT / "pipelines" / "tiny.yaml").mesh.geometry
+    L, dt, n = geometry.length, 0.01, 200
+    rest = rest_outputs(L, 20)
+    assert np.allclose(rest[0::2], -np.linspace(0, L, 20)) and not rest[1::2].any()
+    spec = {"kind": "bio", "amplitude": 0.0, "alpha": 1.0, "frequency": 0.5, "wavenumber": 1.0,
+            "wavenumber_unit": "per_body_length", "zero": "rest"}
+    assert np.abs(control_reference(spec, None, None, n, dt, geometry)).max() < 1e-9
+    y = control_reference({**spec, "amplitude": 30.0}, None, None, n, dt, geometry)
+    s, t = np.linspace(0, L, 20)[:, None], np.arange(n) * dt
+    assert np.allclose(y[1::2], 30.0 * np.exp(s / L - 1) * np.sin(s / L - np.pi * t), atol=1e-9)
+    assert np.abs(y[0::2]).max() < 0.05 * L  # x: only the curve's foreshortening
+    phys = control_reference({"kind": "physical", "wavenumber": 1.0, "profile": "B", "frequency": 0.5, "lag": 0.15,
+                              "zero": "rest"}, None, None, n, dt, geometry)
+    assert not phys[:4].any()  # the clamped head points 0 and 1 do not move
+    assert np.allclose(phys[:, 0], 0.0, atol=1e-9)  # at rest when the bends start from zero

@@ -51,6 +51,13 @@ def _curve_points(z_of_s, s_eval: np.ndarray, length: float, n_fine: int = 2001)
     return xi, z_of_s(np.asarray(s_eval, float))  # z exactly at the points
 
 
+def rest_outputs(length: float = 1117.0, n_points: int = 20) -> np.ndarray:
+    """The straight body at rest as outputs (2 n_points,): points at equal arc length from the head
+    tip along -x, z = 0. Bio and physical references are displacements from it (their zero amplitude)."""
+    s = np.linspace(0.0, length, n_points)
+    return _interleave(-s[:, None], np.zeros((n_points, 1)))[:, 0]
+
+
 def bio_reference(n_steps: int, dt: float, *, amplitude: float = 30.0, alpha: float = 1.0, frequency: float = 0.5,
                   wavenumber: float = 1.0, length: float = 1117.0, n_points: int = 20,
                   wavenumber_unit: str = "per_body_length") -> np.ndarray:
