@@ -166,3 +166,31 @@ def test_centerline_snapshots_span_the_reference_cycle(tiny_run):
 class _Fake:
     def __init__(self, spec):
         self.attrs = {"reference_spec": spec, "upstream": {}}
+
+
+def test_gait_heat_maps_span_the_planned_grid(tmp_path, monkeypatch):
+    """A partly run bio experiment's map has a cell for every planned gait; the ones not run are empty."""
+    import numpy as np
+
+    from eelrom.report import build
+    from eelrom.stages import Job
+    from eelrom.store import ArtifactRef
+
+    ctrl = {"method": "era", "r": 10, "trials": [40]}
+
+    def spec(f, a, k):
+        return {"kind": "bio", "frequency": f, "alpha": a, "wavenumber": k}
+
+    planned = [Job(ArtifactRef("control", f"k{i}"), {"controller": ctrl, "reference": spec(f, a, k)})
+               for i, (f, a, k) in enumerate([(0.5, 1.0, 0.5), (0.5, 1.0, 1.0), (1.0, 3.5, 0.5), (1.0, 3.5, 1.0)])]
+
+    class Run:
+        attrs = {"controller": ctrl, "reference_spec": spec(0.5, 1.0, 1.0), "e_r": 0.8}
+
+    seen = {}
+    monkeypatch.setattr(build.fg, "heatmap_figure", lambda mat, rows, cols, title, path: seen.update(
+        mat=mat, rows=rows, cols=cols))
+    assert build._grid_maps([Run()], planned, tmp_path, ("frequency", "alpha"), "wavenumber", "bio") == ["bio_map_0.png"]
+    assert seen["rows"] == ["frequency=0.5, alpha=1.0", "frequency=1.0, alpha=3.5"]
+    assert seen["cols"] == ["wavenumber=0.5", "wavenumber=1.0"]
+    assert seen["mat"][0, 1] == 0.8 and np.isnan(seen["mat"]).sum() == 3

@@ -296,9 +296,9 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
         fg.animation(neutral, ref, same[lop[0]].load("outputs"), fig_dir / f"{name}.gif", lop[0])
         imgs.append(f"{name}.gif")
     if kind == "bio":
-        imgs += _grid_maps(arts, fig_dir, ("frequency", "alpha"), "wavenumber", name)
+        imgs += _grid_maps(arts, planned, fig_dir, ("frequency", "alpha"), "wavenumber", name)
     if kind.startswith("physical"):
-        imgs += _grid_maps(arts, fig_dir, ("profile",), "wavenumber", name)
+        imgs += _grid_maps(arts, planned, fig_dir, ("profile",), "wavenumber", name)
     rows = [[lab, f"{a.attrs['e_r']:.3f}", a.attrs["failures"],
              f"{1e3 * np.nanmedian(a.load('solve_seconds')):.2f}",
              "" if a.attrs.get("diverged_at") is None else f"diverged at step {a.attrs['diverged_at']}",
@@ -324,14 +324,18 @@ def _reference_outside(store: ArtifactStore, run) -> float:
     return outside_fraction(store.open(ArtifactRef("simulate", run.upstream_key("reference"))).load("inputs"), span)
 
 
-def _grid_maps(arts, fig_dir: Path, row_keys: tuple, col_key: str, tag: str) -> list[str]:
+def _grid_maps(arts, planned: list, fig_dir: Path, row_keys: tuple, col_key: str, tag: str) -> list[str]:
+    """One e_r heat map per controller over the reference grid its ``planned`` jobs span
+    (cells of runs not yet complete stay empty)."""
     out = []
     by_ctrl: dict[str, list] = {}
     for a in arts:
         by_ctrl.setdefault(_label(a.attrs["controller"]), []).append(a)
     for i, (c, v) in enumerate(by_ctrl.items()):
-        rows = sorted({tuple(a.attrs["reference_spec"][k] for k in row_keys) for a in v})
-        cols = sorted({a.attrs["reference_spec"][col_key] for a in v})
+        specs = [j.config["reference"] for j in planned if _label(j.config["controller"]) == c]
+        specs += [a.attrs["reference_spec"] for a in v]
+        rows = sorted({tuple(sp[k] for k in row_keys) for sp in specs})
+        cols = sorted({sp[col_key] for sp in specs})
         mat = np.full((len(rows), len(cols)), np.nan)
         for a in v:
             sp = a.attrs["reference_spec"]
