@@ -162,11 +162,10 @@ def reference_specs(c: ControlConfig) -> list[dict]:
         return [{"kind": "feasible", "trial": t} for t in c.feasible_trials]
     if c.reference == "bio":
         g = c.bio
-        return [{"kind": "bio", "amplitude": g.amplitude, "alpha": a, "frequency": f, "wavenumber": k,
-                 "wavenumber_unit": g.wavenumber_unit, "zero": "rest"}
-                for f in g.frequency for a in g.alpha for k in g.wavenumber]
-    g = c.physical
-    if g.marker_csv:
+        specs = [{"kind": "bio", "amplitude": g.amplitude, "alpha": a, "frequency": f, "wavenumber": k,
+                  "wavenumber_unit": g.wavenumber_unit} for f in g.frequency for a in g.alpha for k in g.wavenumber]
+    elif c.physical.marker_csv:
+        g = c.physical
         import hashlib
         from pathlib import Path
 
@@ -176,11 +175,13 @@ def reference_specs(c: ControlConfig) -> list[dict]:
             if not p.is_file():
                 raise EelromError(f"control.physical.marker_csv: {path} does not exist")
             specs.append({"kind": "physical_csv", "path": str(p.resolve()),
-                          "sha256": hashlib.sha256(p.read_bytes()).hexdigest()[:16], "zero": "rest"})
-        return specs
+                          "sha256": hashlib.sha256(p.read_bytes()).hexdigest()[:16]})
+    else:
+        g = c.physical
+        specs = [{"kind": "physical", "wavenumber": k, "profile": prof, "frequency": g.frequency,
+                  "lag": g.actuator_lag} for k in g.wavenumber for prof in g.profile]
     # "zero": what the reference is a displacement from (control_reference); it is part of the key
-    return [{"kind": "physical", "wavenumber": k, "profile": prof, "frequency": g.frequency, "lag": g.actuator_lag,
-             "zero": "rest"} for k in g.wavenumber for prof in g.profile]
+    return [{**sp, "zero": "rest"} for sp in specs]
 
 
 def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
