@@ -89,6 +89,11 @@ def test_metrics():
     y2[0::2] += 100.0
     assert tracking_error(ref, y2) == 0.0
     assert tracking_error(ref, np.zeros_like(ref), points=range(2, 20)) == pytest.approx(1.0)
+    # a point the reference holds still (a clamped head) has no relative error, not ||e|| / 1e-300
+    still = ref.copy()
+    still[1::2][:3] = 0.0
+    e = pointwise_tracking_error(still, y)
+    assert np.isnan(e[:3]).all() and np.allclose(e[3:], pointwise_tracking_error(ref, y)[3:])
 
 
 def test_bio_and_physical_references_are_displacements_from_the_straight_body_at_rest():

@@ -25,9 +25,13 @@ def tracking_error(reference: np.ndarray, outputs: np.ndarray, points=None, wind
 
 
 def pointwise_tracking_error(reference: np.ndarray, outputs: np.ndarray, window=None) -> np.ndarray:
-    """e_{r,j} (P,) on z."""
+    """e_{r,j} (P,) on z; NaN at a point the reference holds still (a physical-robot reference's
+    clamped head), whose relative error is undefined."""
     r, y = _z(reference, None, window), _z(outputs, None, window)
-    return np.linalg.norm(r - y, axis=1) / np.maximum(np.linalg.norm(r, axis=1), 1e-300)
+    scale = np.linalg.norm(r, axis=1)
+    moving = scale > 1e-12 * scale.max(initial=0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(moving, np.linalg.norm(r - y, axis=1) / scale, np.nan)
 
 
 def pointwise_rms_error(reference: np.ndarray, outputs: np.ndarray, window=None) -> np.ndarray:
