@@ -2,6 +2,7 @@
 
 import re
 
+import numpy as np
 import pytest
 from conftest import ROOT, run_cli
 
@@ -102,7 +103,6 @@ def test_report_renders_in_headless_chromium(tiny_run, tmp_path):
 def test_paper_numbers_come_from_the_runs_they_are_about(tmp_path):
     """Rows 0-2 and 5 of the paper-vs-eelrom table select runs by controller, reference and weighting over all
     experiments, each run once, and say when only part of the planned runs is complete."""
-    import numpy as np
 
     from eelrom.report.build import PAPER, _paper_control_numbers
     from eelrom.stages import Job
@@ -170,7 +170,6 @@ class _Fake:
 
 def test_gait_heat_maps_span_the_planned_grid(tmp_path, monkeypatch):
     """A partly run bio experiment's map has a cell for every planned gait; the ones not run are empty."""
-    import numpy as np
 
     from eelrom.report import build
     from eelrom.stages import Job
@@ -194,3 +193,15 @@ def test_gait_heat_maps_span_the_planned_grid(tmp_path, monkeypatch):
     assert seen["rows"] == ["frequency=0.5, alpha=1.0", "frequency=1.0, alpha=3.5"]
     assert seen["cols"] == ["wavenumber=0.5", "wavenumber=1.0"]
     assert seen["mat"][0, 1] == 0.8 and np.isnan(seen["mat"]).sum() == 3
+
+
+def test_centerline_z_amplification_keeps_the_reference_within_half_the_body():
+    from eelrom.report.figures import z_exaggeration
+
+    neutral = np.zeros(40)
+    neutral[0::2] = np.linspace(0.0, -1117.0, 20)
+    ref = np.zeros((40, 5))
+    for z, factor in ((84.0, 5.0), (200.0, 2.0), (800.0, 1.0)):  # a trial, a larger one, a physical-robot reference
+        ref[-1, 2] = -z
+        assert z_exaggeration(neutral, ref) == factor
+        assert factor == 1.0 or factor * z <= 0.5 * 1117.0

@@ -105,6 +105,7 @@ def pointwise_figure(curves: dict[str, np.ndarray], ylabel: str, title: str, pat
     for name, v in curves.items():
         ax.plot(np.arange(len(v)), v, "-o", ms=3, color=COLORS.get(name.split()[0], None), label=name)
     ax.axhline(1.0, color="k", ls=":", lw=1) if ylabel.startswith("e_r") else None
+    ax.set_xticks(range(0, max(len(v) for v in curves.values()), 2))
     ax.set_xlabel("control point (0 = head, 19 = tail)")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
@@ -157,9 +158,20 @@ def grouped_bars(values: dict[str, dict[str, float]], title: str, path: Path) ->
     return _save(fig, path)
 
 
-def overlay_figure(neutral, reference, runs: dict[str, np.ndarray], path: Path, title: str, exaggerate: float = 5.0,
-                   steps: np.ndarray | None = None):
-    """Centerlines at a few instants (default: 6 over the run; z amplified), reference black, controllers in color."""
+def z_exaggeration(neutral: np.ndarray, reference: np.ndarray) -> float:
+    """The z amplification of a centerline plot: the largest of 5, 2, 1 that keeps the reference's
+    z (2P, K) within half the body length (neutral (2P,)). The trials' references move the tail
+    6-84 mm (x5); the physical-robot references up to 800 mm (x1)."""
+    length = np.ptp(neutral[0::2])
+    z = max(float(np.abs(reference[1::2]).max()), 1e-9)
+    return next((f for f in (5.0, 2.0) if f * z <= 0.5 * length), 1.0)
+
+
+def overlay_figure(neutral, reference, runs: dict[str, np.ndarray], path: Path, title: str,
+                   exaggerate: float | None = None, steps: np.ndarray | None = None):
+    """Centerlines at a few instants (default: 6 over the run; z amplified, by :func:`z_exaggeration`
+    unless given), reference black, controllers in color."""
+    exaggerate = z_exaggeration(neutral, reference) if exaggerate is None else exaggerate
     k_all = np.linspace(0, reference.shape[1] - 1, 6).astype(int) if steps is None else np.asarray(steps)
     fig, axes = plt.subplots(len(k_all), 1, figsize=(8, 1.2 * len(k_all)), sharex=True)
     for ax, k in zip(axes, k_all):
@@ -204,9 +216,13 @@ def inputs_figure(t, runs: dict[str, np.ndarray], u_max: float, path: Path, titl
     return _save(fig, path)
 
 
-def animation(neutral, reference, outputs, path: Path, title: str, frames: int = 50, exaggerate: float = 5.0) -> Path:
-    """A GIF of a controlled centerline (green) against its reference (black)."""
+def animation(neutral, reference, outputs, path: Path, title: str, frames: int = 50,
+              exaggerate: float | None = None) -> Path:
+    """A GIF of a controlled centerline (green) against its reference (black); z amplified as in
+    :func:`overlay_figure`."""
     from matplotlib.animation import FuncAnimation, PillowWriter
+
+    exaggerate = z_exaggeration(neutral, reference) if exaggerate is None else exaggerate
 
     fig, ax = plt.subplots(figsize=(7, 2.6))
     x0 = neutral[0::2]
