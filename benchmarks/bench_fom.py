@@ -69,7 +69,8 @@ def load_or_build(name: str, mesh_store: str | None):
     t0 = time.perf_counter()
     if mesh_store is None:
         return build_mesh(preset(name)), time.perf_counter() - t0
-    from eelrom.stages import _job, load_mesh, write_mesh
+    from eelrom.stages import load_mesh, write_mesh
+    from eelrom.stages.jobs import _job
     from eelrom.store import ArtifactStore
 
     store, job = ArtifactStore(mesh_store), _job("mesh", preset(name).model_dump(mode="json"), {}, "eelrom mesh")

@@ -1,0 +1,158 @@
+"""Running a plan's jobs through an executor, and what is complete, running or missing."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import Plan
+from ..errors import EelromError
+from ..parallel import Executor
+from ..store import Artifact, ArtifactRef, ArtifactStore
+from .closed_loop import _run_control
+from .jobs import Job, available_stages, mesh_jobs, stage_jobs, train_jobs
+from .models import _run_estimate, _run_estimate_table, _run_pod, _run_train
+from .testbench import _run_calibration, _run_mesh, _run_trial
+
+
+@dataclass
+class RunSummary:
+    stage: str
+    computed: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+
+    def __str__(self) -> str:
+        return f"{self.stage}: {len(self.computed)} computed, {len(self.skipped)} already complete"
+
+
+RUNNERS = {"mesh": _run_mesh, "calibration": _run_calibration, "simulate": _run_trial, "pod": _run_pod,
+           "train": _run_train, "estimate": _run_estimate, "estimate_table": _run_estimate_table,
+           "control": _run_control}
+
+
+def execute_job(store_root: str, job: Job, force: bool, quiet: bool = True) -> str:
+    """Make one artifact unless it is complete; returns 'computed' or 'skipped'. Runs on workers."""
+    store = ArtifactStore(store_root)
+    if store.exists(job.ref) and not force:
+        return "skipped"
+    for name, ref in job.upstream.items():
+        if not store.exists(ref):
+            store.open(ref)  # raises a MissingArtifactError naming the command
+    store.job_started = time.time()
+    RUNNERS[job.ref.stage](store, job, force, (lambda s: None) if quiet else print)
+    return "computed"
+
+
+def run_jobs(store: ArtifactStore, jobs: list[Job], executor: Executor, force: bool, description: str,
+             quiet: bool) -> RunSummary:
+    summary = RunSummary(jobs[0].ref.stage if jobs else description)
+    todo = [j for j in jobs if force or not store.exists(j.ref)]
+    summary.skipped = [j.ref.key for j in jobs if j not in todo]
+    if todo:
+        executor.check_shared_path(store.root)
+        results = executor.map(execute_job, [(str(store.root), j, force, quiet or executor.kind != "sequential")
+                                             for j in todo], description)
+        summary.computed = [j.ref.key for j, r in zip(todo, results) if r == "computed"]
+        summary.skipped += [j.ref.key for j, r in zip(todo, results) if r == "skipped"]
+    return summary
+
+
+def run_stage(stage: str, plan: Plan, store: ArtifactStore, executor: Executor, force: bool = False,
+              quiet: bool = False) -> list[RunSummary]:
+    """Run one CLI stage; its upstream artifacts must exist (the error names the command that makes them)."""
+    jobs = stage_jobs(plan, stage)
+    labels = {"mesh": "mesh", "calibration": "calibration", "simulate": "trials", "pod": "POD bases",
+              "train": "ROMs", "estimate": "estimation", "estimate_table": "table", "control": "control runs"}
+    if stage == "simulate":
+        _require(store, mesh_jobs(plan))
+    if stage in ("train", "control"):
+        needed = {r.key: r for j in jobs["pod"] + jobs["train"] for r in j.upstream.values() if r.stage == "simulate"}
+        _require_refs(store, list(needed.values()))
+    if stage == "estimate":
+        _require(store, train_jobs(plan)[1])
+    out = []
+    for name, group in jobs.items():
+        if group or name == stage:
+            # `control --force` reruns the loops, not the ROMs they use
+            out.append(run_jobs(store, group, executor, force and (stage != "control" or name == "control"),
+                                labels[name], quiet))
+    return out
+
+
+def _require(store: ArtifactStore, jobs: list[Job]) -> None:
+    _require_refs(store, [j.ref for j in jobs])
+
+
+def _require_refs(store: ArtifactStore, refs: list[ArtifactRef]) -> None:
+    for ref in refs:
+        store.open(ref)
+
+
+def run_plan(plan: Plan, store: ArtifactStore, executor: Executor, force: bool = False,
+             quiet: bool = False) -> list[RunSummary]:
+    out = []
+    for stage in available_stages():
+        out += run_stage(stage, plan, store, executor, force, quiet)
+    return out
+
+
+def job_seconds(art: Artifact) -> float:
+    """Wall time (s) of the job that made ``art``.
+
+    ``meta.seconds`` spans the whole job since eelrom sets ``store.job_started``; earlier
+    artifacts timed only their writing there, so the stage's own timers (a control
+    run's ``loop_seconds``, a trial's ``simulate_seconds``, a fit's ``train_seconds``)
+    count where larger.
+    """
+    meta = art.attrs.get("meta", {})
+    return max(float(meta.get(k) or 0.0) for k in ("seconds", "loop_seconds", "simulate_seconds", "train_seconds"))
+
+
+def stage_progress(plan: Plan, store: ArtifactStore) -> list[dict]:
+    """Per artifact kind of the plan, in pipeline order: counts of complete, partial and missing
+    artifacts, the job seconds of the complete ones (total and median), and ``running``: the
+    fraction done of each partial artifact whose job records its progress (sorted)."""
+    out: dict[str, dict] = {}
+    for name, key, state in plan_status(plan, store):
+        row = out.setdefault(name, {"stage": name, "complete": 0, "partial": 0, "missing": 0, "seconds": [],
+                                    "running": [], "invalid": ""})
+        if state.startswith("invalid"):
+            row["invalid"] = state
+            continue
+        row[state] += 1
+        if state == "complete":
+            row["seconds"].append(job_seconds(store.open(ArtifactRef(name, key))))
+        elif state == "partial" and (frac := store.progress(ArtifactRef(name, key))) is not None:
+            row["running"].append(frac)
+    for row in out.values():
+        row["running"].sort()
+    for row in out.values():
+        secs = row.pop("seconds")
+        row["total_seconds"] = float(np.sum(secs)) if secs else 0.0
+        row["median_seconds"] = float(np.median(secs)) if secs else None
+    return list(out.values())
+
+
+def plan_status(plan: Plan, store: ArtifactStore) -> list[tuple[str, str, str]]:
+    """(stage, key, state) for every artifact of the plan; state: complete | partial | missing.
+
+    A stage whose jobs cannot be formed (e.g. its sweep needs trials the dataset lacks)
+    gets one row with key '-' and the reason, so status always answers.
+    """
+    rows, seen = [], set()
+    for stage in available_stages():
+        try:
+            groups = stage_jobs(plan, stage)
+        except EelromError as exc:
+            rows.append((stage, "-", f"invalid: {exc}"))
+            continue
+        for name, jobs in groups.items():
+            for j in jobs:
+                if j.ref in seen:
+                    continue
+                seen.add(j.ref)
+                state = "complete" if store.exists(j.ref) else ("partial" if store.partial(j.ref) else "missing")
+                rows.append((name, j.ref.key, state))
+    return rows

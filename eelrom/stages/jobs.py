@@ -1,0 +1,241 @@
+"""What a plan makes: one :class:`Job` (artifact key, config, upstream keys) per artifact.
+
+Keys are computed from configs alone (a stage's key hashes its config and its
+upstream keys), so ``status`` knows every artifact of a plan before anything
+runs, and a rerun skips what is complete. Impossible requests (an odd LOpInf r,
+a trial the dataset lacks) are refused here, before any work starts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..config import ControlConfig, Plan, artifact_key
+from ..errors import EelromError
+from ..store import ArtifactRef
+
+# A stage's number goes up when its results change for the same config, so older artifacts are not reused.
+# control 2: u_T (ROMs with D != 0) is penalized like every input. estimate 2: records input_outside.
+SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 2, "estimate_table": 1,
+          "control": 2}
+METHODS = ("lopinf", "dmdc", "era")
+STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One artifact to make: where it goes, its config, and its upstream refs."""
+
+    ref: ArtifactRef
+    config: dict
+    upstream: dict[str, ArtifactRef] = field(default_factory=dict)
+
+
+def _job(stage: str, config: dict, upstream: dict[str, ArtifactRef], command: str) -> Job:
+    key = artifact_key(stage, SCHEMA[stage], config, {k: r.key for k, r in upstream.items()})
+    return Job(ArtifactRef(stage, key, command), config, upstream)
+
+
+def mesh_jobs(plan: Plan) -> list[Job]:
+    return [_job("mesh", plan.mesh.model_dump(mode="json"), {}, "eelrom mesh")]
+
+
+def calibration_job(plan: Plan) -> Job | None:
+    sim = plan.simulate
+    if sim.trials.amplitude_high != "auto":
+        return None
+    cfg = {"material": sim.material.model_dump(mode="json"), "target_bend_deg": sim.trials.target_bend_deg}
+    return _job("calibration", cfg, {"mesh": mesh_jobs(plan)[0].ref}, "eelrom simulate")
+
+
+def trial_job(plan: Plan, trial: int) -> Job:
+    """The artifact of one trial; its key does not depend on which other trials run."""
+    sim = plan.simulate.model_dump(mode="json")
+    sim.pop("run_trials")
+    upstream = {"mesh": mesh_jobs(plan)[0].ref}
+    cal = calibration_job(plan)
+    if cal is not None:
+        upstream["calibration"] = cal.ref
+    return _job("simulate", {**sim, "trial": trial}, upstream, "eelrom simulate")
+
+
+def simulate_jobs(plan: Plan) -> list[Job]:
+    return [trial_job(plan, t) for t in plan.simulate.run_trials]
+
+
+def _check_trials(plan: Plan, trials: list[int], what: str) -> None:
+    missing = [t for t in trials if t not in plan.simulate.run_trials]
+    if missing:
+        raise EelromError(f"{what} uses trial(s) {missing} that are not in the dataset; "
+                          f"add them to simulate.run_trials")
+
+
+def pod_job(plan: Plan, trials: list[int]) -> Job:
+    """The POD basis of one training set: the largest LOpInf r/2 of the plan, or DMDc's projection rank."""
+    sweep = plan.train.lopinf
+    rs = list(sweep.r) + [c.r for _, exp in plan.control.experiment_configs() for c in exp.controllers
+                          if c.method == "lopinf"]
+    cfg = {"trials": list(trials), "rank": max(max(rs) // 2, plan.train.dmdc.projection_rank or 0),
+           "per_trial_rank": sweep.per_trial_rank}
+    return _job("pod", cfg, {f"trial{t}": trial_job(plan, t).ref for t in trials}, "eelrom train")
+
+
+def rom_job(plan: Plan, method: str, r: int, trials: list[int], pods: dict) -> Job:
+    """The artifact of one ROM (sweep point or controller); adds its POD job to ``pods``."""
+    sweep = getattr(plan.train, method)
+    _check_trials(plan, trials, f"a {method} ROM")
+    if method == "lopinf" and r % 2:
+        raise EelromError(f"LOpInf needs an even r (state [q; q']), got r = {r}")
+    _check_r(method, r, trials, plan.simulate.steps + 1, sweep)
+    upstream = {f"trial{t}": trial_job(plan, t).ref for t in trials}
+    if method == "lopinf" or (method == "dmdc" and sweep.projection_rank):
+        key = tuple(trials)
+        pods.setdefault(key, pod_job(plan, trials))
+        upstream["pod"] = pods[key].ref
+    cfg = {"method": method, "r": r, "trials": list(trials),
+           "options": sweep.model_dump(mode="json", exclude={"r", "trial_sets"})}
+    return _job("train", cfg, upstream, "eelrom train")
+
+
+def train_jobs(plan: Plan) -> tuple[list[Job], list[Job]]:
+    """(POD jobs, ROM jobs) of the training sweep; impossible requests are refused here."""
+    pods, roms = {}, []
+    for method in METHODS:
+        sweep = getattr(plan.train, method)
+        for trials in sweep.trial_sets if sweep.r else []:
+            for r in sweep.r:
+                roms.append(rom_job(plan, method, r, trials, pods))
+    return list(pods.values()), roms
+
+
+def _check_r(method: str, r: int, trials: list[int], steps: int, sweep) -> None:
+    """Bounds that need no data: refuse before any work starts."""
+    if method == "lopinf" and r // 2 > len(trials) * steps:
+        raise EelromError(f"lopinf r = {r} needs {r // 2} POD vectors but {len(trials)} trial(s) of {steps} "
+                          f"samples have at most {len(trials) * steps}")
+    if method == "dmdc" and r > len(trials) * (steps - 1):
+        raise EelromError(f"dmdc r = {r} exceeds the {len(trials) * (steps - 1)} snapshot pairs of trials {trials}")
+    if method == "era":
+        th = sweep.hankel_size or steps // 2 - 1
+        if 2 * th + 1 > steps:
+            raise EelromError(f"era hankel_size = {th} needs {2 * th + 1} samples per trial, trials have {steps}")
+        if r > th * 3:
+            raise EelromError(f"era r = {r} exceeds what a Hankel size of {th} with 3 independent inputs can realize")
+        if sweep.markov == "direct" and len(trials) > 1:
+            raise EelromError(f"era markov = 'direct' uses one trial; trial set {trials} has {len(trials)}")
+
+
+def estimate_jobs(plan: Plan, roms: list[Job]) -> list[Job]:
+    """One artifact per ROM: its errors on every dataset trial it was not trained on."""
+    cfg = plan.estimate.model_dump(mode="json")
+    jobs = []
+    for rom in roms:
+        tests = [t for t in plan.simulate.run_trials if t not in rom.config["trials"]]
+        if not tests:
+            continue
+        upstream = {"rom": rom.ref, **{f"trial{t}": trial_job(plan, t).ref for t in tests}}
+        jobs.append(_job("estimate", {**cfg, "test_trials": tests}, upstream, "eelrom estimate"))
+    return jobs
+
+
+def reference_specs(c: ControlConfig) -> list[dict]:
+    """The references of one control experiment, as small JSON specs."""
+    if c.reference == "feasible":
+        return [{"kind": "feasible", "trial": t} for t in c.feasible_trials]
+    if c.reference == "bio":
+        g = c.bio
+        specs = [{"kind": "bio", "amplitude": g.amplitude, "alpha": a, "frequency": f, "wavenumber": k,
+                  "wavenumber_unit": g.wavenumber_unit} for f in g.frequency for a in g.alpha for k in g.wavenumber]
+    elif c.physical.marker_csv:
+        g = c.physical
+        import hashlib
+        from pathlib import Path
+
+        specs = []
+        for path in g.marker_csv:
+            p = Path(path)
+            if not p.is_file():
+                raise EelromError(f"control.physical.marker_csv: {path} does not exist")
+            specs.append({"kind": "physical_csv", "path": str(p.resolve()),
+                          "sha256": hashlib.sha256(p.read_bytes()).hexdigest()[:16]})
+    else:
+        g = c.physical
+        specs = [{"kind": "physical", "wavenumber": k, "profile": prof, "frequency": g.frequency,
+                  "lag": g.actuator_lag} for k in g.wavenumber for prof in g.profile]
+    # "zero": what the reference is a displacement from (control_reference); it is part of the key
+    return [{**sp, "zero": "rest"} for sp in specs]
+
+
+def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
+    """(name, control runs) of each experiment of the plan; a run shared by experiments appears in each."""
+    out = []
+    for name, c in plan.control.experiment_configs():
+        mpc_cfg = c.model_dump(mode="json", exclude={"reference", "controllers", "feasible_trials", "bio",
+                                                      "physical", "experiments"})
+        runs = []
+        for spec in c.controllers:
+            rj = rom_job(plan, spec.method, spec.r, list(spec.trials), {})
+            for ref in reference_specs(c):
+                upstream = {"rom": rj.ref, "mesh": mesh_jobs(plan)[0].ref,
+                            "dataset": trial_job(plan, spec.trials[0]).ref}
+                if ref["kind"] == "feasible":
+                    _check_trials(plan, [ref["trial"]], "control.feasible_trials")
+                    upstream["reference"] = trial_job(plan, ref["trial"]).ref
+                cfg = {"controller": spec.model_dump(mode="json"), "reference": ref, "mpc": mpc_cfg}
+                runs.append(_job("control", cfg, upstream, "eelrom control"))
+        out.append((name, runs))
+    return out
+
+
+def control_jobs(plan: Plan) -> tuple[list[Job], list[Job], list[Job]]:
+    """(POD jobs, ROM jobs, control runs) of all the plan's control experiments, each artifact once.
+
+    The runs interleave the experiments (the first run of each, then the second, ...), so that a
+    plan stopped part way has some of every experiment to report.
+    """
+    pods, roms, runs = {}, {}, {}
+    for _, c in plan.control.experiment_configs():
+        for spec in c.controllers:
+            rj = rom_job(plan, spec.method, spec.r, list(spec.trials), pods)
+            roms.setdefault(rj.ref.key, rj)
+    queues = [exp_runs for _, exp_runs in control_experiments(plan)]
+    for i in range(max(map(len, queues), default=0)):
+        for q in queues:
+            if i < len(q):
+                runs.setdefault(q[i].ref.key, q[i])
+    return list(pods.values()), list(roms.values()), list(runs.values())
+
+
+def stage_jobs(plan: Plan, stage: str) -> dict[str, list[Job]]:
+    """The artifacts one CLI stage makes, in order (only that stage's configs are checked)."""
+    if stage == "mesh":
+        return {"mesh": mesh_jobs(plan)}
+    if stage == "simulate":
+        cal = calibration_job(plan)
+        return {"calibration": [cal] if cal else [], "simulate": simulate_jobs(plan)}
+    if stage == "train":
+        pods, roms = train_jobs(plan)
+        return {"pod": pods, "train": roms}
+    if stage == "estimate":
+        est = estimate_jobs(plan, train_jobs(plan)[1])
+        table = _job("estimate_table", {"rows": "rom x law x test trial"},
+                     {f"e{i}": j.ref for i, j in enumerate(est)}, "eelrom estimate")
+        return {"estimate": est, "estimate_table": [table] if est else []}
+    if stage == "control":
+        pods, roms, runs = control_jobs(plan)
+        return {"pod": pods, "train": roms, "control": runs}
+    raise EelromError(f"stage '{stage}' is not available in this version of eelrom yet")
+
+
+def plan_jobs(plan: Plan) -> dict[str, list[Job]]:
+    """Every artifact of a plan, by stage (in pipeline order), without duplicates."""
+    out: dict[str, list[Job]] = {}
+    for stage in available_stages():
+        for name, jobs in stage_jobs(plan, stage).items():
+            have = {j.ref for j in out.get(name, [])}
+            out.setdefault(name, []).extend(j for j in jobs if j.ref not in have)
+    return out
+
+
+def available_stages() -> tuple[str, ...]:
+    return ("mesh", "simulate", "train", "estimate", "control")

@@ -1,0 +1,152 @@
+"""Runners of the testbench stages: the mesh, the calibration of A_H, and the trials of Table I."""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from ..config import MeshConfig, SimulateConfig
+from ..errors import EelromError, SimulationDiverged
+from ..store import Artifact, ArtifactRef, ArtifactStore
+from .jobs import Job
+
+
+def _run_mesh(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    from ..robot.geometry import build_mesh
+
+    cfg = MeshConfig.model_validate(job.config)
+    t0 = time.perf_counter()
+    mesh = build_mesh(cfg)
+    with store.writer(job.ref, config=job.config, force=force) as w:
+        write_mesh(w, mesh)
+        w.attrs["summary"] = mesh_summary(mesh)
+        w.attrs["meta"] = {"mesh_seconds": time.perf_counter() - t0}
+
+
+def write_mesh(w, mesh) -> None:
+    w.write("nodes", mesh.nodes, ("node", "xyz"))
+    w.write("tets", mesh.tets, ("tet", "vertex"))
+    w.write("region", mesh.region, ("tet",))
+    w.write("quality", mesh.quality, ("tet",))
+    w.write("tris", mesh.tris, ("tri", "corner"))
+    w.write("tri_chamber", mesh.tri_chamber, ("tri",))
+    w.write("pivots", mesh.pivots, ("pivot",))
+    w.write("control_points", mesh.control_points, ("point", "xyz"))
+    w.write("control_nodes", mesh.control_nodes, ("point", "neighbor"))
+
+
+def mesh_summary(mesh) -> dict:
+    from ..robot.geometry import REGIONS
+
+    q = mesh.quality
+    return {"nodes": len(mesh.nodes), "dof": mesh.n_dof, "tets": len(mesh.tets),
+            "chamber_triangles": len(mesh.tris),
+            "tets_per_region": {name: int((mesh.region == i).sum()) for i, name in enumerate(REGIONS)},
+            "quality_min": float(q.min()) if len(q) else None,
+            "quality_mean": float(q.mean()) if len(q) else None,
+            "quality_below_0.1": int((q < 0.1).sum()) if len(q) else None}
+
+
+def load_mesh(art: Artifact):
+    from ..robot.geometry import EelMesh
+
+    return EelMesh(**{k: art.load(k) for k in ("nodes", "tets", "region", "tris", "tri_chamber", "pivots",
+                                                "control_points", "control_nodes", "quality")})
+
+
+def _run_calibration(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    from ..config import IntegratorConfig
+    from ..robot.trials import build_simulator, calibrate_high_amplitude
+
+    mesh_art = store.open(job.upstream["mesh"])
+    mesh = load_mesh(mesh_art)
+    geometry = MeshConfig.model_validate(mesh_art.config).geometry
+    sim_cfg = SimulateConfig(material=job.config["material"], integrator=IntegratorConfig(rotation="polar"))
+    sim = build_simulator(mesh, sim_cfg)
+    try:
+        result = calibrate_high_amplitude(sim, mesh, geometry, job.config["target_bend_deg"], log=log)
+    except SimulationDiverged as exc:
+        raise EelromError(f"calibration failed: {exc}") from None
+    with store.writer(job.ref, config=job.config, upstream={"mesh": mesh_art.ref.key}, force=force) as w:
+        w.write("history", np.array(result.pop("history")), ("iteration", "pressure_bend"))
+        w.attrs["calibration"] = result
+
+
+def amplitude_high(store: ArtifactStore, plan_or_job_config: dict, upstream: dict[str, ArtifactRef]) -> tuple[float, str]:
+    """A_H (kPa) and where it came from."""
+    a = plan_or_job_config["trials"]["amplitude_high"]
+    if a != "auto":
+        return float(a), "config"
+    cal = store.open(upstream["calibration"])
+    return float(cal.attrs["calibration"]["amplitude_high"]), f"calibration/{cal.ref.key}"
+
+
+def _run_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    from ..robot.simulator import output_matrix
+    from ..robot.trials import build_simulator, trial_inputs, trial_parameters
+
+    cfg = SimulateConfig.model_validate({k: v for k, v in job.config.items() if k != "trial"})
+    trial = job.config["trial"]
+    mesh_art = store.open(job.upstream["mesh"])
+    mesh = load_mesh(mesh_art)
+    a_high, source = amplitude_high(store, job.config, job.upstream)
+    u_max = cfg.trials.umax_ratio * a_high
+    if u_max > cfg.trials.pressure_limit:
+        raise EelromError(f"u_max = {u_max:.4g} kPa (from A_H = {a_high:.4g} kPa) exceeds "
+                          f"trials.pressure_limit = {cfg.trials.pressure_limit:g} kPa")
+    steps, dt = cfg.steps, cfg.integrator.dt
+    u = trial_inputs(trial, a_high, cfg.trials, steps, dt)
+    sim = build_simulator(mesh, cfg)
+    c_out = output_matrix(mesh.control_nodes, sim.model.n_dof)
+    n = sim.model.n_dof
+    x_neutral = sim.state.x.copy()
+    chunk = 50
+    t0 = time.perf_counter()
+    with store.writer(job.ref, config=job.config,
+                      upstream={k: r.key for k, r in job.upstream.items()}, force=force) as w:
+        states = w.create("states", (n, steps + 1), np.float64, ("dof", "time"), chunks=(n, chunk))
+        outputs = np.empty((c_out.shape[0], steps + 1))
+        buf = np.empty((n, chunk))
+        buf[:, 0] = x_neutral
+        outputs[:, 0] = c_out @ x_neutral
+        step_seconds = np.empty(steps)
+        for k in range(steps):
+            ts = time.perf_counter()
+            try:
+                s = sim.step(u[:, k])
+            except SimulationDiverged as exc:
+                raise SimulationDiverged(
+                    f"trial {trial} diverged at {exc}; lower simulate.integrator.dt, refine the mesh "
+                    f"or lower the amplitude (A_H = {a_high:.4g} kPa)") from None
+            step_seconds[k] = time.perf_counter() - ts
+            j = (k + 1) % chunk
+            buf[:, j] = s.x
+            outputs[:, k + 1] = c_out @ s.x
+            if j == chunk - 1 or k + 1 == steps:
+                start = (k + 1) - j
+                states[:, start:k + 2] = buf[:, : j + 1]
+                w.progress(k + 1, steps)
+        f, pattern = trial_parameters(trial, cfg.trials)
+        w.write("inputs", u, ("input", "time"))
+        w.write("outputs", outputs, ("output", "time"))
+        w.write("time", np.arange(steps + 1) * dt, ("time",))
+        w.write("neutral_state", x_neutral, ("dof",))
+        w.write("neutral_output", outputs[:, 0], ("output",))
+        w.write("step_seconds", step_seconds, ("step",))
+        w.attrs.update({
+            "trial": trial, "frequency": f, "pattern": [str(p) for p in pattern],
+            "amplitude_high": a_high, "amplitude_high_source": source, "u_max": u_max,
+            "solver": sim.solver.stats.as_dict(),
+            "meta": {"simulate_seconds": time.perf_counter() - t0, "n_dof": n},
+        })
+
+
+def centered_trial(art: Artifact, states: bool = True) -> dict[str, np.ndarray]:
+    """A trial's data about the neutral configuration: states (n, K), inputs (m, K), outputs (p, K)."""
+    out = {"inputs": art.load("inputs"),
+           "outputs": art.load("outputs") - art.load("neutral_output")[:, None]}
+    if states:
+        out["states"] = art.load("states") - art.load("neutral_state")[:, None]
+    return out
