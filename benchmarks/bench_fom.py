@@ -34,7 +34,7 @@ import scipy.sparse.linalg as spla
 from eelrom.config import MeshConfig, SimulateConfig, load_yaml, package_data_dir
 from eelrom.robot.fem import reference_force
 from eelrom.robot.geometry import build_mesh
-from eelrom.robot.simulator import pardiso_available, resolve_factorization
+from eelrom.robot.linear_solve import pardiso_available, resolve_factorization
 from eelrom.robot.trials import build_simulator, trial_inputs
 
 

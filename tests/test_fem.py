@@ -146,7 +146,7 @@ def test_rotated_loaded_beam_gives_rotated_static_solution():
 def test_static_solve_with_pardiso_lu_matches_superlu(monkeypatch):
     """The large-mesh static path (PARDISO LU) gives SuperLU's equilibrium on a nonlinear cantilever."""
     pytest.importorskip("pypardiso")
-    from eelrom.robot.simulator import GeneralLU
+    from eelrom.robot.linear_solve import GeneralLU
 
     model, tip = cantilever(12, 3, 2)
     f_tip = np.zeros(model.n_dof)
@@ -248,7 +248,7 @@ def test_pressure_stiffness_matches_finite_differences():
 
 def test_nodal_rotations_and_warped_preconditioner_follow_a_rigid_rotation():
 
-    from eelrom.robot.simulator import LinearSolver
+    from eelrom.robot.linear_solve import LinearSolver
 
     model, _ = cantilever(8, 2, 2, density=1e-3)
     q = Rotation.from_rotvec([0.2, -0.6, 0.8]).as_matrix()
@@ -310,7 +310,7 @@ def test_pinned_beam_conserves_angular_momentum_about_the_pivot_line():
 
 def test_pardiso_cholesky_matches_superlu_and_reuses_its_analysis():
     pytest.importorskip("pypardiso")
-    from eelrom.robot.simulator import PardisoCholesky, factorize
+    from eelrom.robot.linear_solve import PardisoCholesky, factorize
 
     model, _ = cantilever(8, 2, 2, density=1e-3)
 
@@ -335,7 +335,7 @@ def test_pardiso_cholesky_matches_superlu_and_reuses_its_analysis():
 def test_single_precision_factor_preconditions_cg_to_the_double_tolerance():
     pytest.importorskip("pypardiso")
 
-    from eelrom.robot.simulator import LinearSolver, PardisoCholesky
+    from eelrom.robot.linear_solve import LinearSolver, PardisoCholesky
 
     model, _ = cantilever(8, 2, 2, density=1e-3)
     a = (model.tangent(model.nodes.ravel()) * 1e-2 + sp.diags(model.mass_dof[model.free])).tocsr()
@@ -356,7 +356,7 @@ def test_single_precision_factor_falls_back_to_double_where_float32_breaks_down(
     pytest.importorskip("pypardiso")
 
     from eelrom.errors import EelromError
-    from eelrom.robot.simulator import LinearSolver, PardisoCholesky
+    from eelrom.robot.linear_solve import LinearSolver, PardisoCholesky
 
     near = np.array([[1.0, 1 - 1e-9], [1 - 1e-9, 1.0]])  # SPD, but singular once rounded to float32
     a = sp.block_diag([near] * 20 + [2 * np.eye(2)] * 20, format="csr")
@@ -370,7 +370,7 @@ def test_single_precision_factor_falls_back_to_double_where_float32_breaks_down(
 
 def test_pcg_refactors_when_a_solve_costs_more_than_the_average_since_the_factor():
 
-    from eelrom.robot.simulator import LinearSolver
+    from eelrom.robot.linear_solve import LinearSolver
 
     model, _ = cantilever(8, 2, 2, density=1e-3)
     rhs = np.random.default_rng(0).standard_normal(len(model.free))
@@ -390,7 +390,7 @@ def test_pcg_refactors_when_a_solve_costs_more_than_the_average_since_the_factor
 
 
 def test_refactor_rule_compares_each_solve_with_its_cycle_average_factorization_included():
-    from eelrom.robot.simulator import LinearSolver
+    from eelrom.robot.linear_solve import LinearSolver
 
     solver = LinearSolver("pcg", factorization="superlu", refactor_cost=6.0)
     solver._start_cycle(3)  # factor + 3 polish iterations: 9 so far

@@ -1,0 +1,322 @@
+"""Sparse linear solves of the FEM: SPD systems of the time step, general ones of the statics.
+
+The time step's matrix changes slowly from step to step, so :class:`LinearSolver`
+runs CG preconditioned by an old Cholesky factor (PARDISO in float32, or SuperLU),
+rotated to the current frame, and refactors only when that pays; :class:`GeneralLU`
+factors the nonsymmetric tangents of the follower-load statics.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..errors import EelromError
+
+
+def factorize(a: sp.spmatrix):
+    """Sparse LU of a symmetric positive definite matrix with a symmetric fill-reducing order (SuperLU)."""
+    return spla.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                     options={"SymmetricMode": True})
+
+
+class GeneralLU:
+    """LU of a general (nonsymmetric) sparse matrix for the static solves, whose follower-load
+    tangent is not symmetric: SuperLU up to :attr:`SUPERLU_MAX` unknowns, PARDISO (real
+    nonsymmetric, with its default pivoting, scaling and refinement) above where pypardiso is
+    installed. One static solve at 1 kPa: quick mesh SuperLU 3.1 s (0.22 s per factorization),
+    PARDISO 4.4 s (0.37 s, analysis included); desktop mesh PARDISO 77 s (1.2 s per factorization),
+    SuperLU not done in 15 minutes."""
+
+    SUPERLU_MAX = 20_000
+
+    def __init__(self, a: sp.spmatrix):
+        self._a = sp.csr_matrix(a)
+        if a.shape[0] > self.SUPERLU_MAX and pardiso_available():
+            import pypardiso
+
+            self._pardiso = pypardiso.PyPardisoSolver(mtype=11)
+            self._pardiso.factorize(self._a)
+        else:
+            self._pardiso, self._lu = None, spla.splu(self._a.tocsc(), permc_spec="MMD_AT_PLUS_A")
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """``A^-1 b`` for b (n,)."""
+        if self._pardiso is None:
+            return self._lu.solve(b)
+        return self._pardiso.solve(self._a, np.asarray(b, float))
+
+    def __del__(self):
+        if getattr(self, "_pardiso", None) is not None:
+            try:
+                self._pardiso.free_memory(everything=True)
+            except Exception:  # interpreter shutdown
+                pass
+
+
+def pardiso_available() -> bool:
+    # MKL's OpenMP threads spin 200 ms after each parallel region by default; on a busy machine
+    # that made a quick-mesh step 936 ms instead of 350 ms (0 here) or 217 ms with SuperLU
+    os.environ.setdefault("KMP_BLOCKTIME", "0")
+    try:
+        import pypardiso  # noqa: F401  (MKL; x86_64 only)
+    except (ImportError, OSError):
+        return False
+    return True
+
+
+class PardisoCholesky:
+    """Cholesky of SPD matrices of one sparsity pattern by MKL PARDISO (MKL located by pypardiso).
+
+    The fill-reducing order and symbolic analysis (phase 11) are done for the first
+    matrix only; :meth:`refactor` repeats just the numerical factorization (phase 22)
+    and :meth:`solve` the triangular solves (phase 33), both on every core.
+    ``single=True`` factors in float32: half the memory traffic per solve and a
+    factor good to about 1e-2, enough for a CG preconditioner.
+
+    iparm is given in full (iparm[0] = 1): with an all-zero iparm PARDISO takes its
+    defaults, among them two steps of iterative refinement in every solve.
+    """
+
+    def __init__(self, a: sp.spmatrix, single: bool = False):
+        import pypardiso
+
+        self._lib = pypardiso.PyPardisoSolver(mtype=2)  # finds mkl_rt; owns the handle pt
+        self._dtype = np.float32 if single else np.float64
+        iparm = np.zeros(64, dtype=np.int32)
+        iparm[0] = 1  # iparm given, not defaults
+        iparm[1] = 2  # nested dissection (METIS) ordering
+        iparm[7] = 0  # no iterative refinement: CG around the factor takes care of the residual
+        iparm[9] = 8  # pivot perturbation 1e-8 (unused for SPD)
+        iparm[27] = 1 if single else 0
+        iparm[34] = 1  # zero-based indices
+        self._iparm = iparm
+        self._one, self._zero, self._mtype = (ctypes.byref(ctypes.c_int32(v)) for v in (1, 0, 2))
+        self._pattern = None
+        self.refactor(a)
+
+    def _call(self, phase: int, b: np.ndarray) -> np.ndarray:
+        x, err = np.zeros_like(b), ctypes.c_int32(0)
+        pt, n, data, indptr, indices, perm, iparm = self._args
+        one, void = self._one, ctypes.c_void_p
+        self._lib._mkl_pardiso(pt, one, one, self._mtype, ctypes.byref(ctypes.c_int32(phase)), n, data, indptr,
+                               indices, perm, one, iparm, self._zero, b.ctypes.data_as(void), x.ctypes.data_as(void),
+                               ctypes.byref(err))
+        if err.value != 0:
+            raise EelromError(f"PARDISO phase {phase} failed with error {err.value} (-4: the matrix is not "
+                              "positive definite); integrator.factorization: superlu is the alternative")
+        return x
+
+    def _pointers(self) -> None:
+        """The call's arguments that stay fixed between factorizations, as ctypes pointers (made once:
+        converting them on every solve cost about a millisecond per quick-mesh step)."""
+        lib, i32 = self._lib, ctypes.POINTER(ctypes.c_int32)
+        self._args = (lib.pt.ctypes.data_as(ctypes.POINTER(lib._pt_type[0])),
+                      ctypes.byref(ctypes.c_int32(len(self._indptr) - 1)), self._data.ctypes.data_as(ctypes.c_void_p),
+                      self._indptr.ctypes.data_as(i32), self._indices.ctypes.data_as(i32),
+                      lib.perm.ctypes.data_as(i32), self._iparm.ctypes.data_as(i32))
+
+    def refactor(self, a: sp.spmatrix) -> None:
+        """Numerical factorization of ``a`` (n, n), SPD; the analysis is redone only for a new pattern."""
+        a = sp.csr_matrix(a)
+        if not a.has_sorted_indices:
+            a = a.sorted_indices()
+        same = self._pattern is not None and (
+            (a.indices is self._pattern[1] or np.array_equal(a.indices, self._pattern[1]))
+            and np.array_equal(a.indptr, self._pattern[0]))
+        if not same:
+            rows = np.repeat(np.arange(a.shape[0]), np.diff(a.indptr))
+            self._upper = np.flatnonzero(a.indices >= rows)  # CSR positions of the upper triangle
+            counts = np.bincount(rows[self._upper], minlength=a.shape[0])
+            self._indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+            self._indices = a.indices[self._upper].astype(np.int32)
+            self._pattern = (a.indptr, a.indices)
+        self._data = a.data[self._upper].astype(self._dtype)
+        self._pointers()
+        zero = np.zeros(a.shape[0], self._dtype)
+        if not same:
+            self._call(11, zero)
+        self._call(22, zero)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """``A^-1 b`` for b (n,), float64 in and out."""
+        return self._call(33, np.ascontiguousarray(b, dtype=self._dtype)).astype(float, copy=False)
+
+    def __del__(self):
+        try:
+            self._call(-1, np.zeros(1, self._dtype))  # release PARDISO's memory
+        except Exception:  # interpreter shutdown
+            pass
+
+
+def openblas_controller():
+    """threadpoolctl's controller of numpy's OpenBLAS alone (MKL excluded), or None if there is none."""
+    from threadpoolctl import ThreadpoolController
+
+    ctl = ThreadpoolController().select(internal_api="openblas")
+    return ctl if ctl.lib_controllers else None
+
+
+@dataclass
+class SolverStats:
+    """Counters of the linear solver over a run."""
+
+    solves: int = 0
+    factorizations: int = 0
+    cg_iterations: int = 0
+    max_relative_residual: float = 0.0
+    seconds: float = 0.0
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+#: a numerical factorization's cost in preconditioned CG iterations. PARDISO reuses its
+#: symbolic analysis; measured on the desktop mesh (session 4, float32 factor): about 0.1-0.13 s
+#: per factorization against 20-25 ms per CG iteration (a solve, a matvec and the warp).
+#: SuperLU orders and factors from scratch each time.
+REFACTOR_COST = {"pardiso": 6.0, "superlu": 40.0}
+
+
+def resolve_factorization(factorization: str) -> str:
+    """'pardiso' or 'superlu' for a configured 'auto' | 'pardiso' | 'superlu'.
+
+    'auto' takes PARDISO where pypardiso is installed (faster on every mesh measured but
+    the smallest; ``benchmarks/bench_fom.py`` prints both).
+    """
+    if factorization == "auto":
+        return "pardiso" if pardiso_available() else "superlu"
+    if factorization == "pardiso" and not pardiso_available():
+        raise EelromError("integrator.factorization: pardiso needs pypardiso and MKL (x86_64); use superlu or auto")
+    return factorization
+
+
+class LinearSolver:
+    """Solves ``A v = b`` for a slowly changing SPD ``A``.
+
+    ``direct`` factors every call; ``pcg`` runs CG preconditioned by the last
+    factorization and refactors when a solve needs more CG iterations than the
+    average per solve since that factorization, counting the factorization (with
+    the CG polish of its own solve) as ``refactor_cost`` iterations (default per
+    backend, :data:`REFACTOR_COST`), or when CG needs more than ``refactor_iterations``.
+    With ``rotations`` (nodal rotations, (N, 3, 3)) given at each solve, the stored
+    factor of ``A_f`` is rotated to the current frame, ``P^-1 = W A_f^-1 W^T`` with
+    ``W = R R_f^T`` per node: a corotational ``A = (R K0 R^T)`` changes mostly by
+    rotation, so the warped factor stays a good preconditioner under large motion;
+    ``sofa_cg`` is plain CG capped at ``cg_max_iterations`` (like SOFA's CGLinearSolver,
+    it may stop before reaching ``tol``). ``factor_precision='single'`` keeps the pcg
+    factor in float32 (PARDISO only; the simulator passes ``integrator.factor_precision``,
+    whose default is single).
+    """
+
+    def __init__(self, kind: str = "pcg", tol: float = 1e-8, refactor_iterations: int = 25,
+                 cg_max_iterations: int = 25, free: np.ndarray | None = None, factorization: str = "auto",
+                 refactor_cost: float | None = None, factor_precision: str = "double"):
+        self.kind, self.tol = kind, tol
+        self.single = factor_precision == "single" and kind == "pcg"
+        self.factorization = resolve_factorization(factorization)
+        self.refactor_cost = REFACTOR_COST[self.factorization] if refactor_cost is None else float(refactor_cost)
+        self.refactor_iterations, self.cg_max_iterations = refactor_iterations, cg_max_iterations
+        self.factor = None
+        self.free = free
+        self._rot_f = None
+        self._stale, self._since = False, [0, 0]
+        self.stats = SolverStats()
+
+    def _refactor(self, a, rotations=None):
+        if self.factorization == "pardiso":
+            try:
+                if self.factor is None:
+                    self.factor = PardisoCholesky(a, single=self.single)
+                else:
+                    self.factor.refactor(a)
+            except EelromError:
+                if not self.single:
+                    raise
+                # float32 lost positive definiteness (an ill-conditioned matrix): double from here on
+                self.single, self.factor = False, PardisoCholesky(a)
+        else:
+            self.factor = factorize(a)
+        self._rot_f = rotations
+        self.stats.factorizations += 1
+
+    def _preconditioner(self, shape, rotations):
+        if rotations is None or self._rot_f is None or self.free is None:
+            return spla.LinearOperator(shape, matvec=self.factor.solve, dtype=float)
+        w = rotations @ np.transpose(self._rot_f, (0, 2, 1))  # (N, 3, 3)
+        n_dof, free, solve = 3 * len(w), self.free, self.factor.solve
+
+        def apply(v):
+            t = np.zeros(n_dof)
+            t[free] = v
+            t = np.einsum("nji,nj->ni", w, t.reshape(-1, 3)).ravel()  # W^T
+            s = np.zeros(n_dof)
+            s[free] = solve(t[free])
+            return np.einsum("nij,nj->ni", w, s.reshape(-1, 3)).ravel()[free]  # W
+
+        return spla.LinearOperator(shape, matvec=apply, dtype=float)
+
+    def solve(self, a: sp.csr_matrix, b: np.ndarray, guess: np.ndarray | None = None,
+              rotations: np.ndarray | None = None) -> np.ndarray:
+        t0 = time.perf_counter()
+        self.stats.solves += 1
+        nb = np.linalg.norm(b)
+        if nb == 0:
+            return np.zeros_like(b)
+        if self.kind == "direct":
+            self._refactor(a)
+            x = self.factor.solve(b)
+        elif self.kind == "sofa_cg":
+            x, _ = self._cg(a, b, guess, None, self.cg_max_iterations)
+        else:
+            x = None
+            if self.factor is not None and not self._stale:
+                before = self.stats.cg_iterations
+                x, ok = self._cg(a, b, guess, self._preconditioner(a.shape, rotations), self.refactor_iterations)
+                if not ok:
+                    x = None
+                else:
+                    # refactor once a solve costs more than the average solve of this factor's cycle
+                    # (costs in CG iterations; the cycle's first solve counts its factorization as
+                    # refactor_cost): from then on a fresh factor lowers the average. Deterministic.
+                    self._record_cg_cost(self.stats.cg_iterations - before)
+            if x is None:
+                self._refactor(a, rotations)
+                before = self.stats.cg_iterations
+                x = self.factor.solve(b)
+                # polish with a few CG steps so the residual meets tol even for ill-conditioned A
+                x, _ = self._cg(a, b, x, self._preconditioner(a.shape, None), self.refactor_iterations)
+                self._start_cycle(self.stats.cg_iterations - before)
+        res = np.linalg.norm(a @ x - b) / nb
+        self.stats.max_relative_residual = max(self.stats.max_relative_residual, float(res))
+        self.stats.seconds += time.perf_counter() - t0
+        return x
+
+    def _start_cycle(self, polish: int) -> None:
+        """A fresh factor: its cycle's first solve cost the factorization plus ``polish`` CG iterations."""
+        self._since, self._stale = [self.refactor_cost + polish, 1], False
+
+    def _record_cg_cost(self, cost: int) -> None:
+        """A CG solve of ``cost`` iterations; the factor is stale once a solve costs more than the cycle's average."""
+        self._since[0] += cost
+        self._since[1] += 1
+        self._stale = cost * self._since[1] > self._since[0]
+
+    def _cg(self, a, b, guess, m, maxiter):
+        """CG with preconditioner ``m`` (a LinearOperator, or None)."""
+        count = [0]
+
+        def cb(_):
+            count[0] += 1
+
+        with np.errstate(all="ignore"):
+            x, info = spla.cg(a, b, x0=guess, rtol=self.tol, atol=0.0, maxiter=maxiter, M=m, callback=cb)
+        self.stats.cg_iterations += count[0]
+        ok = info == 0 and bool(np.isfinite(x).all())
+        return (x if ok or m is None else guess), ok
