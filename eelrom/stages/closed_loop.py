@@ -70,7 +70,7 @@ def control_weights(cfg: dict, kind: str, p: int) -> np.ndarray:
     return w
 
 
-def _run_control(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     from ..control import MPC
     from ..control.loop import run_closed_loop
     from ..control.metrics import last_seconds, pointwise_rms_error, pointwise_tracking_error, tracking_error

@@ -11,10 +11,10 @@ from ..config import Plan
 from ..errors import EelromError
 from ..parallel import Executor
 from ..store import Artifact, ArtifactRef, ArtifactStore
-from .closed_loop import _run_control
+from .closed_loop import make_control_run
 from .jobs import Job, available_stages, mesh_jobs, stage_jobs, train_jobs
-from .models import _run_estimate, _run_estimate_table, _run_pod, _run_train
-from .testbench import _run_calibration, _run_mesh, _run_trial
+from .models import make_estimate, make_estimate_table, make_pod, make_rom
+from .testbench import make_calibration, make_mesh, make_trial
 
 
 @dataclass
@@ -27,9 +27,10 @@ class RunSummary:
         return f"{self.stage}: {len(self.computed)} computed, {len(self.skipped)} already complete"
 
 
-RUNNERS = {"mesh": _run_mesh, "calibration": _run_calibration, "simulate": _run_trial, "pod": _run_pod,
-           "train": _run_train, "estimate": _run_estimate, "estimate_table": _run_estimate_table,
-           "control": _run_control}
+#: stage -> the function that makes one of its artifacts, ``(store, job, force, log) -> None``
+RUNNERS = {"mesh": make_mesh, "calibration": make_calibration, "simulate": make_trial, "pod": make_pod,
+           "train": make_rom, "estimate": make_estimate, "estimate_table": make_estimate_table,
+           "control": make_control_run}
 
 
 def execute_job(store_root: str, job: Job, force: bool, quiet: bool = True) -> str:

@@ -14,7 +14,7 @@ from .jobs import Job, stage_jobs
 from .testbench import centered_trial
 
 
-def _run_pod(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+def make_pod(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     from ..rom.basis import pod_basis
 
     arts = [store.open(job.upstream[f"trial{t}"]) for t in job.config["trials"]]
@@ -26,7 +26,7 @@ def _run_pod(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], N
         w.write("values", basis.values, ("mode",))
 
 
-def _run_train(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+def make_rom(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     from ..estimation import input_span
     from ..rom import fit_dmdc, fit_era, fit_lopinf
     from ..rom.basis import PODBasis
@@ -81,7 +81,7 @@ def load_rom(art: Artifact):
                                            "key": art.ref.key})
 
 
-def _run_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+def make_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     from ..estimation import closed_loop, input_span, kalman_gain, luenberger_gain, open_loop, outside_fraction
     from ..estimation.evaluate import pointwise_error, relative_error
     from ..estimation.observer import default_poles
@@ -172,7 +172,7 @@ def estimation_rows(plan: Plan, store: ArtifactStore) -> list[dict]:
     return _estimate_rows([store.open(j.ref) for j in stage_jobs(plan, "estimate")["estimate"] if store.exists(j.ref)])
 
 
-def _run_estimate_table(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+def make_estimate_table(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     """The whole estimation study as one table: columns (row,) that xarray opens as a Dataset."""
     rows = _estimate_rows([store.open(r) for r in job.upstream.values()])
     with store.writer(job.ref, config=job.config, upstream={k: r.key for k, r in job.upstream.items()},

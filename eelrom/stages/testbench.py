@@ -13,7 +13,7 @@ from ..store import Artifact, ArtifactRef, ArtifactStore
 from .jobs import Job
 
 
-def _run_mesh(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+def make_mesh(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     from ..robot.geometry import build_mesh
 
     cfg = MeshConfig.model_validate(job.config)
@@ -56,7 +56,7 @@ def load_mesh(art: Artifact):
                                                 "control_points", "control_nodes", "quality")})
 
 
-def _run_calibration(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+def make_calibration(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     from ..config import IntegratorConfig
     from ..robot.trials import build_simulator, calibrate_high_amplitude
 
@@ -83,7 +83,7 @@ def amplitude_high(store: ArtifactStore, plan_or_job_config: dict, upstream: dic
     return float(cal.attrs["calibration"]["amplitude_high"]), f"calibration/{cal.ref.key}"
 
 
-def _run_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+def make_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     from ..robot.simulator import output_matrix
     from ..robot.trials import build_simulator, trial_inputs, trial_parameters
 
