@@ -70,6 +70,12 @@ def test_experiments_share_identical_runs_and_differ_where_their_settings_do():
     # best_feasible, which come first and are not repeated)
     first = {name for name, jobs in paper.items() for j in jobs if j.ref.key in {r.ref.key for r in all_runs[:8]}}
     assert {"bio", "physical", "posterior_weighting", "best_training", "span_completed"} <= first
+    # within an experiment, the controllers take each reference in turn: the physical experiment's first
+    # three runs are its three controllers on its first reference
+    phys = [j for j in all_runs if j.config["reference"]["kind"] == "physical"]
+    assert len(phys) == len(paper["physical"]) == 60
+    assert len({str(j.config["reference"]) for j in phys[:3]}) == 1
+    assert {j.config["controller"]["method"] for j in phys[:3]} == {"era", "dmdc", "lopinf"}
     # the span plan: both training sets on the eight feasible references, nothing from ERA
     span = load_plan(ROOT / "pipelines" / "span.yaml")
     assert len(stages.control_jobs(span)[2]) == 16

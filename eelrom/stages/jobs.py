@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from ..config import ControlConfig, Plan, artifact_key
+from ..config import ControlConfig, Plan, artifact_key, canonical_json
 from ..errors import EelromError
 from ..store import ArtifactRef
 
@@ -190,20 +190,29 @@ def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
 def control_jobs(plan: Plan) -> tuple[list[Job], list[Job], list[Job]]:
     """(POD jobs, ROM jobs, control runs) of all the plan's control experiments, each artifact once.
 
-    The runs interleave the experiments (the first run of each, then the second, ...), so that a
-    plan stopped part way has some of every experiment to report.
+    The runs interleave the experiments (the first run of each, then the second, ...), and within an
+    experiment every controller runs a reference before any runs the next one, so that a plan stopped
+    part way has some of every experiment to report, with its controllers on the same references.
     """
     pods, roms, runs = {}, {}, {}
     for _, c in plan.control.experiment_configs():
         for spec in c.controllers:
             rj = rom_job(plan, spec.method, spec.r, list(spec.trials), pods)
             roms.setdefault(rj.ref.key, rj)
-    queues = [exp_runs for _, exp_runs in control_experiments(plan)]
+    queues = [_reference_major(exp_runs) for _, exp_runs in control_experiments(plan)]
     for i in range(max(map(len, queues), default=0)):
         for q in queues:
             if i < len(q):
                 runs.setdefault(q[i].ref.key, q[i])
     return list(pods.values()), list(roms.values()), list(runs.values())
+
+
+def _reference_major(runs: list[Job]) -> list[Job]:
+    """``runs`` grouped by reference, in the order the references first appear (stable within a group)."""
+    order: dict[str, int] = {}
+    for j in runs:
+        order.setdefault(canonical_json(j.config["reference"]), len(order))
+    return sorted(runs, key=lambda j: order[canonical_json(j.config["reference"])])
 
 
 def stage_jobs(plan: Plan, stage: str) -> dict[str, list[Job]]:
