@@ -167,6 +167,10 @@ def z_exaggeration(neutral: np.ndarray, reference: np.ndarray) -> float:
     return next((f for f in (5.0, 2.0) if f * z <= 0.5 * length), 1.0)
 
 
+def _z_label(exaggerate: float) -> str:
+    return f"z amplified x{exaggerate:g}" if exaggerate != 1 else "z not amplified"
+
+
 def overlay_figure(neutral, reference, runs: dict[str, np.ndarray], path: Path, title: str,
                    exaggerate: float | None = None, steps: np.ndarray | None = None):
     """Centerlines at a few instants (default: 6 over the run; z amplified, by :func:`z_exaggeration`
@@ -183,7 +187,7 @@ def overlay_figure(neutral, reference, runs: dict[str, np.ndarray], path: Path, 
         ax.set_ylabel(f"step {k}", fontsize=7)
     axes[0].legend(fontsize=6, ncol=len(runs) + 1, loc="upper center")
     head_left = neutral[0] < neutral[-2]
-    axes[-1].set_xlabel(f"x (mm), head at the {'left' if head_left else 'right'}; z amplified x{exaggerate:g}")
+    axes[-1].set_xlabel(f"x (mm), head at the {'left' if head_left else 'right'}; {_z_label(exaggerate)}")
     axes[0].set_title(title)
     return _save(fig, path)
 
@@ -231,7 +235,7 @@ def animation(neutral, reference, outputs, path: Path, title: str, frames: int =
     zmax = exaggerate * max(np.abs(reference[1::2]).max(), np.abs(outputs[1::2]).max(), 1e-6)
     ax.set_xlim(x0.min() - 50, x0.max() + 50)
     ax.set_ylim(-1.1 * zmax, 1.1 * zmax)
-    ax.set_xlabel(f"x (mm); z amplified x{exaggerate:g}")
+    ax.set_xlabel(f"x (mm); {_z_label(exaggerate)}")
     ax.legend(fontsize=7, loc="upper left")
     ks = np.linspace(0, outputs.shape[1] - 1, frames).astype(int)
 
