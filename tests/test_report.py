@@ -1,6 +1,8 @@
 """The report and the whole pipeline on the tiny plan, through the real CLI."""
 
+import os
 import re
+import socket
 
 import numpy as np
 import pytest
@@ -44,6 +46,10 @@ def test_tiny_plan_runs_every_stage_and_builds_the_report(tiny_run):
     assert "Estimation error by input coverage" in page and "figures/estimation_inside.png" in images
     assert "figures/estimation_outside.png" not in images and "0 of " in page
     assert "<th>reference input outside training span</th>" in page and "<td>0%</td>" in page
+    # the compute section counts the artifacts on disk and names this machine
+    n_trials = sum(1 for d in (store / "simulate").iterdir() if not d.name.startswith("."))
+    assert n_trials >= 2 and f"<td>simulate</td><td>{n_trials} of {n_trials}</td>" in page
+    assert f"Made on: {socket.gethostname()} ({os.cpu_count()} CPUs" in page
     # a rerun skips everything and rebuilds the same report
     again = run_cli("run", str(ROOT / "pipelines" / "tiny.yaml"), "--store", str(store), "--out", str(out),
                     "--executor", "sequential")

@@ -17,6 +17,7 @@ import numpy as np
 from .. import __version__, stages
 from ..config import Plan
 from ..estimation import OUTSIDE, input_span, outside_fraction
+from ..parallel import format_duration
 from ..store import ArtifactRef, ArtifactStore
 from . import figures as fg
 
@@ -116,6 +117,7 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
         sections.append(_section("Control: experiments compared", "controllers that appear in several "
                                  "feasible-reference experiments", ["control_experiments.png"]))
 
+    sections.append(_compute_section(plan, store))
     ours.update(_paper_control_numbers(store, [j for _, jobs in experiments for j in jobs]))
     comp = _table(["quantity", "paper", "eelrom (this store)"], [[q, p, ours.get(q, "not run")] for q, p in PAPER])
     sections.insert(0, _section("Paper vs eelrom", "numbers the paper reports beside eelrom's from this store", [], comp))
@@ -315,6 +317,20 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
     done = f"{len(all_arts)} of {len(planned)} planned runs complete" + (
         "" if len(all_arts) >= len(planned) else " (the figures and numbers cover these only)")
     return _section(f"Control: {name} ({kind} references)", note + done, imgs, table + fail_table)
+
+
+def _compute_section(plan: Plan, store: ArtifactStore) -> str:
+    """What the plan's complete artifacts cost: per stage the count and the summed and median
+    job wall time (each job in one worker), and the machines that made them."""
+    progress = stages.stage_progress(plan, store)
+    rows = [[p["stage"], f"{p['complete']} of {p['complete'] + p['partial'] + p['missing']}",
+             format_duration(p["total_seconds"]), "" if p["median_seconds"] is None
+             else format_duration(p["median_seconds"])] for p in progress]
+    machines = sorted(set().union(*(p["machines"] for p in progress)))
+    text = (f"The complete artifacts took {format_duration(sum(p['total_seconds'] for p in progress))} of job "
+            "wall time, each job in one worker (jobs run side by side take less elapsed time). Made on: "
+            + ("; ".join(machines) or "nothing yet") + ".")
+    return _section("Compute", text, [], _table(["stage", "complete", "job time, total", "median"], rows))
 
 
 def _reference_outside(store: ArtifactStore, run) -> float:

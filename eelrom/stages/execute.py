@@ -113,18 +113,22 @@ def job_seconds(art: Artifact) -> float:
 
 def stage_progress(plan: Plan, store: ArtifactStore) -> list[dict]:
     """Per artifact kind of the plan, in pipeline order: counts of complete, partial and missing
-    artifacts, the job seconds of the complete ones (total and median), and ``running``: the
-    fraction done of each partial artifact whose job records its progress (sorted)."""
+    artifacts, the job seconds of the complete ones (total and median), the machines that made
+    them (``machines``, a set of 'host (N CPUs, platform)'), and ``running``: the fraction done of
+    each partial artifact whose job records its progress (sorted)."""
     out: dict[str, dict] = {}
     for name, key, state in plan_status(plan, store):
         row = out.setdefault(name, {"stage": name, "complete": 0, "partial": 0, "missing": 0, "seconds": [],
-                                    "running": [], "invalid": ""})
+                                    "running": [], "invalid": "", "machines": set()})
         if state.startswith("invalid"):
             row["invalid"] = state
             continue
         row[state] += 1
         if state == "complete":
-            row["seconds"].append(job_seconds(store.open(ArtifactRef(name, key))))
+            art = store.open(ArtifactRef(name, key))
+            row["seconds"].append(job_seconds(art))
+            m = art.attrs.get("meta", {}).get("machine") or {}
+            row["machines"].add(f"{m.get('host', '?')} ({m.get('cpus', '?')} CPUs, {m.get('platform', '?')})")
         elif state == "partial" and (frac := store.progress(ArtifactRef(name, key))) is not None:
             row["running"].append(frac)
     for row in out.values():
