@@ -97,8 +97,10 @@ def test_report_renders_in_headless_chromium(tiny_run, tmp_path):
         pytest.skip("no Chromium here; the report test above checks every linked figure instead")
     out = tiny_run[1]
     shot = tmp_path / "shot.png"
-    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
-                    f"--screenshot={shot}", "--window-size=1200,4000", "--virtual-time-budget=5000",
+    # no background networking: on a machine without internet its refused connections slow the start
+    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--no-first-run",
+                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                    f"--user-data-dir={tmp_path / 'profile'}", f"--screenshot={shot}", "--window-size=1200,4000", "--virtual-time-budget=5000",
                     (out / "index.html").as_uri()], check=True, capture_output=True, timeout=120)
     pixels = imread(shot)[..., :3]
     ink = (pixels < 0.9).any(axis=-1).mean()  # share of non-white pixels
