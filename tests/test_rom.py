@@ -218,6 +218,9 @@ def test_dmdc_clips_q_to_the_rank_of_antagonistic_inputs():
     assert rom.metadata["q_requested"] == kk - 1
     assert rom.metadata["q"] == rom.metadata["omega_rank"] == n + 3  # 6 inputs of rank 3
     assert np.isfinite(rom.A).all() and np.abs(rom.B).max() < 1e6
+    # the kept singular values of Omega (from its Gram matrix) are the direct SVD's
+    direct = np.linalg.svd(np.vstack([x[:, :-1], u[:, :-1]]), compute_uv=False)[:n + 3]
+    assert np.allclose(rom.metadata["omega_singular_values"], direct, rtol=1e-8)
 
 
 def test_dmdc_in_pod_coordinates_equals_full_state_dmdc():

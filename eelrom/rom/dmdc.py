@@ -57,6 +57,16 @@ def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: flo
         so ``rtol`` should not go below ~1e-7)
     basis : POD basis of the states; the fit runs on ``Phi^T X`` (exact when it spans them)
     snapshots : ``positions`` (the study's), ``velocity`` or ``delay`` augmentation
+
+    Notes
+    -----
+    ``A`` and ``B`` divide by the ``q`` kept singular values of ``Omega``
+    (``metadata['omega_singular_values']``), so data perturbations along the smallest
+    are amplified by ``s_max / s_q``. The study's default keeps all of them down to
+    ``rtol``: on the desktop trial 40, whose 31st value is 1.0e-7 of the largest, a
+    1e-12 relative perturbation of the states moved the r = 2 ROM's first 300 Markov
+    parameters by 4%, and by 1e-5 with ``q = 22``
+    (``benchmarks/bench_dmdc_conditioning.py``, README).
     """
     if snapshots not in ("positions", "velocity", "delay"):
         raise ValueError(f"snapshots must be positions, velocity or delay, got {snapshots!r}")
@@ -104,5 +114,6 @@ def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: flo
     s_x, ux = s_x[:kx], ux[:, :kx]
     c = y_x @ (ux / s_x**2) @ (ux.T @ uh)
     meta = {"projection_rank": proj_rank, "snapshots": snapshots, "q_requested": q_req, "q": q_used,
-            "omega_rank": rank_o, "x_rank": kx, "singular_values": s_h.tolist()}
+            "omega_rank": rank_o, "x_rank": kx, "singular_values": s_h.tolist(),
+            "omega_singular_values": s_o.tolist()}
     return LinearROM(a, b, c, np.zeros((c.shape[0], b.shape[1])), dt, "dmdc", meta)
