@@ -1,8 +1,10 @@
 """Artifact store: atomic completion, resume, parallel equivalence, xarray compatibility."""
 
 import os
+import platform
 import shutil
 import signal
+import socket
 import time
 
 import numpy as np
@@ -177,8 +179,9 @@ def test_status_summarizes_each_stage(tmp_path, tiny_mesh_store):
     store = _copy_store(tiny_mesh_store, tmp_path / "s")
     progress = {p["stage"]: p for p in stages.stage_progress(_plan(), store)}
     assert progress["mesh"]["complete"] == 1 and progress["mesh"]["missing"] == 0
+    assert progress["mesh"]["machines"] == {f"{socket.gethostname()} ({os.cpu_count()} CPUs, {platform.platform()})"}
     assert progress["simulate"] == {"stage": "simulate", "complete": 0, "partial": 0, "missing": 2, "running": [],
-                                    "invalid": "", "total_seconds": 0.0, "median_seconds": None}
+                                    "invalid": "", "total_seconds": 0.0, "median_seconds": None, "machines": set()}
     r = run_cli("status", TINY, "--store", str(store.root))
     assert r.returncode == 0, r.stderr
     line = next(x for x in r.stdout.splitlines() if x.strip().startswith("simulate"))
