@@ -90,7 +90,9 @@ def estimation_figure(summary: list[dict], path: Path, subtitle: str = "") -> Pa
 
 
 def control_bars(labels: list[str], values: list[float], colors: list[str], title: str, path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(max(5, 0.5 * len(labels) + 2), 3.5))
+    """One bar per run; the figure grows with the number of bars and the longest (45-degree) label."""
+    longest = max((len(x) for x in labels), default=0)
+    fig, ax = plt.subplots(figsize=(max(5, 0.25 * len(labels) + 2), 2.8 + 0.045 * longest))
     ax.bar(range(len(labels)), values, color=colors)
     ax.axhline(1.0, color="k", ls=":", lw=1)
     ax.set_xticks(range(len(labels)), labels, rotation=45, ha="right", fontsize=7)
