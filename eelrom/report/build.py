@@ -257,12 +257,16 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
     kind = arts[0].attrs["reference_spec"]["kind"]
     synthetic = any(a.attrs.get("synthetic_reference") for a in arts)
     specs = [{k: v for k, v in a.attrs["reference_spec"].items() if k not in ("kind", "path", "sha256")} for a in arts]
-    labels = [f"{_label(a.attrs['controller'])} | " + ",".join(f"{k}={v}" for k, v in sp.items())
-              for a, sp in zip(arts, specs)]
-    varying = [k for k in specs[0] if len({str(sp.get(k)) for sp in specs}) > 1]  # the bars name only these
+    varying = [k for k in specs[0] if len({str(sp.get(k)) for sp in specs}) > 1]
+
+    def run_labels(keys=None):  # controller | reference spec (only ``keys`` of it, if given)
+        return [f"{_label(a.attrs['controller'])} | "
+                + ",".join(f"{k}={sp.get(k)}" for k in (sp if keys is None else keys)) for a, sp in zip(arts, specs)]
+
+    labels = run_labels()
     colors = [fg.COLORS[a.attrs["controller"]["method"]] for a in arts]
-    fg.control_bars([f"{_label(a.attrs['controller'])} | " + ",".join(f"{k}={sp.get(k)}" for k in varying)
-                     for a, sp in zip(arts, specs)], [a.attrs["e_r"] for a in arts], colors,
+    # the bars name only the reference keys that vary within the experiment
+    fg.control_bars(run_labels(varying), [a.attrs["e_r"] for a in arts], colors,
                     f"{name}: e_r per run ({kind} references)", fig_dir / f"{name}_er.png")
     imgs = [f"{name}_er.png"] + _sweep_images(arts, fig_dir, name)
     by_ctrl: dict[str, list] = {}
