@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test run reproduce bench clean
+.PHONY: install test run reproduce reproduce-quick bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,9 @@ run: $(STAMP)
 
 reproduce: $(STAMP)
 	$(BIN)/eelrom run pipelines/paper.yaml
+
+reproduce-quick: $(STAMP)
+	$(BIN)/eelrom run pipelines/paper-quick.yaml
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[bench]'

@@ -76,6 +76,11 @@ def test_experiments_share_identical_runs_and_differ_where_their_settings_do():
     assert len(phys) == len(paper["physical"]) == 60
     assert len({str(j.config["reference"]) for j in phys[:3]}) == 1
     assert {j.config["controller"]["method"] for j in phys[:3]} == {"era", "dmdc", "lopinf"}
+    # the same study on the quick mesh: every setting but the mesh's is the paper plan's
+    paper_plan, paper_quick = (load_plan(ROOT / "pipelines" / f) for f in ("paper.yaml", "paper-quick.yaml"))
+    for section in ("execution", "simulate", "train", "estimate", "control"):
+        assert getattr(paper_quick, section) == getattr(paper_plan, section), section
+    assert paper_quick.mesh == load_plan(ROOT / "pipelines" / "quick.yaml").mesh != paper_plan.mesh
     # the span plan: both training sets on the eight feasible references, nothing from ERA
     span = load_plan(ROOT / "pipelines" / "span.yaml")
     assert len(stages.control_jobs(span)[2]) == 16
