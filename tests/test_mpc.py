@@ -117,3 +117,17 @@ def test_a_failed_solve_applies_the_previous_plan_shifted_and_is_counted(monkeyp
     monkeypatch.setattr(BoxQP, "solve", solve)
     log = run_closed_loop(LinearPlant(rom), mpc, np.zeros((rom.r, rom.p)), np.zeros((rom.p, 20)), 8)
     assert log.status.all() and mpc.stats.failures == 1  # solving again once the solver works
+
+
+@pytest.mark.parametrize("feedthrough", [False, True])
+@pytest.mark.parametrize("antagonistic", [True, False])
+@pytest.mark.parametrize("horizon", [1, 2, 40])
+def test_hessian_product_through_the_model_equals_the_dense_hessian(feedthrough, antagonistic, horizon):
+    """The QP's H v by forward simulation and adjoint recursion equals the assembled H times v."""
+    rom = rom_fixture(seed=3, feedthrough=feedthrough)
+    mpc = MPC(rom, horizon=horizon, output_weights=np.linspace(0.0, 1.0, rom.p), input_weight=0.3,
+              rate_weight=0.7, u_max=1.0, antagonistic=antagonistic)
+    v = np.random.default_rng(4).standard_normal((mpc.H.shape[0], 3))
+    for col in v.T:
+        dense = mpc.H @ col
+        np.testing.assert_allclose(mpc.hessian_product(col), dense, rtol=0, atol=1e-12 * np.abs(dense).max())

@@ -22,6 +22,9 @@ handed to DAQP, set up on first use, and counted in ``fallbacks``.
 
 from __future__ import annotations
 
+import functools
+from typing import Callable
+
 import numpy as np
 import scipy.linalg as sl
 
@@ -36,10 +39,12 @@ class BoxQP:
     H : (n, n) symmetric positive definite
     lo, hi : (n,) or scalar bounds, lo < hi
     max_iter : active-set iterations before falling back to DAQP
+    hmul : ``v (n,) -> H v``, e.g. a structured product cheaper than the dense one (default ``H.dot``)
     """
 
-    def __init__(self, H: np.ndarray, lo, hi, max_iter: int = 30):
+    def __init__(self, H: np.ndarray, lo, hi, max_iter: int = 30, hmul: Callable[[np.ndarray], np.ndarray] | None = None):
         self.H = np.ascontiguousarray(H, dtype=float)
+        self.hmul = hmul if hmul is not None else self.H.dot
         n = self.H.shape[0]
         self.lo = np.broadcast_to(np.asarray(lo, float), (n,)).copy()
         self.hi = np.broadcast_to(np.asarray(hi, float), (n,)).copy()
@@ -65,11 +70,11 @@ class BoxQP:
         without it the guess is the unconstrained optimum's violated bounds.
         """
         f = np.asarray(f, float)
-        x_unc = -(self.Hinv @ f)
+        x_unc = functools.cache(lambda: -(self.Hinv @ f))  # one pass over H^-1, made only if an iteration needs it
         if active is None:
             s = np.zeros(len(f), np.int8)
-            s[x_unc > self.hi] = 1
-            s[x_unc < self.lo] = -1
+            s[x_unc() > self.hi] = 1
+            s[x_unc() < self.lo] = -1
         else:
             s = np.asarray(active, np.int8).copy()
         for _ in range(self.max_iter):
@@ -93,27 +98,28 @@ class BoxQP:
         act, free = np.flatnonzero(s), np.flatnonzero(s == 0)
         mu = np.zeros_like(f)
         if not len(act):
-            return x_unc.copy(), mu
+            return x_unc().copy(), mu
         x_a = np.where(s[act] > 0, self.hi[act], self.lo[act])
         if len(free) <= len(act):  # factor H_FF
             x = np.zeros_like(f)
             x[act] = x_a
             if len(free):  # full products instead of gathering H's F x A block (fewer bytes moved)
-                rhs = -(f[free] + (self.H @ x)[free])
+                rhs = -(f[free] + self.hmul(x)[free])
                 h_ff = self.H[np.ix_(free, free)]
                 x[free] = sl.cho_solve(sl.cho_factor(h_ff, lower=True, check_finite=False), rhs, check_finite=False)
-            mu[act] = -(self.H @ x + f)[act]
+            mu[act] = -(self.hmul(x) + f)[act]
         else:  # x = x_unc - (H^-1)_{:,A} z with (H^-1)_AA z = x_unc_A - x_A, and mu_A = z
             k_aa = self.Hinv[np.ix_(act, act)]
-            mu[act] = sl.cho_solve(sl.cho_factor(k_aa, lower=True, check_finite=False), x_unc[act] - x_a,
-                                   check_finite=False)
-            x = x_unc - self.Hinv @ mu
+            z = sl.cho_solve(sl.cho_factor(k_aa, lower=True, check_finite=False), x_unc()[act] - x_a,
+                             check_finite=False)
+            mu[act] = z
+            x = x_unc() - z @ self.Hinv[act]  # H^-1 is symmetric: its rows A, fewer than half of it
             x[act] = x_a
         return x, mu
 
     def _kkt_ok(self, x, f, s) -> bool:
         """The converged point's stationarity on the free set, from the true gradient."""
-        g = self.H @ x + f
+        g = self.hmul(x) + f
         scale = np.abs(f).max() + self._h_max * np.abs(x).max() + 1e-300
         return bool(np.abs(g[s == 0]).max(initial=0.0) <= 1e-8 * scale)
 

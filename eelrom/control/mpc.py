@@ -61,6 +61,30 @@ def _adjoint(at: np.ndarray, z: np.ndarray) -> np.ndarray:
     return lam
 
 
+@njit(cache=True)
+def _forced_outputs(a: np.ndarray, bt: np.ndarray, c: np.ndarray, w: np.ndarray, t: int) -> np.ndarray:
+    """``y_i = C x_i`` (p, t) for i = 1..t of ``x_{i+1} = A x_i + (B T) w_i`` from ``x_0 = 0``; w (>= t, nw)."""
+    r, nw, p = a.shape[0], bt.shape[1], c.shape[0]
+    y = np.empty((p, t))
+    x = np.zeros(r)
+    for i in range(t):
+        nxt = np.empty(r)
+        for k in range(r):
+            s = 0.0
+            for j in range(r):
+                s += a[k, j] * x[j]
+            for j in range(nw):
+                s += bt[k, j] * w[i, j]
+            nxt[k] = s
+        x = nxt
+        for k in range(p):
+            s = 0.0
+            for j in range(r):
+                s += c[k, j] * x[j]
+            y[k, i] = s
+    return y
+
+
 @dataclass
 class MPCStats:
     """Per-controller counters."""
@@ -153,7 +177,8 @@ class MPC:
         self._last = np.zeros((m, horizon))
         if not np.isfinite(self.H).all() or not np.isfinite(self.fx).all():
             raise EelromError(self._ill_posed())
-        self.qp = BoxQP(self.H, -self.u_max, self.u_max)
+        self._a, self._bt, self._c, self._dt, self._tt = np.ascontiguousarray(a), bt, np.ascontiguousarray(c), dt_, tt
+        self.qp = BoxQP(self.H, -self.u_max, self.u_max, hmul=self.hessian_product)
         self._active = None  # the last solve's active set, shifted one block to warm-start the next
 
     def _ill_posed(self) -> str:
@@ -179,6 +204,24 @@ class MPC:
         g[: self.T] = (self.btt @ lam).T  # input j: (B T)^T lam_{j+1}
         g[1:] += (self.dtw @ y).T[: self.n_blocks - 1]  # input j >= 1: (D T)^T W y_j
         return g.ravel()
+
+    def hessian_product(self, v: np.ndarray) -> np.ndarray:
+        """``H v`` (n,) through the model instead of the dense H: the plan's outputs by a forward
+        simulation, ``Gamma^T Q`` by the adjoint recursion, and the block-diagonal and
+        block-tridiagonal input terms. O(T (r^2 + p r)) operations on a few kB, where ``H @ v`` reads
+        all of H (18 MB at T = 499), which the QP did several times per iteration."""
+        w = v.reshape(self.n_blocks, self.nw)
+        y = _forced_outputs(self._a, self._bt, self._c, w, self.T)
+        if self.has_d:
+            y += self._dt @ w[1:self.T + 1].T  # y_i also holds D u_i, i = 1..T
+        g = self._gamma_t_q(y).reshape(self.n_blocks, self.nw) + self.c_u * w @ self._tt
+        dw = w.copy()  # S w: rates u_i - u_{i-1} (u_{-1} enters f, not H)
+        dw[1:] -= w[:-1]
+        if self.has_d:
+            dw[-1] = 0.0  # no rate term for u_T
+        dw[:-1] -= dw[1:]  # S^T (S w)
+        g += self.c_du * dw @ self._tt
+        return 2 * g.ravel()
 
     def gradient(self, x0: np.ndarray, yref: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
         """Linear term f (n,) of the QP for this step."""
