@@ -52,11 +52,16 @@ def reference(rom, steps, amp, seed=1):
     return rom.simulate(antagonistic_map(6) @ w)
 
 
-def run_eelrom(rom, horizon, steps, u_max, weights, amp=1.5):
-    """A receding-horizon loop on the ROM: per-solve seconds, setup seconds, failures, the QPs' f, the plans."""
+def run_eelrom(rom, horizon, steps, u_max, weights, amp=1.5, dense=False):
+    """A receding-horizon loop on the ROM: per-solve seconds, setup seconds, failures, the QPs' f, the plans.
+
+    ``dense``: the active-set solver's products ``H v`` with the assembled H (before session 11)
+    instead of through the model."""
     t0 = time.perf_counter()
     mpc = MPC(rom, horizon=horizon, output_weights=weights[0], input_weight=weights[1], rate_weight=weights[2],
               u_max=u_max)
+    if dense:
+        mpc.qp.hmul = mpc.H.dot
     setup = time.perf_counter() - t0
     yref = reference(rom, steps + horizon + 1, amp * u_max)
     x, u_prev, fs, ws = np.zeros(rom.r), np.zeros(6), [], []
@@ -172,11 +177,13 @@ def main():
     for horizon in (int(h) for h in args.horizons.split(",")):
         for label, amp in (("tracking", 1.5), ("saturated", args.saturated_amplitude)):
             t, setup, fails, mpc, fs, ws = run_eelrom(rom, horizon, args.steps, u_max, weights, amp)
+            t_dense = run_eelrom(rom, horizon, args.steps, u_max, weights, amp, dense=True)[0]
             td, gap = run_daqp_warm(mpc, fs, ws, u_max)
             at_bound = np.mean([np.mean(np.abs(w) >= u_max * (1 - 1e-9)) for w in ws])
             print(f"T = {horizon:3d} {label:9s} ({100 * at_bound:3.0f}% of inputs at a bound): eelrom median "
                   f"{1e3 * np.median(t):7.3f} ms, p99 {1e3 * np.percentile(t, 99):7.3f} ms (setup {setup:.2f} s, "
-                  f"{fails} failures, {mpc.qp.fallbacks} DAQP fallbacks, {args.steps} steps); DAQP warm median "
+                  f"{fails} failures, {mpc.qp.fallbacks} DAQP fallbacks, {args.steps} steps); with dense H v "
+                  f"{1e3 * np.median(t_dense):7.3f} ms; DAQP warm median "
                   f"{1e3 * np.median(td):7.3f} ms -> {np.median(td) / np.median(t):5.1f}x; objective gap {gap:.1e}",
                   flush=True)
             if label == "tracking":

@@ -15,9 +15,10 @@ without forming the (pT x n_w T) prediction matrix; per step only ``f`` changes,
     f = 2 [Fx x_0 - Gamma' Q y* - S' Rd e w_prev],
 
 and ``Gamma' Q y*`` is a backward (adjoint) recursion in the r-dimensional state
-space. The box QP is solved by the warm-started active-set method of
-``boxqp.BoxQP`` (DAQP as its fallback), starting from the previous step's
-active bounds shifted by one block.
+space; so is every product ``H v`` the solver needs (:meth:`MPC.hessian_product`),
+which then reads H only for the blocks it factors. The box QP is solved by the
+warm-started active-set method of ``boxqp.BoxQP`` (DAQP as its fallback),
+starting from the previous step's active bounds shifted by one block.
 """
 
 from __future__ import annotations
