@@ -17,7 +17,13 @@ which adds or drops one constraint per iteration, needed about seventy.
 
 The method can cycle on Hessians that are not M-matrices; after
 ``max_iter`` iterations (or if the answer fails its KKT check) the solve is
-handed to DAQP, set up on first use, and counted in ``fallbacks``.
+handed to DAQP, set up on first use, and counted in ``fallbacks``. Some QPs of
+an unstable ROM take 50-60 iterations, oscillating before they settle: on the
+first 300 QPs of a quick-mesh DMDc r = 18 loop (spectral radius 1.009, 99% of
+inputs at a bound) ``max_iter`` 30 sent 69 to DAQP and took 169 s, 100 sent
+33 and took 28 s, 300 sent 22 and took 29 s. (Judice & Pires' safeguard,
+single switches by Murty's rule after three iterations without progress, took
+266 s: too many single switches.)
 """
 
 from __future__ import annotations
@@ -42,7 +48,7 @@ class BoxQP:
     hmul : ``v (n,) -> H v``, e.g. a structured product cheaper than the dense one (default ``H.dot``)
     """
 
-    def __init__(self, H: np.ndarray, lo, hi, max_iter: int = 30, hmul: Callable[[np.ndarray], np.ndarray] | None = None):
+    def __init__(self, H: np.ndarray, lo, hi, max_iter: int = 100, hmul: Callable[[np.ndarray], np.ndarray] | None = None):
         self.H = np.ascontiguousarray(H, dtype=float)
         self.hmul = hmul if hmul is not None else self.H.dot
         n = self.H.shape[0]
