@@ -48,7 +48,8 @@ class BoxQP:
     hmul : ``v (n,) -> H v``, e.g. a structured product cheaper than the dense one (default ``H.dot``)
     """
 
-    def __init__(self, H: np.ndarray, lo, hi, max_iter: int = 100, hmul: Callable[[np.ndarray], np.ndarray] | None = None):
+    def __init__(self, H: np.ndarray, lo, hi, max_iter: int = 100,
+                 hmul: Callable[[np.ndarray], np.ndarray] | None = None):
         self.H = np.ascontiguousarray(H, dtype=float)
         self.hmul = hmul if hmul is not None else self.H.dot
         n = self.H.shape[0]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -70,33 +71,74 @@ def control_weights(cfg: dict, kind: str, p: int) -> np.ndarray:
     return w
 
 
+@dataclass
+class ControlProblem:
+    """What a control run needs besides the plant: its ROM, reference, weights and input bound.
+
+    Attributes
+    ----------
+    rom : the controller's LinearROM
+    reference : (p, steps + horizon + 1) centered reference
+    weights : (p,) output weights
+    input_scale : factor on the study's input weights ((A_H study / A_H here)^2)
+    u_max : input bound (kPa)
+    """
+
+    rom: object
+    reference: np.ndarray
+    weights: np.ndarray
+    input_scale: float
+    u_max: float
+
+    def controller(self, mpc_cfg: dict):
+        """The observer gain (r, p) and the MPC of ``mpc_cfg``; EelromError if this ROM gives none."""
+        from ..control import MPC
+        from ..estimation import luenberger_gain
+        from ..estimation.observer import default_poles
+
+        gain = luenberger_gain(self.rom, default_poles(self.rom.r, *mpc_cfg["poles"]))
+        mpc = MPC(self.rom, horizon=mpc_cfg["horizon"], output_weights=self.weights,
+                  input_weight=mpc_cfg["input_weight"] * self.input_scale,
+                  rate_weight=mpc_cfg["rate_weight"] * self.input_scale, u_max=self.u_max)
+        return gain, mpc
+
+
+def dataset_sim_config(data) -> SimulateConfig:
+    """The simulate settings a trial artifact was made with."""
+    return SimulateConfig.model_validate({k: v for k, v in data.config.items() if k != "trial"})
+
+
+def control_problem(store: ArtifactStore, job: Job) -> ControlProblem:
+    """The :class:`ControlProblem` of a control job, from its upstream artifacts."""
+    spec, mpc_cfg = job.config["reference"], job.config["mpc"]
+    rom = load_rom(store.open(job.upstream["rom"]))
+    data = store.open(job.upstream["dataset"])
+    dt = dataset_sim_config(data).integrator.dt
+    geometry = MeshConfig.model_validate(store.open(job.upstream["mesh"]).config).geometry
+    reference = control_reference(spec, store, job, mpc_cfg["steps"] + mpc_cfg["horizon"] + 1, dt, geometry)
+    # the study's weights are on inputs where A_H = 0.08
+    scale = (mpc_cfg["study_input_scale"] / float(data.attrs["amplitude_high"])) ** 2
+    return ControlProblem(rom, reference, control_weights(mpc_cfg, spec["kind"], rom.p), scale,
+                          float(data.attrs["u_max"]))
+
+
 def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
-    from ..control import MPC
     from ..control.loop import run_closed_loop
     from ..control.metrics import last_seconds, pointwise_rms_error, pointwise_tracking_error, tracking_error
-    from ..estimation import luenberger_gain
-    from ..estimation.observer import default_poles
     from ..robot.simulator import output_matrix
     from ..robot.trials import build_simulator
 
     cfg, spec, mpc_cfg = job.config, job.config["reference"], job.config["mpc"]
-    rom = load_rom(store.open(job.upstream["rom"]))
+    problem = control_problem(store, job)
+    rom, reference, u_max, scale = problem.rom, problem.reference, problem.u_max, problem.input_scale
     data = store.open(job.upstream["dataset"])
-    sim_cfg = SimulateConfig.model_validate({k: v for k, v in data.config.items() if k != "trial"})
-    mesh_art = store.open(job.upstream["mesh"])
-    mesh = load_mesh(mesh_art)
-    geometry = MeshConfig.model_validate(mesh_art.config).geometry
+    sim_cfg = dataset_sim_config(data)
+    mesh = load_mesh(store.open(job.upstream["mesh"]))
     y_neutral = data.load("neutral_output")
-    a_high, u_max = float(data.attrs["amplitude_high"]), float(data.attrs["u_max"])
-    steps, horizon, dt = mpc_cfg["steps"], mpc_cfg["horizon"], sim_cfg.integrator.dt
-    reference = control_reference(spec, store, job, steps + horizon + 1, dt, geometry)
-    scale = (mpc_cfg["study_input_scale"] / a_high) ** 2  # the study's weights are on inputs where A_H = 0.08
-    weights = control_weights(mpc_cfg, spec["kind"], rom.p)
+    steps, dt = mpc_cfg["steps"], sim_cfg.integrator.dt
     t0 = time.perf_counter()
     try:
-        gain = luenberger_gain(rom, default_poles(rom.r, *mpc_cfg["poles"]))
-        mpc = MPC(rom, horizon=horizon, output_weights=weights, input_weight=mpc_cfg["input_weight"] * scale,
-                  rate_weight=mpc_cfg["rate_weight"] * scale, u_max=u_max)
+        gain, mpc = problem.controller(mpc_cfg)
     except EelromError as exc:  # this ROM gives no controller: a recorded result of the sweep
         log(f"control {cfg['controller']}: no controller: {exc}")
         with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()},
