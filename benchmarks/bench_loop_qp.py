@@ -9,6 +9,7 @@ fallbacks and the largest deviation of the first planned input from the recorded
 one (the loop's inputs; rounding-level where the solver changed nothing but speed).
 
     python benchmarks/bench_loop_qp.py --plan paper-quick --store STORE [--runs 3] [--steps 300] [--method era]
+        [--keys KEY,KEY]
 
 The store must hold finished control runs of the plan (e.g. `make reproduce-quick`).
 Quoted in README.md ("Measured here").
@@ -54,14 +55,19 @@ def main():
     ap.add_argument("--runs", type=int, default=3, help="finished runs per method")
     ap.add_argument("--steps", type=int, default=300, help="QPs replayed per run")
     ap.add_argument("--method", default="era,dmdc,lopinf")
+    ap.add_argument("--keys", default="", help="comma-separated run keys to replay instead (eelrom status -a)")
     args = ap.parse_args()
-    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
+    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
+          f"python {platform.python_version()}")
     plan, store = load_plan(args.plan), ArtifactStore(args.store)
     done = [j for j in stages.control_jobs(plan)[2] if store.exists(j.ref)]
     if not done:
         raise SystemExit(f"no finished control run of plan '{plan.name}' in {args.store}")
-    for method in args.method.split(","):
-        runs = [j for j in done if j.config["controller"]["method"] == method][: args.runs]
+    keys = set(filter(None, args.keys.split(",")))
+    methods = args.method.split(",")
+    groups = [[j for j in done if j.ref.key in keys]] if keys else [
+        [j for j in done if j.config["controller"]["method"] == m][: args.runs] for m in methods]
+    for runs in groups:
         for job in runs:
             art = store.open(job.ref)
             if "inputs" not in art:
