@@ -121,12 +121,13 @@ def test_a_failed_solve_applies_the_previous_plan_shifted_and_is_counted(monkeyp
 
 @pytest.mark.parametrize("feedthrough", [False, True])
 @pytest.mark.parametrize("antagonistic", [True, False])
-@pytest.mark.parametrize("horizon", [1, 2, 40])
+@pytest.mark.parametrize("horizon", [1, 2, 40, 300])
 def test_hessian_product_through_the_model_equals_the_dense_hessian(feedthrough, antagonistic, horizon):
     """The QP's H v by forward simulation and adjoint recursion equals the assembled H times v."""
     rom = rom_fixture(seed=3, feedthrough=feedthrough)
     mpc = MPC(rom, horizon=horizon, output_weights=np.linspace(0.0, 1.0, rom.p), input_weight=0.3,
               rate_weight=0.7, u_max=1.0, antagonistic=antagonistic)
+    assert (mpc.qp.hmul == mpc.hessian_product) == (mpc.H.nbytes > MPC.DENSE_H_BYTES)
     v = np.random.default_rng(4).standard_normal((mpc.H.shape[0], 3))
     for col in v.T:
         dense = mpc.H @ col

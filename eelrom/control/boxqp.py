@@ -110,7 +110,7 @@ class BoxQP:
         if len(free) <= len(act):  # factor H_FF
             x = np.zeros_like(f)
             x[act] = x_a
-            if len(free):  # full products instead of gathering H's F x A block (fewer bytes moved)
+            if len(free):  # products H x instead of gathering H's F x A block
                 rhs = -(f[free] + self.hmul(x)[free])
                 h_ff = self.H[np.ix_(free, free)]
                 x[free] = sl.cho_solve(sl.cho_factor(h_ff, lower=True, check_finite=False), rhs, check_finite=False)

@@ -109,6 +109,9 @@ class MPC:
     antagonistic : optimize the m/2 independent channels of antagonistic pairs
     """
 
+    #: above this size of H the QP's products H v go through the model (2 MiB: one core's L2 here)
+    DENSE_H_BYTES = 2 ** 21
+
     def __init__(self, rom: LinearROM, *, horizon: int, output_weights, input_weight: float, rate_weight: float,
                  u_max: float, antagonistic: bool = True):
         if horizon < 1:
@@ -179,7 +182,10 @@ class MPC:
         if not np.isfinite(self.H).all() or not np.isfinite(self.fx).all():
             raise EelromError(self._ill_posed())
         self._a, self._bt, self._c, self._dt, self._tt = np.ascontiguousarray(a), bt, np.ascontiguousarray(c), dt_, tt
-        self.qp = BoxQP(self.H, -self.u_max, self.u_max, hmul=self.hessian_product)
+        # a dense H that stays in a core's cache is faster to multiply than the model (T = 50: 0.17 against
+        # 0.36 ms per solve); a larger one is not (T = 499, 18 MB: see hessian_product)
+        self.qp = BoxQP(self.H, -self.u_max, self.u_max,
+                        hmul=self.hessian_product if self.H.nbytes > self.DENSE_H_BYTES else None)
         self._active = None  # the last solve's active set, shifted one block to warm-start the next
 
     def _ill_posed(self) -> str:
