@@ -16,6 +16,9 @@ Measured on the 2-core machine (2026-12-13, session 6, one BLAS thread, nothing 
 T = 499 tracking median 1.70 ms against DAQP warm 2.42 ms (1.4x), 249x faster than cvxpy/Clarabel;
 T = 499 saturated (72% of inputs at a bound) 9.87 ms, p99 16.3 ms, against 60.2 ms (6.1x). At T = 50
 DAQP's compiled rank-one updates win: 0.15 ms against 0.05 ms tracking, 0.22 ms against 0.04 ms saturated.
+Session 11, products H v through the model at T = 499: tracking 2.01 ms (dense H v 3.02 ms), saturated
+7.35 ms (9.40 ms), DAQP 73.5 ms; at T = 50 the model's 0.36 ms against the dense 0.17 ms, so H that small
+stays dense (``MPC.DENSE_H_BYTES``).
 """
 
 from __future__ import annotations
