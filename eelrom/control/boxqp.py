@@ -21,9 +21,9 @@ handed to DAQP, set up on first use, and counted in ``fallbacks``. Some QPs of
 an unstable ROM take 50-60 iterations, oscillating before they settle: on the
 first 300 QPs of a quick-mesh DMDc r = 18 loop (spectral radius 1.009, 99% of
 inputs at a bound) ``max_iter`` 30 sent 69 to DAQP and took 169 s, 100 sent
-33 and took 28 s, 300 sent 22 and took 29 s. (Judice & Pires' safeguard,
-single switches by Murty's rule after three iterations without progress, took
-266 s: too many single switches.)
+33 and took 28 s (``benchmarks/bench_loop_qp.py``); in one-off runs, 300 sent
+22 and took 29 s, and Judice & Pires' safeguard (single switches by Murty's
+rule after three iterations without progress) took 266 s.
 """
 
 from __future__ import annotations
