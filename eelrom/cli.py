@@ -64,6 +64,8 @@ def _stage_command(stage: str, config, sets, store, force, quiet, executor, work
             summaries = stages.run_stage(stage, plan, st, ex, force=force, quiet=quiet)
     except EelromError as exc:
         _fail(exc)
+    except KeyboardInterrupt:
+        _interrupted()
     if not quiet:
         for s in summaries:
             out.print(str(s))
@@ -258,6 +260,8 @@ def run(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML or n
             summaries = stages.run_plan(plan, st, ex, force=force, quiet=quiet)
     except EelromError as exc:
         _fail(exc)
+    except KeyboardInterrupt:
+        _interrupted()
     from .report.build import build_report
 
     index = build_report(plan, st, Path(report_dir))
@@ -318,6 +322,43 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
     out.print(", ".join(f"{v} {k}" for k, v in counts.items()))
 
 
+@app.command()
+def verify(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML or name; default: every artifact "
+                                                                "in the store")] = None,
+           config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+           remove: Annotated[bool, typer.Option("--remove", help="delete the damaged artifacts, so that the "
+                                                "next run remakes them")] = False):
+    """Check complete artifacts against their manifests (every file's size and SHA-256); list the damaged.
+
+    Exits 1 when any is damaged (after --remove too), 0 when all are whole."""
+    from rich.markup import escape
+
+    from . import stages
+
+    try:
+        st = ArtifactStore(store)
+        refs = None
+        if plan_file or config:
+            plan = load_plan(plan_file or config, set)
+            refs = [j.ref for jobs in stages.plan_jobs(plan).values() for j in jobs]
+        checked = [r for r in (st.complete_refs() if refs is None else refs) if st.exists(r)]
+        bad = st.damaged(checked)
+    except EelromError as exc:
+        _fail(exc)
+    for ref, problems in bad:
+        action = "removed" if remove else "damaged"
+        if remove:
+            st.remove(ref)
+        out.print(f"[red]{action}[/] {ref}: {escape('; '.join(problems[:3]))}"
+                  + (f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""), highlight=False)
+    out.print(f"{len(checked) - len(bad)} of {len(checked)} complete artifacts in {st.root} are whole"
+              + (f"; {len(bad)} damaged" + (" and removed: rerun the plan to remake them" if remove else
+                                             ": `eelrom verify --remove` deletes them, a rerun remakes them")
+                 if bad else ""))
+    if bad:
+        raise typer.Exit(1)
+
+
 @app.callback(invoke_without_command=True)
 def _main(version: Annotated[bool, typer.Option("--version", help="print the version and exit")] = False):
     if version:
@@ -325,9 +366,24 @@ def _main(version: Annotated[bool, typer.Option("--version", help="print the ver
         raise typer.Exit(0)
 
 
-def main() -> None:  # pragma: no cover - entry point helper
-    app()
+def main() -> None:
+    """The ``eelrom`` entry point: the typer app, with the operating system's errors as one line."""
+    from .errors import describe_os_error
+
+    try:
+        app()
+    except OSError as exc:
+        console.print(f"[bold red]error:[/] {describe_os_error(exc)}; complete artifacts are kept",
+                      highlight=False, soft_wrap=True)
+        sys.exit(1)
+
+
+def _interrupted() -> None:
+    """Ctrl-C in a long command: one line, exit 130 (a writer removes its partial artifact as it unwinds)."""
+    console.print("interrupted: complete artifacts are kept and partial ones are never read; the same command "
+                  "resumes", highlight=False, soft_wrap=True)
+    raise typer.Exit(130)
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    main()

@@ -6,7 +6,7 @@ building block from ``configs/`` with ``base: <stage-dir>/<name>`` (for example
 merged on top. Every model forbids unknown keys, so a typo is an error that names
 the field.
 
-Units follow DESIGN.md: mm, s, kg, mN, kPa.
+Units: mm, s, kg, mN, kPa (docs/design.md).
 """
 
 from __future__ import annotations
@@ -113,8 +113,9 @@ class IntegratorConfig(Strict):
     """Backward Euler with one linearized solve per step (SOFA's EulerImplicitSolver)."""
 
     dt: float = Field(0.01, gt=0, le=0.1)
-    rayleigh_mass: float = Field(0.1, ge=0)
-    rayleigh_stiffness: float = Field(0.1, ge=0)
+    rayleigh_mass: float = Field(0.0, ge=0, description="Rayleigh damping alpha (1/s) of C = alpha M + beta K; "
+                                 "0 as the study's scene, whose only damping is backward Euler's own")
+    rayleigh_stiffness: float = Field(0.0, ge=0, description="Rayleigh damping beta (s); 0 as the study's scene")
     rotation: Literal["large", "polar"] = Field("polar", description="polar: rotation-invariant, moment-free (default); large: SOFA's edge frame")
     tangent: Literal["projected", "corotational"] = Field(
         "projected", description="projected: R K0 R^T with the element's rigid motions projected out, so the "
@@ -150,7 +151,9 @@ class TrialsConfig(Strict):
     """Table I of the paper: 5 frequencies x 8 amplitude patterns."""
 
     frequencies: list[float] = Field(default=[0.1, 0.3, 0.5, 1.0, 1.5])
-    phases_deg: tuple[float, float, float] = (0.0, 120.0, 240.0)
+    phases_deg: tuple[float, float, float] = Field(
+        (0.0, -120.0, -240.0), description="input phase of each segment (deg); the study's dataset (a wave "
+        "running head to tail); the paper's text prints 0, 120, 240 (profile 'paper')")
     amplitude_high: float | Literal["auto"] = Field(
         "auto", description="A_H in kPa, or 'auto' to calibrate it to target_bend_deg"
     )
@@ -308,12 +311,28 @@ BEST_CASE = [ControllerSpec(method="era", r=10, trials=[40]), ControllerSpec(met
              ControllerSpec(method="lopinf", r=18, trials=[40, 17, 36])]
 
 
+#: spellings of the bio wavenumber's unit accepted in a plan, and the unit each names
+WAVENUMBER_UNITS = {"waves_per_body_length": "waves_per_body_length", "per_body_length": "waves_per_body_length",
+                    "rad_per_body_length": "rad_per_body_length", "rad_per_mm": "rad_per_mm",
+                    "per_mm": "rad_per_mm"}
+
+
 class BioGrid(Strict):
+    """Tytell's gait ``z = A e^{alpha (s/L - 1)} sin(2 pi k s/L - 2 pi f t)``: one reference per (f, alpha, k)."""
+
     amplitude: float = Field(30.0, gt=0, description="tail-beat amplitude A (mm)")
-    alpha: list[float] = Field(default=[1.0, 3.5])
-    frequency: list[float] = Field(default=[0.5, 1.0])
-    wavenumber: list[float] = Field(default=[0.5, 1.0, 1.5])
-    wavenumber_unit: Literal["per_body_length", "per_mm"] = "per_body_length"
+    alpha: list[float] = Field(default=[1.0, 3.5], description="amplitude growth rate along the body")
+    frequency: list[float] = Field(default=[0.5, 1.0], description="tail-beat frequency f (Hz)")
+    wavenumber: list[float] = Field(default=[0.5, 1.0, 1.5], description="body wavenumber k, in wavenumber_unit")
+    wavenumber_unit: Literal["waves_per_body_length", "rad_per_body_length", "rad_per_mm"] = Field(
+        "waves_per_body_length", description="waves_per_body_length (k = 1: one wavelength head to tail; "
+        "also spelt per_body_length), rad_per_body_length (the study's script passes 6.28 k), or rad_per_mm "
+        "(also spelt per_mm)")
+
+    @field_validator("wavenumber_unit", mode="before")
+    @classmethod
+    def _unit_spelling(cls, v: Any) -> Any:
+        return WAVENUMBER_UNITS.get(v, v)
 
 
 class PhysicalGrid(Strict):
@@ -332,6 +351,7 @@ class ControlExperiment(Strict):
     controllers: list[ControllerSpec] | None = None
     weighting: Literal["equal", "posterior"] | None = None
     feasible_trials: list[int] | None = None
+    bio: BioGrid | None = None
 
 
 class ControlConfig(Strict):
@@ -342,8 +362,17 @@ class ControlConfig(Strict):
     feasible_trials: list[int] = Field(default=[4, 6, 12, 19, 22, 26, 33, 39])
     bio: BioGrid = BioGrid()
     physical: PhysicalGrid = PhysicalGrid()
-    steps: int = Field(1000, ge=1)
+    steps: int = Field(1000, ge=1, description="steps of a bio or physical run")
+    feasible_steps: int | None = Field(
+        None, ge=1, description="steps of a feasible-reference run; null: the longest run whose horizon stays "
+        "inside the reference trial (at most steps). A longer run holds the trial's last sample")
     horizon: int = Field(499, ge=1)
+    previous_input: Literal["applied", "zero"] = Field(
+        "applied", description="u_{-1} of each MPC solve: the input applied last step (the paper's equations), "
+        "or zero (the study's loop: the rate penalty then pulls the first input toward zero)")
+    observer_timing: Literal["predictor", "current"] = Field(
+        "predictor", description="predictor: the estimate seeding step k uses outputs up to k-1; current: "
+        "x_k = A x_{k-1} + B u_{k-1} + L (y_k - C x_{k-1} - D u_{k-1}), the study's loop")
     input_weight: float = Field(1500.0, ge=0, description="c_u on the study's input scale")
     rate_weight: float = Field(1600.0, ge=0, description="c_du on the study's input scale")
     output_weight: float = Field(0.6, ge=0, description="c_z on z of every scored point")
@@ -359,6 +388,12 @@ class ControlConfig(Strict):
         default=[], description="the study's sweeps, each the settings above with some replaced; "
         "empty: one experiment with the settings above")
 
+    @model_validator(mode="after")
+    def _disturbance_needs_predictor(self) -> "ControlConfig":
+        if self.disturbance_gain and self.observer_timing != "predictor":
+            raise ValueError("disturbance_gain > 0 needs observer_timing 'predictor'")
+        return self
+
     @field_validator("experiments")
     @classmethod
     def _unique_names(cls, v: list[ControlExperiment]) -> list[ControlExperiment]:
@@ -371,9 +406,9 @@ class ControlConfig(Strict):
         """(name, settings) of each experiment; one named after the reference if none are listed."""
         if not self.experiments:
             return [(self.reference, self)]
-        return [(e.name, self.model_copy(update={**e.model_dump(exclude={"name"}, exclude_none=True),
+        return [(e.name, self.model_copy(update={**e.model_dump(exclude={"name", "bio"}, exclude_none=True),
                                                  "controllers": e.controllers or self.controllers,
-                                                 "experiments": []}))
+                                                 "bio": e.bio or self.bio, "experiments": []}))
                 for e in self.experiments]
 
 
@@ -393,6 +428,9 @@ class Plan(Strict):
 
     name: str = "custom"
     description: str = ""
+    profile: Literal["eelrom", "paper", "study-code"] = Field(
+        "eelrom", description="where the paper's text and the study's code differ: eelrom's defaults, the "
+        "paper's text, or the study's code (configs/profile/<name>.yaml; docs/differences.md)")
     execution: ExecutionConfig = ExecutionConfig()
     mesh: MeshConfig = MeshConfig()
     simulate: SimulateConfig = SimulateConfig()
@@ -508,6 +546,23 @@ def _model_at(model: type[BaseModel], path: list[str]) -> type[BaseModel] | None
     return model
 
 
+def apply_profile(data: dict) -> dict:
+    """Merge the plan's ``profile`` (``configs/profile/<name>.yaml``) beneath its own sections.
+
+    A profile sets the choices where the paper's text and the study's code differ; what the
+    plan states itself, and ``--set``, win over it.
+    """
+    name = data.get("profile", "eelrom")
+    path = package_data_dir("configs") / "profile" / f"{name}.yaml"
+    if not isinstance(name, str) or not path.is_file():
+        return data  # the schema names the allowed profiles
+    profile = load_yaml(path)
+    out = dict(data)
+    for section, values in profile.items():
+        out[section] = deep_merge(values, out.get(section) or {})
+    return out
+
+
 def embedded_plan_path(name: str = "quick") -> Path:
     return package_data_dir("pipelines") / f"{name}.yaml"
 
@@ -536,6 +591,7 @@ def load_plan(path: str | Path | None = None, sets: list[str] | None = None,
                                   f"(sections: {', '.join(sorted(PLAN_KEYS))})")
             parts = [stage] + parts
         apply_set(data, parts, value)
+    data = apply_profile(data)
     data = {k: (resolve_bases(v) if isinstance(v, dict) and k in STAGE_SECTIONS + ("execution",) else v)
             for k, v in data.items()}
     try:

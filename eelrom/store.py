@@ -6,16 +6,26 @@ carry dimension names (``xarray.open_zarr`` opens it). It is written whole into
 is written last and the directory is then renamed into place, so a reader never
 sees a partial artifact: a directory at the final path is complete by
 construction, and the attribute is checked as a second guard.
+
+Just before the rename the writer records ``manifest.json``: every file of the
+artifact with its size and SHA-256. :meth:`ArtifactStore.open` checks the sizes
+each time and the checksums the first time a process opens an artifact, so a
+chunk that was removed, truncated or altered on disk ends the job with a
+:class:`DamagedArtifactError` naming the artifact instead of feeding zarr's fill
+value or a corrupt chunk to the next stage. ``EELROM_VERIFY=sizes`` skips the
+checksums (the sizes are always checked).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
 import shutil
 import socket
 import time
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,12 +35,72 @@ import numpy as np
 import zarr
 
 from . import __version__
-from .errors import MissingArtifactError
+from .errors import DamagedArtifactError, MissingArtifactError, StoreIOError, describe_os_error
 
 _counter = 0
 
 #: the file in a temporary artifact in which a running job records how far it is (removed on completion)
 PROGRESS_FILE = "progress.json"
+#: the file of a complete artifact that lists its other files with their sizes and SHA-256
+MANIFEST_FILE = "manifest.json"
+#: artifacts (paths) whose checksums this process has verified
+_verified: set[str] = set()
+# zarr lists every file of a group as a possible member and warns about the manifest, which is none
+warnings.filterwarnings("ignore", message=f"Object at {MANIFEST_FILE} is not recognized", module="zarr")
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _artifact_files(root: Path) -> list[Path]:
+    return sorted(p for p in root.rglob("*") if p.is_file() and p.name != MANIFEST_FILE)
+
+
+def write_manifest(root: Path) -> dict[str, list]:
+    """Record every file below ``root`` as ``{relative path: [size, sha256]}`` in its manifest.
+
+    Returns
+    -------
+    the manifest's ``files`` mapping
+    """
+    files = {p.relative_to(root).as_posix(): [p.stat().st_size, _sha256(p)] for p in _artifact_files(root)}
+    (root / MANIFEST_FILE).write_text(json.dumps({"algorithm": "sha256", "files": files}, sort_keys=True))
+    return files
+
+
+def manifest_problems(root: Path, checksums: bool = True) -> list[str]:
+    """What is wrong with the files of the artifact at ``root`` against its manifest (empty: none).
+
+    Returns
+    -------
+    one short phrase per problem, e.g. ``"states/c/0/1 is missing"``
+    """
+    try:
+        files = json.loads((root / MANIFEST_FILE).read_text())["files"]
+    except FileNotFoundError:
+        return [f"{MANIFEST_FILE} is missing"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return [f"{MANIFEST_FILE} is unreadable"]
+    problems = []
+    for rel, (size, digest) in files.items():
+        p = root / rel
+        try:
+            actual = p.stat().st_size
+        except OSError:
+            problems.append(f"{rel} is missing")
+            continue
+        if actual != size:
+            problems.append(f"{rel} has {actual} bytes instead of {size}")
+        elif checksums and _sha256(p) != digest:
+            problems.append(f"{rel} does not match its checksum")
+    extra = {p.relative_to(root).as_posix() for p in _artifact_files(root)} - set(files)
+    problems += [f"{rel} is not in the manifest" for rel in sorted(extra)]
+    return problems
 
 
 def machine_info() -> dict[str, Any]:
@@ -98,8 +168,6 @@ class ArtifactWriter:
         self.attrs: dict[str, Any] = {}
 
     def write(self, name: str, data: np.ndarray, dims: Sequence[str], chunks: Sequence[int] | None = None) -> None:
-        import warnings
-
         data = np.asarray(data)
         if data.ndim != len(dims):
             raise ValueError(f"array {name} has {data.ndim} dims but {len(dims)} names")
@@ -130,6 +198,21 @@ class ArtifactStore:
         #: when the job writing through this store began (``time.time()``); the runner of a job sets it
         #: so that an artifact's ``meta.seconds`` is the whole job's wall time, not only its writing
         self.job_started: float | None = None
+
+    def create(self) -> None:
+        """Make the store's directory (and its parents) if it does not exist.
+
+        Raises
+        ------
+        StoreIOError
+            If the path is a file or cannot be created.
+        """
+        if self.root.exists() and not self.root.is_dir():
+            raise StoreIOError(f"the store {self.root} is a file, not a directory; name a directory with --store")
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StoreIOError(f"cannot create the store {self.root}: {describe_os_error(exc)}") from None
 
     def path(self, ref: ArtifactRef) -> Path:
         return self.root / ref.stage / ref.key
@@ -164,12 +247,41 @@ class ArtifactStore:
             best = frac if best is None else max(best, frac)
         return best
 
-    def open(self, ref: ArtifactRef) -> Artifact:
+    def open(self, ref: ArtifactRef, verify: bool = True) -> Artifact:
+        """The complete artifact at ``ref``, its files checked against its manifest (see the module doc).
+
+        Raises
+        ------
+        MissingArtifactError
+            If it does not exist or is incomplete.
+        DamagedArtifactError
+            If a file is missing, has the wrong size or (first open in this process) the wrong checksum.
+        """
         if not self.exists(ref):
             how = f"; make it with `{ref.command}`" if ref.command else ""
             state = "is incomplete" if self.partial(ref) else "does not exist"
             raise MissingArtifactError(f"{ref.stage} artifact {ref.key} {state} in {self.root}{how}")
-        return Artifact(self.path(ref), ref)
+        path = self.path(ref)
+        if verify:
+            self.verify(ref)
+        return Artifact(path, ref)
+
+    def verify(self, ref: ArtifactRef, checksums: bool | None = None) -> None:
+        """Check the complete artifact at ``ref`` against its manifest; raises DamagedArtifactError.
+
+        ``checksums`` None: the first time this process checks ``ref`` unless ``EELROM_VERIFY=sizes``.
+        """
+        path = self.path(ref)
+        if checksums is None:
+            checksums = str(path) not in _verified and os.environ.get("EELROM_VERIFY", "all") != "sizes"
+        problems = manifest_problems(path, checksums)
+        if problems:
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise DamagedArtifactError(
+                f"{ref.stage} artifact {ref.key} in {self.root} is damaged: {problems[0]}{more}; remove it with "
+                f"`eelrom verify --remove` and rerun to remake it" + (f" (`{ref.command}`)" if ref.command else ""))
+        if checksums:
+            _verified.add(str(path))
 
     @contextmanager
     def writer(self, ref: ArtifactRef, *, config: Any, upstream: dict[str, str] | None = None,
@@ -195,7 +307,8 @@ class ArtifactStore:
                          **w.attrs.get("meta", {})},
             }))
             (tmp / PROGRESS_FILE).unlink(missing_ok=True)
-            w.group.attrs["complete"] = True  # written last
+            w.group.attrs["complete"] = True
+            write_manifest(tmp)  # last: it covers the attributes too
             if final.exists():
                 if not force and self.exists(ref):
                     shutil.rmtree(tmp)  # someone else completed it first: identical content
@@ -214,6 +327,33 @@ class ArtifactStore:
         for p in self.partial(ref):
             if _dead_writer(p):
                 shutil.rmtree(p, ignore_errors=True)
+
+    def complete_refs(self) -> list[ArtifactRef]:
+        """Every complete artifact in the store, by stage and key."""
+        if not self.root.is_dir():
+            return []
+        refs = [ArtifactRef(d.name, k) for d in sorted(self.root.iterdir()) if d.is_dir() and not d.name.startswith(".")
+                for k in self.list(d.name)]
+        return [r for r in refs if self.exists(r)]
+
+    def damaged(self, refs: Sequence[ArtifactRef] | None = None) -> list[tuple[ArtifactRef, list[str]]]:
+        """(ref, problems) of each complete artifact (of ``refs``, default all) whose files fail their
+        manifest, sizes and checksums."""
+        out = []
+        for ref in self.complete_refs() if refs is None else [r for r in refs if self.exists(r)]:
+            problems = manifest_problems(self.path(ref), checksums=True)
+            if problems:
+                out.append((ref, problems))
+            else:
+                _verified.add(str(self.path(ref)))
+        return out
+
+    def remove(self, ref: ArtifactRef) -> None:
+        """Delete an artifact (first renamed out of place, so no reader sees it half removed)."""
+        final = self.path(ref)
+        trash = final.parent / f".trash-{ref.key}-{os.getpid()}"
+        final.rename(trash)
+        shutil.rmtree(trash, ignore_errors=True)
 
     def list(self, stage: str) -> list[str]:
         d = self.root / stage

@@ -80,3 +80,44 @@ def test_cli_bad_config_exits_2_without_traceback(tmp_path, args, fragment):
     lines = [l for l in r.stderr.strip().splitlines() if l.strip()]
     assert len(lines) == 1 and fragment in " ".join(lines), r.stderr
     assert not (tmp_path / "s").exists() or not any((tmp_path / "s").rglob("zarr.json"))
+
+
+def test_profiles_set_the_choices_where_paper_and_study_code_differ_and_the_plan_wins():
+    from conftest import ROOT
+    from eelrom.config import load_plan
+    from eelrom.stages import plan_jobs
+
+    tiny = ROOT / "pipelines" / "tiny.yaml"
+    default, paper, study = (load_plan(tiny, [f"profile={p}"]) for p in ("eelrom", "paper", "study-code"))
+    assert default.simulate.trials.phases_deg == (0.0, -120.0, -240.0)
+    assert paper.simulate.trials.phases_deg == (0.0, 120.0, 240.0)
+    assert (paper.control.previous_input, paper.control.observer_timing) == ("applied", "predictor")
+    assert (study.control.previous_input, study.control.observer_timing) == ("zero", "current")
+    assert (paper.control.feasible_steps, study.control.feasible_steps, default.control.feasible_steps) == (1000, 500,
+                                                                                                         None)
+    assert default.simulate.integrator.rayleigh_mass == default.simulate.integrator.rayleigh_stiffness == 0.0
+    # what the plan or --set says wins over the profile
+    assert load_plan(tiny, ["profile=study-code", "control.previous_input=applied"]).control.previous_input == "applied"
+    # the profiles change the artifacts they should: the trials (phases) and the control runs
+    keys = {p: {s: {j.ref.key for j in js} for s, js in plan_jobs(pl).items()}
+            for p, pl in (("eelrom", default), ("paper", paper))}
+    assert keys["eelrom"]["mesh"] == keys["paper"]["mesh"]
+    assert not keys["eelrom"]["simulate"] & keys["paper"]["simulate"]
+    with pytest.raises(ConfigError, match="profile"):
+        load_plan(tiny, ["profile=matlab"])
+
+
+def test_feasible_runs_keep_the_horizon_inside_the_trial_by_default():
+    from conftest import ROOT
+    from eelrom.config import load_plan
+    from eelrom.stages.jobs import control_jobs
+
+    plan = load_plan(ROOT / "pipelines" / "paper.yaml")
+    runs = control_jobs(plan)[2]
+    steps = {r.config["reference"]["kind"]: r.config["mpc"]["steps"] for r in runs}
+    # 1000-step trials, T = 499: the longest run whose reference y*_{k+1..k+T} stays in the trial is 501 steps
+    assert steps == {"feasible": 501, "bio": 1000, "physical": 1000}
+    study = control_jobs(load_plan(ROOT / "pipelines" / "paper.yaml", ["profile=study-code"]))[2]
+    assert {r.config["mpc"]["steps"] for r in study if r.config["reference"]["kind"] == "feasible"} == {500}
+    bio = [r for r in runs if r.config["reference"]["kind"] == "bio"]
+    assert len(bio) == 36 and {r.config["reference"]["wavenumber_unit"] for r in bio} == {"waves_per_body_length"}

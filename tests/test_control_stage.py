@@ -59,17 +59,21 @@ def test_experiments_share_identical_runs_and_differ_where_their_settings_do():
     paper = dict(stages.control_experiments(load_plan(ROOT / "pipelines" / "paper.yaml")))
     assert {(j.config["controller"]["method"], j.config["controller"]["r"]) for j in paper["r_sweep"]} == {
         (m, r) for m in ("era", "dmdc", "lopinf") for r in (2, 10, 18)}
-    assert len(paper["best_feasible"]) == 3 * 8 and len(paper["bio"]) == 3 * 12 and len(paper["physical"]) == 3 * 20
+    assert len(paper["best_feasible"]) == 3 * 8 and len(paper["physical"]) == 3 * 20
+    # bio: the study's grid (alpha 3.5, 6 gaits) inside the paper's (alpha 1 and 3.5, 12 gaits), made once
+    assert len(paper["bio"]) == 3 * 6 and len(paper["bio_paper_grid"]) == 3 * 12
+    assert {j.ref.key for j in paper["bio"]} < {j.ref.key for j in paper["bio_paper_grid"]}
+    assert {j.config["reference"]["alpha"] for j in paper["bio"]} == {3.5}
     # Fig. 5d.i: the best-case controllers on their training trials; beyond the paper: trial 5 added
     assert {j.config["reference"]["trial"] for j in paper["best_training"]} == {40, 17, 36}
     assert len(paper["best_training"]) == 9 and len(paper["span_completed"]) == 8
     assert {tuple(j.config["controller"]["trials"]) for j in paper["span_completed"]} == {(40, 17, 36, 5)}
     all_runs = stages.control_jobs(load_plan(ROOT / "pipelines" / "paper.yaml"))[2]
     assert len(all_runs) == 241 and len({j.ref.key for j in all_runs}) == 241
-    # interleaved: the first eight runs start every experiment (r_sweep and data_sweep begin with runs of
+    # interleaved: the first nine runs start every experiment (r_sweep and data_sweep begin with runs of
     # best_feasible, which come first and are not repeated)
-    first = {name for name, jobs in paper.items() for j in jobs if j.ref.key in {r.ref.key for r in all_runs[:8]}}
-    assert {"bio", "physical", "posterior_weighting", "best_training", "span_completed"} <= first
+    first = {name for name, jobs in paper.items() for j in jobs if j.ref.key in {r.ref.key for r in all_runs[:9]}}
+    assert {"bio", "bio_paper_grid", "physical", "posterior_weighting", "best_training", "span_completed"} <= first
     # within an experiment, the controllers take each reference in turn: the physical experiment's first
     # three runs are its three controllers on its first reference
     phys = [j for j in all_runs if j.config["reference"]["kind"] == "physical"]

@@ -79,3 +79,33 @@ def test_disturbance_estimate_removes_the_offset_of_a_wrong_steady_state_gain():
                               disturbance_gain=g)
         errors[g] = tracking_error(reference[:, late], log.outputs[:, late])
     assert errors[0.2] < 0.1 * errors[0.0] and errors[0.2] < 0.01, errors
+
+
+def test_study_code_loop_timing_follows_its_recursions():
+    """observer_timing 'current' and previous_input 'zero' (the study's loop): the recorded estimates obey
+    x_k = (A - L C) x_{k-1} + (B - L D) u_{k-1} + L y_k from x_{-1} = 0, and every applied input is the
+    first input the MPC plans from that estimate with u_{-1} = 0, recomputed here solve by solve."""
+    rom = plant_rom(2)
+    steps, horizon = 30, 12
+    t = np.arange(steps + horizon + 1) * 0.01
+    ref = rom.simulate(antagonistic_map(6) @ (0.3 * np.stack([np.sin(2 * np.pi * t + ph) for ph in (0, 1, 2)])))
+    gain = luenberger_gain(rom)
+
+    def controller():
+        return MPC(rom, horizon=horizon, output_weights=np.tile([0.0, 1.0], 20), input_weight=1e-3,
+                   rate_weight=1.0, u_max=0.5)
+
+    log = run_closed_loop(LinearPlant(rom, x0=0.1 * np.ones(6)), controller(), gain, ref, steps,
+                          previous_input="zero", observer_timing="current")
+    a_lc, b_ld = rom.A - gain @ rom.C, rom.B - gain @ rom.D
+    x = np.zeros(6)
+    check = controller()
+    for k in range(steps):
+        x = (a_lc @ x + b_ld @ log.inputs[:, k - 1] if k else 0.0) + gain @ log.outputs[:, k]
+        assert np.allclose(log.estimates[:, k], x, atol=1e-12)
+        u0 = check.solve(x, ref[:, k + 1:k + 1 + horizon], np.zeros(6))[:, 0]
+        assert np.allclose(log.inputs[:, k], u0, atol=1e-8)
+    # the rate penalty against zero is not the one against the applied input: the two loops differ
+    applied = run_closed_loop(LinearPlant(rom, x0=0.1 * np.ones(6)), controller(), gain, ref, steps,
+                              observer_timing="current")
+    assert np.abs(applied.inputs - log.inputs).max() > 1e-3

@@ -14,15 +14,50 @@ def test_bio_reference_is_the_formula_at_equal_arc_length():
     assert y.shape == (40, 300)
     t = np.arange(300) * dt
     s = np.linspace(0, L, 20)
-    z_formula = 30.0 * np.exp(3.5 * (s[:, None] / L - 1)) * np.sin(1.5 * s[:, None] / L - 2 * np.pi * 1.0 * t)
+    z_formula = 30.0 * np.exp(3.5 * (s[:, None] / L - 1)) * np.sin(2 * np.pi * 1.5 * s[:, None] / L - 2 * np.pi * 1.0 * t)
     assert np.allclose(y[1::2], z_formula, atol=1e-9)
     # consecutive points are one arc-length step apart along the curve (chord <= arc, nearly equal)
     pts = np.stack([y[0::2], y[1::2]], axis=-1)
     chords = np.linalg.norm(np.diff(pts, axis=0), axis=-1)
     assert np.allclose(chords, L / 19, rtol=2e-3)
     assert np.all(np.diff(y[0::2], axis=0) < 0)  # tailward is -x
-    per_mm = bio_reference(10, dt, wavenumber=1.5 / L, wavenumber_unit="per_mm", length=L)
-    assert np.allclose(per_mm, bio_reference(10, dt, wavenumber=1.5, length=L), atol=1e-9)
+    # the same gait in the other units: 1.5 waves = 3 pi rad per body length = 3 pi / L rad per mm
+    for k, unit in [(3 * np.pi, "rad_per_body_length"), (3 * np.pi / L, "rad_per_mm")]:
+        other = bio_reference(10, dt, wavenumber=k, wavenumber_unit=unit, length=L)
+        assert np.allclose(other, bio_reference(10, dt, wavenumber=1.5, length=L), atol=1e-9)
+
+
+def test_bio_reference_at_one_wave_per_body_length_has_one_wavelength_and_travels_tailward():
+    """k = 1: at equal arc length the z profile (divided by its envelope) is one full sine period from
+    head to tail, and its crest moves tailward at f L / k mm/s."""
+    L, dt, f, alpha = 1117.0, 0.001, 0.5, 1.0
+    n_pts = 201
+    y = bio_reference(1001, dt, amplitude=30.0, alpha=alpha, frequency=f, wavenumber=1.0, length=L, n_points=n_pts)
+    s = np.linspace(0, L, n_pts)
+    carrier = y[1::2] / (30.0 * np.exp(alpha * (s[:, None] / L - 1)))
+    # one wavelength: the carrier at the head equals that at the tail, with two sign changes between
+    assert np.allclose(carrier[0], carrier[-1], atol=1e-9)
+    col = carrier[:, 137]
+    assert np.count_nonzero(np.diff(np.sign(col[np.abs(col) > 1e-9]))) == 2
+    # the crest (the carrier's maximum, refined by a parabola) travels at f L / k
+    def crest(c):
+        i = int(np.argmax(c))
+        i = min(max(i, 1), len(c) - 2)
+        a, b, d = c[i - 1], c[i], c[i + 1]
+        return s[i] + 0.5 * (a - d) / (a - 2 * b + d) * (s[1] - s[0])
+    t0, t1 = 100, 900  # 0.8 s apart: the crest moves 0.4 L, staying inside the body
+    speed = (crest(carrier[:, t1]) - crest(carrier[:, t0])) / ((t1 - t0) * dt)
+    assert speed == pytest.approx(f * L / 1.0, rel=1e-3)
+
+
+def test_bio_wavenumber_unit_spellings():
+    from eelrom.config import BioGrid
+
+    assert BioGrid(wavenumber_unit="per_body_length").wavenumber_unit == "waves_per_body_length"
+    assert BioGrid(wavenumber_unit="per_mm").wavenumber_unit == "rad_per_mm"
+    assert BioGrid().wavenumber_unit == "waves_per_body_length"
+    with pytest.raises(ValueError, match="wavenumber_unit"):
+        BioGrid(wavenumber_unit="degrees")
 
 
 def test_physical_recipe_gives_twenty_references_with_the_documented_gait():
@@ -110,11 +145,11 @@ def test_bio_and_physical_references_are_displacements_from_the_straight_body_at
     rest = rest_outputs(L, 20)
     assert np.allclose(rest[0::2], -np.linspace(0, L, 20)) and not rest[1::2].any()
     spec = {"kind": "bio", "amplitude": 0.0, "alpha": 1.0, "frequency": 0.5, "wavenumber": 1.0,
-            "wavenumber_unit": "per_body_length", "zero": "rest"}
+            "wavenumber_unit": "waves_per_body_length", "zero": "rest"}
     assert np.abs(control_reference(spec, None, None, n, dt, geometry)).max() < 1e-9
     y = control_reference({**spec, "amplitude": 30.0}, None, None, n, dt, geometry)
     s, t = np.linspace(0, L, 20)[:, None], np.arange(n) * dt
-    assert np.allclose(y[1::2], 30.0 * np.exp(s / L - 1) * np.sin(s / L - np.pi * t), atol=1e-9)
+    assert np.allclose(y[1::2], 30.0 * np.exp(s / L - 1) * np.sin(2 * np.pi * s / L - np.pi * t), atol=1e-9)
     assert np.abs(y[0::2]).max() < 0.05 * L  # x: only the curve's foreshortening
     phys = control_reference({"kind": "physical", "wavenumber": 1.0, "profile": "B", "frequency": 0.5, "lag": 0.15,
                               "zero": "rest"}, None, None, n, dt, geometry)

@@ -79,7 +79,11 @@ def test_table_one_inputs():
     assert u.shape == (6, 1001)
     assert np.allclose(u[1::2], -u[0::2])
     t = np.arange(1001) * 0.01
-    assert np.allclose(u[2], 40.0 * np.sin(2 * np.pi * 1.0 * t + 2 * np.pi / 3))
+    # the study's dataset: segment i lags segment i-1 by 120 deg, a wave running head to tail
+    assert np.allclose(u[2], 40.0 * np.sin(2 * np.pi * 1.0 * t - 2 * np.pi / 3))
+    assert np.allclose(u[4], 40.0 * np.sin(2 * np.pi * 1.0 * t - 4 * np.pi / 3))
+    paper = trial_inputs(39, 40.0, TrialsConfig(amplitude_high=40.0, phases_deg=(0, 120, 240)), 1000, 0.01)
+    assert np.allclose(paper[2], 40.0 * np.sin(2 * np.pi * 1.0 * t + 2 * np.pi / 3))
     assert np.abs(u).max() <= 40.0 + 1e-12
     low = trial_inputs(4, 40.0, cfg, 100, 0.01)
     assert np.abs(low[0]).max() == pytest.approx(10.0, rel=1e-3) and not low[2:].any()

@@ -351,34 +351,83 @@ def test_direct_markov_estimate_is_exact_for_one_input():
     assert np.allclose(mk, sys.markov_parameters(60), atol=1e-9)
 
 
-def test_era_markov_auto_takes_the_direct_estimate_while_it_is_stable(monkeypatch):
-    """One trial: the direct estimate, unless its realization is unstable; several trials: OKID."""
-    from eelrom.rom.era import STABLE_RADIUS
+def known_mimo_system(seed=0):
+    """A stable 6-state, 3-input, 4-output system with real and complex poles (|z| <= 0.95)."""
+    rng = np.random.default_rng(seed)
+    blocks = [np.array([[0.9 * np.cos(0.3), -0.9 * np.sin(0.3)], [0.9 * np.sin(0.3), 0.9 * np.cos(0.3)]]),
+              np.diag([0.95, -0.5]), np.diag([0.7, 0.2])]
+    a = np.zeros((6, 6))
+    for k, b in enumerate(blocks):
+        a[2 * k:2 * k + 2, 2 * k:2 * k + 2] = b
+    t = np.linalg.qr(rng.standard_normal((6, 6)))[0]
+    return LinearROM(t @ a @ t.T, rng.standard_normal((6, 3)), rng.standard_normal((4, 6)), np.zeros((4, 3)), 0.01)
 
-    sys = random_system(m=1)
-    rng = np.random.default_rng(6)
-    u = rng.standard_normal((1, 120))
-    one = fit_era(u, sys.simulate(u), r=4, dt=0.01, hankel_size=30)  # exact Markov parameters: stable
-    assert one.metadata["markov"] == "direct" and one.metadata["markov_requested"] == "auto"
-    assert np.abs(np.linalg.eigvals(one.A)).max() <= STABLE_RADIUS
-    two = [rng.standard_normal((1, 120)) for _ in range(2)]
-    pooled = fit_era(two, [sys.simulate(x) for x in two], r=4, dt=0.01, hankel_size=30, order=8)
-    assert pooled.metadata["markov"] == "okid"
 
-    # a direct realization above the radius limit is replaced by OKID's
+def test_era_default_recovers_a_known_mimo_system_from_white_noise():
+    """fit_era's default on 800 samples of white noise: the true Markov parameters to 1e-8 (the direct
+    Y U^+ estimate, which the default must not take here, is about 90% off)."""
+    sys = known_mimo_system()
+    u = np.random.default_rng(1).standard_normal((3, 800))
+    rom = fit_era(u, sys.simulate(u), r=6, dt=0.01)
+    assert rom.metadata["markov"] == "okid"
+    true = sys.markov_parameters(100)
+    assert np.abs(rom.markov_parameters(100) - true).max() < 1e-8 * np.abs(true).max()
+    direct = fit_era(u, sys.simulate(u), r=6, dt=0.01, markov="direct")
+    assert np.abs(direct.markov_parameters(100) - true).max() > 0.1 * np.abs(true).max()
+
+
+def test_era_default_recovers_a_known_system_from_antagonistic_six_chamber_noise():
+    sys = known_mimo_system(3)
+    t6 = np.zeros((6, 3))
+    for j in range(3):
+        t6[2 * j, j], t6[2 * j + 1, j] = 1.0, -1.0
+    rng = np.random.default_rng(2)
+    w = rng.standard_normal((3, 800))
+    rom = fit_era(t6 @ w, sys.simulate(w), r=6, dt=0.01)
+    assert rom.B.shape == (6, 6) and rom.metadata["markov"] == "okid"
+    w_new = rng.standard_normal((3, 300))
+    y_new = sys.simulate(w_new)
+    assert np.linalg.norm(rom.simulate(t6 @ w_new) - y_new) < 1e-8 * np.linalg.norm(y_new)
+
+
+def test_era_markov_auto_keeps_the_candidate_that_reproduces_the_training_data(monkeypatch):
+    """'auto' fits the direct (one trial) and the OKID estimate and keeps the realization with the
+    smaller training output error, recomputed here; an unstable one only if both are."""
     import eelrom.rom.era as era_module
 
-    radius = np.abs(np.linalg.eigvals(one.A)).max()
-    monkeypatch.setattr(era_module, "STABLE_RADIUS", radius - 1e-3)
-    fallback = fit_era(u, sys.simulate(u), r=4, dt=0.01, hankel_size=30, order=8)
-    assert fallback.metadata["markov"] == "okid"
-    assert np.allclose(fallback.simulate(u), sys.simulate(u), atol=1e-6)  # OKID is exact on this PE input
+    sys = random_system(r=4, m=1, seed=5)
+    t = np.arange(600) * 0.01
+    u = np.sin(2 * np.pi * 1.0 * t)[None]  # one sinusoid: not persistently exciting, as the study's trials
+    y = sys.simulate(u)
+    rom = fit_era(u, y, r=2, dt=0.01, hankel_size=100)
+    ev = rom.metadata["markov_evidence"]
+    assert set(ev) == {"direct", "okid"}
+    for name in ev:
+        cand = fit_era(u, y, r=2, dt=0.01, hankel_size=100, markov=name)
+        err = np.linalg.norm(y - cand.simulate(u)) / np.linalg.norm(y)
+        assert ev[name]["training_error"] == pytest.approx(err, rel=1e-9)
+    stable = [n for n in ev if ev[n]["spectral_radius"] <= era_module.STABLE_RADIUS] or list(ev)
+    assert rom.metadata["markov"] == min(stable, key=lambda n: ev[n]["training_error"])
+    assert (rom.metadata["markov"], ev["direct"]["spectral_radius"], ev["okid"]["spectral_radius"]) == (
+        "direct", pytest.approx(0.880, abs=1e-3), pytest.approx(0.989, abs=1e-3))
+    # a candidate above the radius limit is passed over while another is below it, however well it fits
+    monkeypatch.setattr(era_module, "_output_error", lambda r, us, ys: 0.0 if r.metadata["markov"] == "okid" else 1.0)
+    assert fit_era(u, y, r=2, dt=0.01, hankel_size=100).metadata["markov"] == "okid"
+    monkeypatch.setattr(era_module, "STABLE_RADIUS", 0.93)
+    assert fit_era(u, y, r=2, dt=0.01, hankel_size=100).metadata["markov"] == "direct"
+    monkeypatch.setattr(era_module, "STABLE_RADIUS", 0.5)  # both above: the error decides again
+    assert fit_era(u, y, r=2, dt=0.01, hankel_size=100).metadata["markov"] == "okid"
+    monkeypatch.undo()
+    # several trials: only OKID pools them
+    two = [u, np.sin(2 * np.pi * 0.5 * t)[None]]
+    pooled = fit_era(two, [sys.simulate(x) for x in two], r=2, dt=0.01, hankel_size=100)
+    assert pooled.metadata["markov"] == "okid" and set(pooled.metadata["markov_evidence"]) == {"okid"}
 
 
 def test_era_refuses_impossible_requests():
     sys = random_system()
     u = np.random.default_rng(0).standard_normal((3, 40))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="exceeds what a Hankel size"):
         fit_era(u, sys.simulate(u), r=200, dt=0.01)
     with pytest.raises(ValueError, match="one trial"):
         fit_era([u, u], [sys.simulate(u)] * 2, r=2, dt=0.01, markov="direct")

@@ -36,8 +36,14 @@ experiments:
   # equal vs posterior weighting of the best-case controllers (Fig. 5c)
   - name: posterior_weighting
     weighting: posterior
-  # bio-inspired gaits (Fig. 6) and physical-robot references, synthetic from the recipe (Fig. 7-8)
+  # bio-inspired gaits (Fig. 6) on the study's grid: its batch script runs alpha = 3.5 only
   - name: bio
     reference: bio
+    bio: {amplitude: 30.0, alpha: [3.5], frequency: [0.5, 1.0], wavenumber: [0.5, 1.0, 1.5]}
+  # the paper's Table II grid, alpha in {1, 3.5} (its alpha = 3.5 runs are the ones above)
+  - name: bio_paper_grid
+    reference: bio
+    bio: {amplitude: 30.0, alpha: [1.0, 3.5], frequency: [0.5, 1.0], wavenumber: [0.5, 1.0, 1.5]}
+  # physical-robot references, synthetic from the recipe (Fig. 7-8)
   - name: physical
     reference: physical

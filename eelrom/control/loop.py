@@ -71,16 +71,34 @@ class LinearPlant:
 
 
 def run_closed_loop(plant: Plant, mpc: MPC, gain: np.ndarray, reference: np.ndarray, steps: int,
-                    progress: Callable[[int], None] = lambda k: None, disturbance_gain: float = 0.0) -> LoopLog:
+                    progress: Callable[[int], None] = lambda k: None, disturbance_gain: float = 0.0,
+                    previous_input: str = "applied", observer_timing: str = "predictor") -> LoopLog:
     """Track ``reference`` (p, steps + T + 1), columns indexed by time step, for ``steps`` steps.
 
-    ``disturbance_gain`` in [0, 1): 0 is the study's loop; > 0 adds the output-disturbance estimate above.
+    Parameters
+    ----------
+    disturbance_gain : in [0, 1); 0 is the study's loop, > 0 adds the output-disturbance estimate above
+        (predictor timing only)
+    previous_input : "applied" (``u_{-1}`` of each solve is the input applied last step, the paper's
+        equations) or "zero" (the study's loop)
+    observer_timing : "predictor" (above) or "current": the estimate seeding step k is
+        ``x^_k = A x^_{k-1} + B u_{k-1} + L (y_k - C x^_{k-1} - D u_{k-1})`` from ``x^_{-1} = 0, u_{-1} = 0``,
+        the study's loop
+
+    Returns
+    -------
+    LoopLog ; ``estimates[:, k]`` is the estimate that seeded step k
     """
     if not 0.0 <= disturbance_gain < 1.0:
         raise ValueError(f"disturbance_gain must be in [0, 1), got {disturbance_gain}")
+    if previous_input not in ("applied", "zero") or observer_timing not in ("predictor", "current"):
+        raise ValueError(f"previous_input {previous_input!r} / observer_timing {observer_timing!r} unknown")
+    if disturbance_gain and observer_timing != "predictor":
+        raise ValueError("the disturbance estimate needs observer_timing 'predictor'")
     rom, horizon = mpc.rom, mpc.T
     if reference.shape[1] < steps + horizon + 1:
         raise ValueError(f"the reference needs {steps + horizon + 1} columns, has {reference.shape[1]}")
+    current = observer_timing == "current"
     y = np.full((rom.p, steps + 1), np.nan)
     u = np.full((rom.m, steps), np.nan)
     xh = np.full((rom.r, steps + 1), np.nan)
@@ -88,13 +106,17 @@ def run_closed_loop(plant: Plant, mpc: MPC, gain: np.ndarray, reference: np.ndar
     secs = np.full(steps, np.nan)
     status = np.ones(steps, np.int8)
     u_prev = np.zeros(rom.m)
+    zero_u = np.zeros(rom.m)
     d = np.zeros(rom.p)
     a_lc, b_ld = rom.A - gain @ rom.C, rom.B - gain @ rom.D
     for k in range(steps):
         y[:, k] = plant.output()
+        if current:  # the innovation of y_k against the previous estimate
+            xh[:, k] = (a_lc @ xh[:, k - 1] + b_ld @ u[:, k - 1] if k else 0.0) + gain @ y[:, k]
         failures = mpc.stats.failures
         t0 = time.perf_counter()
-        plan = mpc.solve(xh[:, k], reference[:, k + 1:k + 1 + horizon] - d[:, None], u_prev)
+        plan = mpc.solve(xh[:, k], reference[:, k + 1:k + 1 + horizon] - d[:, None],
+                         u_prev if previous_input == "applied" else zero_u)
         secs[k] = time.perf_counter() - t0
         status[k] = 0 if mpc.stats.failures > failures else 1
         u[:, k] = plan[:, 0]
@@ -104,8 +126,11 @@ def run_closed_loop(plant: Plant, mpc: MPC, gain: np.ndarray, reference: np.ndar
             return LoopLog(y, u, xh, secs, status, diverged_at=k, divergence=str(exc))
         if disturbance_gain:
             d += disturbance_gain * (y[:, k] - d - rom.C @ xh[:, k] - rom.D @ u[:, k])
-        xh[:, k + 1] = a_lc @ xh[:, k] + b_ld @ u[:, k] + gain @ (y[:, k] - d)
+        if not current:
+            xh[:, k + 1] = a_lc @ xh[:, k] + b_ld @ u[:, k] + gain @ (y[:, k] - d)
         u_prev = u[:, k]
         progress(k)
     y[:, steps] = plant.output()
+    if current:
+        xh[:, steps] = a_lc @ xh[:, steps - 1] + b_ld @ u[:, steps - 1] + gain @ y[:, steps]
     return LoopLog(y, u, xh, secs, status)

@@ -6,9 +6,10 @@ outputs (head tip at the origin, body toward -x); subtract the neutral output to
 center it. Point j rests at arc length ``s_j = j L / 19`` from the head tip.
 
 * feasible: outputs of dataset trials (they were realized, so they are feasible);
-* bio: Tytell's anguilliform kinematics ``z(s,t) = A e^{alpha (s/L - 1)} sin(k s/L - 2 pi f t)``
-  (k in radians per body length, as the study's code; ``wavenumber_unit="per_mm"``
-  uses ``k s``), with points at equal arc length along the curve;
+* bio: Tytell's anguilliform kinematics ``z(s,t) = A e^{alpha (s/L - 1)} sin(2 pi k s/L - 2 pi f t)``
+  with k in waves per body length (the study's script passes ``6.28 k`` into ``sin(k s/L - w t)``;
+  ``wavenumber_unit`` also takes radians per body length or per mm), with points at equal arc
+  length along the curve;
 * physical: a synthetic stand-in for the 20 thrust experiments of the physical robot,
   built by the same recipe the study used on its tracking data (see
   :func:`physical_reference`), or from real marker CSV files (:func:`load_marker_csv`).
@@ -60,15 +61,25 @@ def rest_outputs(length: float = 1117.0, n_points: int = 20) -> np.ndarray:
 
 def bio_reference(n_steps: int, dt: float, *, amplitude: float = 30.0, alpha: float = 1.0, frequency: float = 0.5,
                   wavenumber: float = 1.0, length: float = 1117.0, n_points: int = 20,
-                  wavenumber_unit: str = "per_body_length") -> np.ndarray:
-    """Tytell's traveling wave as outputs (2 n_points, n_steps)."""
+                  wavenumber_unit: str = "waves_per_body_length") -> np.ndarray:
+    """Tytell's traveling wave as outputs.
+
+    Parameters
+    ----------
+    wavenumber : k in ``wavenumber_unit``: waves_per_body_length (phase ``2 pi k s / L``; the crest
+        travels head to tail at ``f L / k`` mm/s), rad_per_body_length (``k s / L``) or rad_per_mm (``k s``)
+
+    Returns
+    -------
+    (2 n_points, n_steps) outputs ``[x_0, z_0, ...]``, points at equal arc length from the head tip
+    """
     t = np.arange(n_steps) * dt
-    if wavenumber_unit == "per_body_length":
-        phase_s = lambda s: wavenumber * s / length  # noqa: E731
-    elif wavenumber_unit == "per_mm":
-        phase_s = lambda s: wavenumber * s  # noqa: E731
-    else:
-        raise EelromError(f"wavenumber_unit '{wavenumber_unit}' is not per_body_length or per_mm")
+    radians_per_mm = {"waves_per_body_length": 2 * np.pi / length, "rad_per_body_length": 1.0 / length,
+                      "rad_per_mm": 1.0}.get(wavenumber_unit)
+    if radians_per_mm is None:
+        raise EelromError(f"wavenumber_unit '{wavenumber_unit}' is not waves_per_body_length, "
+                          f"rad_per_body_length or rad_per_mm")
+    phase_s = lambda s: wavenumber * radians_per_mm * s  # noqa: E731
 
     def z_of_s(s):
         return amplitude * np.exp(alpha * (s[:, None] / length - 1)) * np.sin(phase_s(s)[:, None] - 2 * np.pi * frequency * t[None, :])

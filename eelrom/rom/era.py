@@ -84,6 +84,39 @@ def direct_markov(u: np.ndarray, y: np.ndarray, n_markov: int) -> np.ndarray:
     return out
 
 
+def _output_error(rom: LinearROM, inputs: list[np.ndarray], outputs: list[np.ndarray]) -> float:
+    """Relative output error ``||Y - Y~||_F / ||Y||_F`` of the ROM's open-loop simulation over the trials."""
+    num = sum(float(np.linalg.norm(y - rom.simulate(u)) ** 2) for u, y in zip(inputs, outputs))
+    den = sum(float(np.linalg.norm(y) ** 2) for y in outputs)
+    return float(np.sqrt(num / den)) if den > 0 else float("inf")
+
+
+def choose_markov(inputs, outputs, *, r: int, dt: float, hankel_size: int | None = None, order: int | None = None,
+                  ridge: float = 0.0, rtol: float = 1e-9) -> LinearROM:
+    """``fit_era(markov='auto')``: fit the candidates (direct for one trial, OKID always), keep the one
+    whose realization reproduces the training trials best, preferring realizations whose spectral
+    radius is at most :data:`STABLE_RADIUS`.
+
+    Returns
+    -------
+    LinearROM ; ``metadata['markov_evidence']`` holds each candidate's training error and radius
+    """
+    us, ys = as_trial_list(inputs), as_trial_list(outputs)
+    candidates = {}
+    if len(us) == 1:
+        candidates["direct"] = fit_era(us, ys, r=r, dt=dt, hankel_size=hankel_size, markov="direct", rtol=rtol)
+    candidates["okid"] = fit_era(us, ys, r=r, dt=dt, hankel_size=hankel_size, order=order, markov="okid",
+                                 ridge=ridge, rtol=rtol)
+    evidence = {name: {"training_error": _output_error(rom, us, ys),
+                       "spectral_radius": float(np.abs(np.linalg.eigvals(rom.A)).max())}
+                for name, rom in candidates.items()}
+    stable = [n for n in candidates if evidence[n]["spectral_radius"] <= STABLE_RADIUS] or list(candidates)
+    best = min(stable, key=lambda n: evidence[n]["training_error"])
+    rom = candidates[best]
+    rom.metadata.update({"markov_requested": "auto", "markov_evidence": evidence})
+    return rom
+
+
 def era(markov: np.ndarray, r: int, hankel_size: int, dt: float) -> LinearROM:
     """Eigensystem realization of order r from Markov parameters (N, p, m), ``N >= 2 T_H + 1``."""
     n, p, m = markov.shape
@@ -120,21 +153,30 @@ def fit_era(inputs, outputs, *, r: int, dt: float, hankel_size: int | None = Non
     dt : sampling time
     hankel_size : T_H, default ``floor(K/2) - 1`` with K the shortest trial
     order : OKID observer order, default ``max(2 r, 10)`` clipped to the data
-    markov : 'okid', 'direct' (the paper's ``Y U^+``, one trial only), or 'auto': direct for one
-        trial unless its realization's spectral radius exceeds :data:`STABLE_RADIUS`, otherwise
-        OKID. On the study's single-sinusoid trials neither estimate is the impulse response (the
-        inputs are not persistently exciting); the direct one predicts held-out trials better
-        where its realization is stable (README, "How eelrom differs from the paper").
+    markov : 'okid', 'direct' (the paper's ``Y U^+``, one trial only), or 'auto': by evidence
+        (:func:`choose_markov`): each candidate's realization simulates the training trials and
+        the one with the smaller output error is kept, a realization with spectral radius above
+        :data:`STABLE_RADIUS` only when every candidate has one. On persistently exciting data
+        OKID's realization is the system and wins; on the study's single-sinusoid trials neither
+        estimate is the impulse response, and the error decides (docs/differences.md).
+
+    Returns
+    -------
+    LinearROM with ``metadata['markov']`` the estimate used
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> true = LinearROM(np.diag([0.9, 0.5]), rng.standard_normal((2, 1)), rng.standard_normal((3, 2)),
+    ...                  np.zeros((3, 1)), 0.01)
+    >>> u = rng.standard_normal((1, 400))
+    >>> rom = fit_era(u, true.simulate(u), r=2, dt=0.01)
+    >>> bool(np.allclose(rom.simulate(u), true.simulate(u), atol=1e-8))
+    True
     """
     if markov == "auto":
-        rom = None
-        if len(as_trial_list(inputs)) == 1:
-            rom = fit_era(inputs, outputs, r=r, dt=dt, hankel_size=hankel_size, markov="direct", rtol=rtol)
-        if rom is None or np.abs(np.linalg.eigvals(rom.A)).max() > STABLE_RADIUS:
-            rom = fit_era(inputs, outputs, r=r, dt=dt, hankel_size=hankel_size, order=order, markov="okid",
-                          ridge=ridge, rtol=rtol)
-        rom.metadata["markov_requested"] = "auto"
-        return rom
+        return choose_markov(inputs, outputs, r=r, dt=dt, hankel_size=hankel_size, order=order, ridge=ridge,
+                             rtol=rtol)
     if markov not in ("okid", "direct"):
         raise ValueError(f"markov must be auto, okid or direct, got {markov!r}")
     us, ys = as_trial_list(inputs), as_trial_list(outputs)

@@ -161,7 +161,9 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
                 log(f"control step {k + 1}/{steps}")
 
         logd = run_closed_loop(plant, mpc, gain, reference, steps, progress=progress,
-                               disturbance_gain=mpc_cfg["disturbance_gain"])
+                               disturbance_gain=mpc_cfg["disturbance_gain"],
+                               previous_input=mpc_cfg["previous_input"],
+                               observer_timing=mpc_cfg["observer_timing"])
         if logd.diverged_at is not None:
             log(f"control {cfg['controller']} on {spec}: the robot diverged at step {logd.diverged_at}")
         ref = reference[:, : steps + 1]

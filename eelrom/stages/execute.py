@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import Plan
-from ..errors import EelromError
+from ..errors import EelromError, StoreIOError, describe_os_error
 from ..parallel import Executor
 from ..store import Artifact, ArtifactRef, ArtifactStore
 from .closed_loop import make_control_run
@@ -42,7 +42,12 @@ def execute_job(store_root: str, job: Job, force: bool, quiet: bool = True) -> s
         if not store.exists(ref):
             store.open(ref)  # raises a MissingArtifactError naming the command
     store.job_started = time.time()
-    RUNNERS[job.ref.stage](store, job, force, (lambda s: None) if quiet else print)
+    try:
+        RUNNERS[job.ref.stage](store, job, force, (lambda s: None) if quiet else print)
+    except OSError as exc:
+        raise StoreIOError(f"writing {job.ref.stage} artifact {job.ref.key} failed: {describe_os_error(exc)}; "
+                           f"the complete artifacts in {store.root} are kept and the partial one was "
+                           f"removed") from None
     return "computed"
 
 
@@ -52,6 +57,7 @@ def run_jobs(store: ArtifactStore, jobs: list[Job], executor: Executor, force: b
     todo = [j for j in jobs if force or not store.exists(j.ref)]
     summary.skipped = [j.ref.key for j in jobs if j not in todo]
     if todo:
+        store.create()
         executor.check_shared_path(store.root)
         results = executor.map(execute_job, [(str(store.root), j, force, quiet or executor.kind != "sequential")
                                              for j in todo], description)

@@ -166,12 +166,25 @@ def reference_specs(c: ControlConfig) -> list[dict]:
     return [{**sp, "zero": "rest"} for sp in specs]
 
 
+def feasible_steps(c: ControlConfig, trial_steps: int) -> int:
+    """Steps of a feasible-reference run: ``c.feasible_steps``, or the longest run (at most ``c.steps``)
+    whose horizon stays inside a trial of ``trial_steps`` steps (its samples 0..trial_steps)."""
+    if c.feasible_steps is not None:
+        return c.feasible_steps
+    return min(c.steps, trial_steps - c.horizon) if trial_steps > c.horizon else c.steps
+
+
 def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
-    """(name, control runs) of each experiment of the plan; a run shared by experiments appears in each."""
+    """(name, control runs) of each experiment of the plan; a run shared by experiments appears in each.
+
+    A run's ``mpc`` settings hold the steps it runs: ``steps`` for bio and physical references,
+    :func:`feasible_steps` for feasible ones.
+    """
     out = []
     for name, c in plan.control.experiment_configs():
         mpc_cfg = c.model_dump(mode="json", exclude={"reference", "controllers", "feasible_trials", "bio",
-                                                      "physical", "experiments"})
+                                                      "physical", "experiments", "feasible_steps"})
+        feasible_cfg = {**mpc_cfg, "steps": feasible_steps(c, plan.simulate.steps)}
         runs = []
         for spec in c.controllers:
             rj = rom_job(plan, spec.method, spec.r, list(spec.trials), {})
@@ -181,7 +194,8 @@ def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
                 if ref["kind"] == "feasible":
                     _check_trials(plan, [ref["trial"]], "control.feasible_trials")
                     upstream["reference"] = trial_job(plan, ref["trial"]).ref
-                cfg = {"controller": spec.model_dump(mode="json"), "reference": ref, "mpc": mpc_cfg}
+                cfg = {"controller": spec.model_dump(mode="json"), "reference": ref,
+                       "mpc": feasible_cfg if ref["kind"] == "feasible" else mpc_cfg}
                 runs.append(_job("control", cfg, upstream, "eelrom control"))
         out.append((name, runs))
     return out
