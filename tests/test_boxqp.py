@@ -19,7 +19,7 @@ def problem(n=60, seed=0, spread=3.0):
 
 
 def cvxpy_box(h, f, lo, hi):
-    cp = pytest.importorskip("cvxpy")
+    import cvxpy as cp
     x = cp.Variable(len(f))
     prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(h)) + f @ x), [x >= lo, x <= hi])
     prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
@@ -59,7 +59,7 @@ def test_falls_back_to_daqp_when_the_active_set_method_does_not_converge():
     h, f, lo, hi = problem(seed=2)
     qp = BoxQP(h, lo, hi, max_iter=1)
     x, s = qp.solve(f)
-    daqp = pytest.importorskip("daqp")
+    import daqp
     ref, _, flag, _ = daqp.solve(h, f, np.zeros((0, len(f))), hi, lo)
     assert flag == 1 and qp.fallbacks == 1
     assert np.allclose(x, ref, atol=1e-9)

@@ -121,3 +121,15 @@ def test_feasible_runs_keep_the_horizon_inside_the_trial_by_default():
     assert {r.config["mpc"]["steps"] for r in study if r.config["reference"]["kind"] == "feasible"} == {500}
     bio = [r for r in runs if r.config["reference"]["kind"] == "bio"]
     assert len(bio) == 36 and {r.config["reference"]["wavenumber_unit"] for r in bio} == {"waves_per_body_length"}
+
+
+def test_plan_names_and_control_ref_resolve_on_the_command_line(tmp_path):
+    """`eelrom status paper` finds the bundled plan by name; `control --ref bio` replaces the experiments
+    (on an empty store it stops at the first missing upstream, naming the command that makes it)."""
+    r = run_cli("status", "paper", "--store", str(tmp_path / "s"), "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().endswith("missing") and "0 complete" in r.stdout
+    r = run_cli("control", "-c", "tiny", "--ref", "bio", "--store", str(tmp_path / "s"), "--quiet")
+    assert r.returncode == 1
+    assert "does not exist" in r.stderr and "make it with `eelrom" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

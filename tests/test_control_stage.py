@@ -89,3 +89,62 @@ def test_experiments_share_identical_runs_and_differ_where_their_settings_do():
     span = load_plan(ROOT / "pipelines" / "span.yaml")
     assert len(stages.control_jobs(span)[2]) == 16
     assert not [j for j in stages.train_jobs(span)[1] if j.config["method"] == "era"]
+
+
+def test_output_weights_weigh_z_only_posterior_points_and_not_the_clamped_head():
+    from eelrom.stages.closed_loop import control_weights
+
+    cfg = {"weighting": "equal", "output_weight": 0.6, "posterior_weight": 1.2}
+    w = control_weights(cfg, "feasible", 40)
+    assert np.array_equal(w[0::2], np.zeros(20)) and np.array_equal(w[1::2], np.full(20, 0.6))
+    post = control_weights({**cfg, "weighting": "posterior"}, "bio", 40)
+    assert np.array_equal(post[1::2], np.r_[np.zeros(10), np.full(10, 1.2)]) and not post[0::2].any()
+    phys = control_weights(cfg, "physical", 40)
+    assert np.array_equal(phys[1::2], np.r_[0.0, 0.0, np.full(18, 0.6)])
+
+
+def test_feasible_loop_applies_the_mpcs_plans_from_the_observers_estimates(trained):
+    """The best-case LOpInf controller of the tiny plan on a reference from its own training trial.
+    The study's weights act on inputs where A_H = 0.08, so here (A_H = 10 kPa) they are scaled by
+    (0.08 / 10)^2. Each recorded estimate follows the observer's recursion on the recorded outputs, and
+    each applied input is the first input the MPC plans from it, both recomputed here; the loop does
+    better than the do-nothing policy (e_r = 1 exactly, which a controller that outputs zeros scores)."""
+    from eelrom.stages.closed_loop import control_problem
+
+    plan0, store = trained
+    plan = load_plan(TINY, ["simulate.steps=40", "simulate.run_trials=[40,17,36]", "control.experiments=[]",
+                            "control.steps=30", "control.horizon=8"])
+    with Executor(quiet=True) as ex:
+        stages.run_stage("control", plan, store, ex, quiet=True)
+    job = stages.stage_jobs(plan, "control")["control"][0]
+    assert job.config["mpc"]["steps"] == 30  # 40-step trial, T = 8: the run stays inside the reference
+    problem = control_problem(store, job)
+    assert problem.input_scale == pytest.approx((0.08 / 10.0) ** 2, rel=1e-12)
+    gain, mpc = problem.controller(job.config["mpc"])
+    rom = problem.rom
+    art = store.open(job.ref)
+    y, u, xh = art.load("outputs"), art.load("inputs"), art.load("estimates")
+    x = np.zeros(rom.r)
+    for k in range(30):
+        assert np.allclose(xh[:, k], x, atol=1e-9 * max(1.0, np.abs(x).max()))
+        plan_k = mpc.solve(x, problem.reference[:, k + 1:k + 9], u[:, k - 1] if k else np.zeros(rom.m))
+        assert np.allclose(u[:, k], plan_k[:, 0], atol=1e-7 * problem.u_max)
+        x = rom.A @ x + rom.B @ u[:, k] + gain @ (y[:, k] - rom.C @ x - rom.D @ u[:, k])
+    assert np.abs(u).max() > 0 and art.attrs["e_r"] < 0.95
+
+
+def test_physical_runs_score_the_last_five_seconds_without_the_clamped_points(trained):
+    from eelrom.control.metrics import tracking_error
+
+    plan0, store = trained
+    plan = load_plan(TINY, ["simulate.steps=40", "simulate.run_trials=[40,17,36]", "control.reference=physical",
+                            "control.experiments=[]", "control.steps=1000", "control.horizon=4",
+                            "control.physical.wavenumber=[1.0]", "control.physical.profile=[B]"])
+    with Executor(quiet=True) as ex:
+        stages.run_stage("control", plan, store, ex, quiet=True)
+    art = store.open(stages.stage_jobs(plan, "control")["control"][0].ref)
+    y, ref = art.load("outputs"), art.load("reference")
+    last5 = slice(1001 - 500, 1001)
+    assert art.attrs["e_r"] == pytest.approx(tracking_error(ref, y, points=range(2, 20), window=last5), rel=1e-12)
+    assert art.attrs["e_r"] != pytest.approx(tracking_error(ref, y, points=range(2, 20)), rel=1e-6)
+    assert np.isnan(art.attrs["e_r_point"][:2]).all()  # the clamped head asks no motion: undefined

@@ -51,10 +51,20 @@ def test_luenberger_with_rank_deficient_c_and_unplaceable_poles():
         luenberger_gain(blind, poles=[0.1, 0.2])
 
 
-def test_kalman_gain_is_stabilizing():
+def test_kalman_gain_equals_python_controls_dlqe():
+    """The steady-state predictor gain equals python-control's dlqe (same Q, R, G = I) to 1e-8, and
+    so do the estimator poles; the gain is not zero (the model is stable, so a zero gain would also
+    give a stable error)."""
+    import control
+
     rom = position_observed_model()
-    gain = kalman_gain(rom, 1e-3, 1e-2)
-    assert np.abs(np.linalg.eigvals(rom.A - gain @ rom.C)).max() < 1
+    for q, r in [(1e-3, 1e-2), (1.0, 1e-4)]:
+        gain = kalman_gain(rom, q, r)
+        ref, _, poles = control.dlqe(rom.A, np.eye(rom.r), rom.C, q * np.eye(rom.r), r * np.eye(rom.p))
+        assert np.abs(gain - ref).max() < 1e-8 * np.abs(ref).max()  # two DARE solvers: round-off
+        assert np.allclose(np.sort_complex(np.linalg.eigvals(rom.A - gain @ rom.C)), np.sort_complex(poles),
+                           atol=1e-8)
+        assert np.abs(gain).max() > 1e-2
 
 
 def test_estimation_laws():

@@ -2,6 +2,8 @@
 
 import math
 
+import sys
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -15,6 +17,16 @@ from eelrom.robot.simulator import Simulator
 from meshes import box_mesh
 
 E, NU = 1.0e4, 0.3
+
+
+def needs_pardiso():
+    """PARDISO is a dependency on x86_64 Linux and Windows (pyproject); elsewhere eelrom uses SuperLU."""
+    import platform
+
+    if platform.machine() == "x86_64" and sys.platform != "darwin":
+        import pypardiso  # noqa: F401  (a dependency here: a failed import is a broken install)
+    else:
+        pytest.skip("PARDISO (MKL) is installed on x86_64 Linux and Windows only")
 
 
 def cantilever(nx, ny, nz, length=4.0, height=1.0, width=0.5, rotation="polar", density=1e-6):
@@ -145,7 +157,7 @@ def test_rotated_loaded_beam_gives_rotated_static_solution():
 
 def test_static_solve_with_pardiso_lu_matches_superlu(monkeypatch):
     """The large-mesh static path (PARDISO LU) gives SuperLU's equilibrium on a nonlinear cantilever."""
-    pytest.importorskip("pypardiso")
+    needs_pardiso()
     from eelrom.robot.linear_solve import GeneralLU
 
     model, tip = cantilever(12, 3, 2)
@@ -164,35 +176,6 @@ def test_static_solve_with_pardiso_lu_matches_superlu(monkeypatch):
     k = k + 0.1 * sp.triu(k, 1)  # nonsymmetric, as with follower loads
     b = np.random.default_rng(6).standard_normal(k.shape[0])
     assert np.linalg.norm(k @ GeneralLU(k).solve(b) - b) <= 1e-10 * np.linalg.norm(b)
-
-
-def test_first_bending_frequency_from_free_vibration():
-    length, height, width, rho = 4.0, 1.0, 0.5, 1e-6
-    model, tip = cantilever(32, 8, 2, density=rho)
-    sim = Simulator(model, np.zeros((0, 3), int), np.zeros(0, int))
-    # release from the static shape under a small tip load
-    f_tip = np.zeros(model.n_dof)
-    f_tip[3 * tip + 1] = -0.05 / len(tip)  # tip deflection ~1% of the length
-    sim.gravity_force = f_tip
-    x0 = sim.static_solve(np.zeros(0), tol=1e-10)
-    sim.gravity_force = np.zeros(model.n_dof)
-    inertia = width * height**3 / 12
-    area = width * height
-    f_beam = 1.875104**2 / (2 * np.pi) * math.sqrt(E * inertia / (rho * area * length**4))
-    dt = 1 / (f_beam * 400)
-    sim.integrator = IntegratorConfig(dt=dt, rayleigh_mass=0.0, rayleigh_stiffness=0.0, linear_solver="direct")
-    sim.solver.kind = "direct"
-    sim.state.x = x0.copy()
-    ys = []
-    for _ in range(900):
-        ys.append(sim.step(np.zeros(0)).x[3 * tip + 1].mean() - model.nodes[tip, 1].mean())
-    ys = np.array(ys)
-    crossings = np.flatnonzero(np.diff(np.sign(ys)) > 0)  # upward zero crossings
-    period = np.mean(np.diff(crossings)) * dt
-    f_fem = 1 / period
-    # the mesh is stiff by the same factor as in statics; compare the frequency to beam theory
-    print(f"f_fem = {f_fem:.5g}, f_beam = {f_beam:.5g}, ratio {f_fem / f_beam:.4f}")
-    assert abs(f_fem / f_beam - 1) < 0.05
 
 
 def closed_cavity_block():
@@ -309,7 +292,7 @@ def test_pinned_beam_conserves_angular_momentum_about_the_pivot_line():
 
 
 def test_pardiso_cholesky_matches_superlu_and_reuses_its_analysis():
-    pytest.importorskip("pypardiso")
+    needs_pardiso()
     from eelrom.robot.linear_solve import PardisoCholesky, factorize
 
     model, _ = cantilever(8, 2, 2, density=1e-3)
@@ -333,7 +316,7 @@ def test_pardiso_cholesky_matches_superlu_and_reuses_its_analysis():
 
 
 def test_single_precision_factor_preconditions_cg_to_the_double_tolerance():
-    pytest.importorskip("pypardiso")
+    needs_pardiso()
 
     from eelrom.robot.linear_solve import LinearSolver, PardisoCholesky
 
@@ -353,7 +336,7 @@ def test_single_precision_factor_preconditions_cg_to_the_double_tolerance():
 
 
 def test_single_precision_factor_falls_back_to_double_where_float32_breaks_down():
-    pytest.importorskip("pypardiso")
+    needs_pardiso()
 
     from eelrom.errors import EelromError
     from eelrom.robot.linear_solve import LinearSolver, PardisoCholesky

@@ -20,7 +20,7 @@ def rom_fixture(seed=0, r=6, p=8, feedthrough=False):
 
 def cvxpy_mpc(rom, horizon, w_y, c_u, c_du, u_max, x0, yref, u_prev):
     """The study's formulation: states as variables, antagonistic coupling as equalities."""
-    cp = pytest.importorskip("cvxpy")
+    import cvxpy as cp
     tu = horizon + 1 if np.abs(rom.D).max() > 0 else horizon
     u = cp.Variable((rom.m, tu))
     x = cp.Variable((rom.r, horizon + 1))

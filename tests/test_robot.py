@@ -150,3 +150,66 @@ def test_ribbed_chambers_are_slots_with_the_slot_fraction_of_the_smooth_volume(t
         graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(mesh.nodes),) * 2)
         n_parts, labels = connected_components(graph, directed=False)
         assert len(np.unique(labels[np.unique(tris)])) == 4
+
+
+def test_segment_bend_is_the_rotation_of_the_posterior_couple_relative_to_the_anterior_end(tiny):
+    """Closed form: rotating segment 1's couple rigidly by theta in the x-z plane (from +x toward +z)
+    reads theta; a rigid rotation of the whole body reads zero."""
+    mesh, plan = tiny
+    g = plan.mesh.geometry
+    nodes = mesh.nodes
+    clo, chi = g.couples[0]
+    back = (nodes[:, 0] >= clo) & (nodes[:, 0] <= chi)
+
+    def rotated(x, theta, centre):
+        c, s = np.cos(theta), np.sin(theta)
+        out = x.copy()
+        dx, dz = x[:, 0] - centre[0], x[:, 2] - centre[2]
+        out[:, 0], out[:, 2] = centre[0] + c * dx - s * dz, centre[2] + s * dx + c * dz
+        return out
+
+    for deg in (-20.0, 5.0, 35.0):
+        x = nodes.copy()
+        x[back] = rotated(nodes[back], np.radians(deg), nodes[back].mean(0) + [10.0, 0.0, 3.0])
+        assert segment_bend_deg(x.ravel(), mesh, 0, g) == pytest.approx(deg, abs=1e-9)
+        whole = rotated(nodes, np.radians(deg), np.array([-300.0, 0.0, 20.0]))
+        assert segment_bend_deg(whole.ravel(), mesh, 0, g) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_amplitude_high_auto_calibrates_through_the_simulate_stage(tmp_path, tiny_mesh_store):
+    """The setting every real plan uses: the simulate stage makes the calibration artifact first, the
+    trial's amplitude is its A_H, and A_H's static load bends segment 1 by the target."""
+    import shutil
+
+    from eelrom.parallel import Executor
+    from eelrom.stages import load_mesh
+
+    root = tmp_path / "s"
+    shutil.copytree(tiny_mesh_store, root)
+    plan = load_plan(TINY, ["simulate.trials.amplitude_high=auto", "simulate.trials.target_bend_deg=3.0",
+                            "simulate.run_trials=[39]", "simulate.steps=5"])
+    store = ArtifactStore(root)
+    with Executor(quiet=True) as ex:
+        stages.run_stage("simulate", plan, store, ex, quiet=True)
+    cal = store.open(stages.calibration_job(plan).ref).attrs["calibration"]
+    trial = store.open(stages.trial_job(plan, 39).ref)
+    a_h = cal["amplitude_high"]
+    assert trial.attrs["amplitude_high"] == pytest.approx(a_h)
+    assert trial.attrs["u_max"] == pytest.approx(plan.simulate.trials.umax_ratio * a_h)
+    assert np.abs(trial.load("inputs")).max() <= a_h * (1 + 1e-12)  # trial 39: H on all segments
+    mesh = load_mesh(store.open(stages.mesh_jobs(plan)[0].ref))
+    sim = build_simulator(mesh, plan.simulate)
+    x = sim.static_solve(np.array([a_h, -a_h, 0, 0, 0, 0]), tol=1e-6)
+    assert abs(segment_bend_deg(x, mesh, 0, plan.mesh.geometry)) == pytest.approx(3.0, abs=0.1)
+
+
+def test_mesh_preset_and_export_write_a_mesh_meshio_reads(tmp_path):
+    import meshio
+
+    out = tmp_path / "eel.vtu"
+    r = run_cli("mesh", "--preset", "tiny", "--store", str(tmp_path / "s"), "--export", str(out))
+    assert r.returncode == 0, r.stderr
+    m = meshio.read(out)
+    assert m.points.shape[1] == 3 and sum(len(c.data) for c in m.cells if c.type == "tetra") > 100
+    bad = run_cli("mesh", "--preset", "huge", "--store", str(tmp_path / "s"))
+    assert bad.returncode == 1 and "mesh preset 'huge' does not exist" in bad.stderr

@@ -161,7 +161,7 @@ def test_lopinf_keeps_operators_spd_on_noisy_data():
 
 
 def test_spd_fit_agrees_with_cvxpy():
-    cp = pytest.importorskip("cvxpy")
+    import cvxpy as cp
     rng = np.random.default_rng(5)
     k, m, n = 3, 2, 200
     q, qd, u = rng.standard_normal((k, n)), rng.standard_normal((k, n)), rng.standard_normal((m, n))
@@ -183,7 +183,7 @@ def test_spd_fit_agrees_with_cvxpy():
 
 
 def test_dmdc_agrees_with_pydmd():
-    pydmd = pytest.importorskip("pydmd")
+    import pydmd
     rng = np.random.default_rng(0)
     n, m, kk, r = 12, 2, 300, 6
     a = np.linalg.qr(rng.standard_normal((n, n)))[0] * 0.95
@@ -273,7 +273,10 @@ def test_dmdc_with_delay_or_velocity_snapshots_recovers_a_second_order_chain():
         if r == 2 * n:  # the chain's 8 eigenvalues (delay: approximately, since C B_d != 0 couples u_{k-1})
             assert np.abs(np.sort_complex(np.linalg.eigvals(rom.A)) - true).max() < 5e-3
         errors[snap] = np.linalg.norm(rom.simulate(u) - q) / np.linalg.norm(q)
-    # measured: delay 0.037, velocity 0.023, positions 1.08 (no better than predicting zero)
+    # [q; dq/dt] and [q_k; q_{k-1}] determine the chain's state (up to the finite difference and the
+    # C B_d u_{k-1} coupling), so their ROMs predict it to a small error; positions alone are not a
+    # state of a second-order system, and no linear map of q_k predicts q_{k+1}'s response to u:
+    # an error near 1, that of predicting zero
     assert errors["delay"] < 0.1 and errors["velocity"] < 0.1 and errors["positions"] > 0.5
     with pytest.raises(ValueError, match="snapshots"):
         fit_dmdc(q, u, q, r=2, snapshots="accel")
@@ -298,7 +301,7 @@ def random_system(r=4, m=3, p=4, seed=2):
 
 
 def test_era_matches_python_control_on_exact_markov_parameters():
-    control = pytest.importorskip("control")
+    import control
     sys = random_system()
     mk = sys.markov_parameters(41)  # (N, p, m)
     ours = era(mk, 4, 20, 0.01)

@@ -32,7 +32,7 @@ def _copy_store(src, dst):
 def test_writer_is_atomic_and_exception_leaves_nothing(tmp_path):
     store = ArtifactStore(tmp_path)
     ref = ArtifactRef("demo", "abc", "eelrom demo")
-    with pytest.raises(RuntimeError):
+    with pytest.raises(RuntimeError, match="boom"):
         with store.writer(ref, config={"a": 1}) as w:
             w.write("x", np.arange(5.0), ("i",))
             raise RuntimeError("boom")
@@ -153,7 +153,7 @@ def test_sequential_and_dask_local_cluster_give_identical_artifacts(tmp_path, ti
 
 
 def test_artifacts_open_in_xarray(tmp_path, tiny_mesh_store):
-    xr = pytest.importorskip("xarray")
+    import xarray as xr
     store = _copy_store(tiny_mesh_store, tmp_path / "s")
     plan = _plan("simulate.steps=2", "simulate.run_trials=[40]")
     with Executor(quiet=True) as ex:
@@ -220,10 +220,14 @@ def test_a_sweep_runs_on_a_dask_scheduler_given_by_address(tmp_path, tiny_mesh_s
     from distributed import LocalCluster
 
     plan = _plan("simulate.steps=3", "simulate.run_trials=[40,17]")
-    store = _copy_store(tiny_mesh_store, tmp_path / "s")
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        # a new store: created before the workers are asked whether they see it
+        new = ArtifactStore(tmp_path / "new" / "store")
         with Executor(scheduler=cluster.scheduler_address, quiet=True) as ex:
             assert ex.kind == "distributed"
+            summary = stages.run_stage("mesh", plan, new, ex, quiet=True)[-1]
+            assert len(summary.computed) == 1
+            store = _copy_store(tiny_mesh_store, tmp_path / "s")
             summary = stages.run_stage("simulate", plan, store, ex, quiet=True)[-1]
         assert len(summary.computed) == 2
         with Executor(scheduler=cluster.scheduler_address, quiet=True) as ex:
