@@ -10,7 +10,7 @@ about 2 minutes).
     python benchmarks/bench_dmdc_conditioning.py [--plan quick] [--store eelrom-store]
         [--trial 40] [--r 2,18] [--eps 1e-12]
 
-Quoted in README.md ("Beyond the paper: DMDc at the study's q is fit to round-off").
+Described in docs/differences.md ("DMDc at the study's q is fitted to round-off").
 """
 
 from __future__ import annotations

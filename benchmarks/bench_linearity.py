@@ -8,7 +8,7 @@ the largest displacement of any node (skin ballooning).
 
     python benchmarks/bench_linearity.py [--trial 36] [--steps 300] [--target 5,15]
 
-Quoted in README.md ("How eelrom differs from the paper").
+Described in docs/differences.md (ribbed chambers).
 """
 
 from __future__ import annotations

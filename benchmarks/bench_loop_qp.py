@@ -3,8 +3,7 @@
 A control artifact records the observer's estimates and the applied inputs, so its QP
 stream (x^_k, the reference window, u_{k-1}) can be solved again without the FEM
 plant. Each run is replayed three ways in one process: the current solver, the
-solver with dense products ``H v`` (before session 11), and with ``max_iter`` 30
-(before session 11). It prints the QP seconds, active-set iterations, DAQP
+solver with dense products ``H v``, and with ``max_iter`` 30. It prints the QP seconds, active-set iterations, DAQP
 fallbacks and the largest deviation of the first planned input from the recorded
 one (the loop's inputs; rounding-level where the solver changed nothing but speed).
 
@@ -12,7 +11,7 @@ one (the loop's inputs; rounding-level where the solver changed nothing but spee
         [--keys KEY,KEY]
 
 The store must hold finished control runs of the plan (e.g. `make reproduce-quick`).
-Quoted in README.md ("Measured here").
+Described in docs/benchmarks.md.
 """
 
 from __future__ import annotations

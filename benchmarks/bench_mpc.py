@@ -4,7 +4,7 @@ r = 18, p = 40, six antagonistic inputs (three independent), |u| <= u_max, a
 receding-horizon loop on the ROM itself tracking a feasible reference, and one
 whose reference is too large, so most planned inputs sit at a bound (as ERA's
 controllers do on the eel). The same QPs go to DAQP set up once and warm-started
-by its own working set (eelrom's solver before session 6). cvxpy is
+by its own working set. cvxpy is
 written with parameters (x0, reference, previous input) so it is compiled once,
 then solved with Clarabel and with OSQP (polished, tight tolerances). The same
 condensed QPs also go through qpsolvers' backends (DAQP cold, ProxSuite, OSQP
@@ -12,13 +12,8 @@ polished, Clarabel, HiGHS) to show which are exact on this problem and how fast.
 
     python benchmarks/bench_mpc.py [--steps 200] [--cvxpy-steps 10]
 
-Measured on the 2-core machine (2026-12-13, session 6, one BLAS thread, nothing else running):
-T = 499 tracking median 1.70 ms against DAQP warm 2.42 ms (1.4x), 249x faster than cvxpy/Clarabel;
-T = 499 saturated (72% of inputs at a bound) 9.87 ms, p99 16.3 ms, against 60.2 ms (6.1x). At T = 50
-DAQP's compiled rank-one updates win: 0.15 ms against 0.05 ms tracking, 0.22 ms against 0.04 ms saturated.
-Session 11, products H v through the model at T = 499: tracking 2.01 ms (dense H v 3.02 ms), saturated
-7.35 ms (9.40 ms), DAQP 73.5 ms; at T = 50 the model's 0.36 ms against the dense 0.17 ms, so H that small
-stays dense (``MPC.DENSE_H_BYTES``).
+At small T the dense H stays in cache and is used as it is; above ``MPC.DENSE_H_BYTES`` the
+products ``H v`` go through the model. The script prints both beside DAQP on the same QPs.
 """
 
 from __future__ import annotations
@@ -58,7 +53,7 @@ def reference(rom, steps, amp, seed=1):
 def run_eelrom(rom, horizon, steps, u_max, weights, amp=1.5, dense=False):
     """A receding-horizon loop on the ROM: per-solve seconds, setup seconds, failures, the QPs' f, the plans.
 
-    ``dense``: the active-set solver's products ``H v`` with the assembled H (before session 11)
+    ``dense``: the active-set solver's products ``H v`` with the assembled H
     instead of through the model."""
     t0 = time.perf_counter()
     mpc = MPC(rom, horizon=horizon, output_weights=weights[0], input_weight=weights[1], rate_weight=weights[2],

@@ -17,7 +17,7 @@ baseline: ``np.linalg.svd`` of the concatenated snapshot matrix held in memory (
     python benchmarks/bench_train.py --dof 35469 --trials 1,3,10,37
     python benchmarks/bench_train.py --dof 223392 --trials 3,10 --baseline-max-gib 6
 
-The measured table is in README.md (Performance).
+docs/benchmarks.md describes it.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 The quick preset's goal is a 1000-step trial in about 20 s. A Dask worker runs with
 one BLAS/MKL thread, so this script re-runs itself with MKL_NUM_THREADS=1 (MKL's
-thread count is fixed once PARDISO has started). This VM's speed drifts through a
+thread count is fixed once PARDISO has started). A shared machine's speed drifts through a
 day, so the baseline of ``bench_fom.py`` (numpy assembly + ``spsolve``) is timed
 over a few steps in the same run as a yardstick of how fast the machine is right now.
 

@@ -228,6 +228,9 @@ def control(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFA
 def report(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
            out_dir: Annotated[Path, typer.Option("--out", help="report directory")] = Path("report"),
            force: Annotated[bool, typer.Option("--force", help="delete the report directory first")] = False,
+           markdown: Annotated[Optional[Path], typer.Option(
+               "--markdown", help="also write the results (paper vs eelrom, e_r per experiment, e_y) as "
+               "Markdown to this file")] = None,
            quiet: QuietOpt = False):
     """Build the HTML report (index.html + figures) from the plan's complete artifacts."""
     import shutil
@@ -239,10 +242,14 @@ def report(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAU
     try:
         plan = load_plan(config, set)
         index = build_report(plan, ArtifactStore(store), out_dir)
+        if markdown:
+            from .report.markdown import results_markdown
+
+            markdown.write_text(results_markdown(plan, ArtifactStore(store)))
     except EelromError as exc:
         _fail(exc)
     if not quiet:
-        out.print(f"report: {index.resolve()}")
+        out.print(f"report: {index.resolve()}" + (f"; results: {markdown.resolve()}" if markdown else ""))
 
 
 @app.command()
@@ -328,7 +335,7 @@ def verify(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
            config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
            remove: Annotated[bool, typer.Option("--remove", help="delete the damaged artifacts, so that the "
                                                 "next run remakes them")] = False):
-    """Check complete artifacts against their manifests (every file's size and SHA-256); list the damaged.
+    """Check complete artifacts against their manifests (every file's size and checksum); list the damaged.
 
     Exits 1 when any is damaged (after --remove too), 0 when all are whole."""
     from rich.markup import escape

@@ -245,7 +245,7 @@ class DmdcSweep(_MethodSweep):
 
     q: int | None = Field(None, ge=1, description="input-space rank; default min(1000, K-1), clipped to the "
                            "numerical rank of Omega. The fit divides by the q-th singular value: at the default "
-                           "it amplifies round-off (README, DMDc conditioning)")
+                           "it amplifies round-off (docs/differences.md)")
     snapshots: Literal["positions", "velocity", "delay"] = Field(
         "positions", description="positions (the study's), or augmented [x; dx/dt] or [x_k; x_{k-1}]")
     projection_rank: int | None = Field(1000, ge=1, description="run on the coordinates of a streamed POD "

@@ -139,6 +139,7 @@ class Executor:
                     advance(1)
                 return out
             from distributed import as_completed
+            from distributed.scheduler import KilledWorker
 
             client = self._get_client()
             futures = [client.submit(fn, *args, pure=False) for args in items]
@@ -146,7 +147,12 @@ class Executor:
             results: list[Any] = [None] * len(items)
             try:
                 for fut in as_completed(futures):
-                    results[index[fut.key]] = fut.result()
+                    try:
+                        results[index[fut.key]] = fut.result()
+                    except KilledWorker:
+                        raise EelromError(f"{description}: a worker died while running a job (killed, or out of "
+                                          f"memory) and the scheduler gave up on it; the complete artifacts "
+                                          f"are kept, rerun to resume") from None
                     advance(1)
             except BaseException:
                 for f in futures:

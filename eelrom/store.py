@@ -8,7 +8,7 @@ sees a partial artifact: a directory at the final path is complete by
 construction, and the attribute is checked as a second guard.
 
 Just before the rename the writer records ``manifest.json``: every file of the
-artifact with its size and SHA-256. :meth:`ArtifactStore.open` checks the sizes
+artifact with its size and BLAKE3 digest. :meth:`ArtifactStore.open` checks the sizes
 each time and the checksums the first time a process opens an artifact, so a
 chunk that was removed, truncated or altered on disk ends the job with a
 :class:`DamagedArtifactError` naming the artifact instead of feeding zarr's fill
@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
+import blake3
 import numpy as np
 import zarr
 
@@ -41,7 +42,7 @@ _counter = 0
 
 #: the file in a temporary artifact in which a running job records how far it is (removed on completion)
 PROGRESS_FILE = "progress.json"
-#: the file of a complete artifact that lists its other files with their sizes and SHA-256
+#: the file of a complete artifact that lists its other files with their sizes and BLAKE3 digests
 MANIFEST_FILE = "manifest.json"
 #: artifacts (paths) whose checksums this process has verified
 _verified: set[str] = set()
@@ -49,8 +50,14 @@ _verified: set[str] = set()
 warnings.filterwarnings("ignore", message=f"Object at {MANIFEST_FILE} is not recognized", module="zarr")
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
+#: checksum algorithms a manifest may name; new manifests use BLAKE3 (about 15x SHA-256's speed on a
+#: core without SHA instructions: benchmarks/bench_verify.py)
+HASHES = {"blake3": blake3.blake3, "sha256": hashlib.sha256}
+
+
+def _digest(path: Path, algorithm: str = "blake3") -> str:
+    """The hex digest of a file's bytes."""
+    h = HASHES[algorithm]()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 22), b""):
             h.update(block)
@@ -62,14 +69,14 @@ def _artifact_files(root: Path) -> list[Path]:
 
 
 def write_manifest(root: Path) -> dict[str, list]:
-    """Record every file below ``root`` as ``{relative path: [size, sha256]}`` in its manifest.
+    """Record every file below ``root`` as ``{relative path: [size, BLAKE3 hex digest]}`` in its manifest.
 
     Returns
     -------
     the manifest's ``files`` mapping
     """
-    files = {p.relative_to(root).as_posix(): [p.stat().st_size, _sha256(p)] for p in _artifact_files(root)}
-    (root / MANIFEST_FILE).write_text(json.dumps({"algorithm": "sha256", "files": files}, sort_keys=True))
+    files = {p.relative_to(root).as_posix(): [p.stat().st_size, _digest(p)] for p in _artifact_files(root)}
+    (root / MANIFEST_FILE).write_text(json.dumps({"algorithm": "blake3", "files": files}, sort_keys=True))
     return files
 
 
@@ -81,7 +88,9 @@ def manifest_problems(root: Path, checksums: bool = True) -> list[str]:
     one short phrase per problem, e.g. ``"states/c/0/1 is missing"``
     """
     try:
-        files = json.loads((root / MANIFEST_FILE).read_text())["files"]
+        manifest = json.loads((root / MANIFEST_FILE).read_text())
+        files, algorithm = manifest["files"], manifest["algorithm"]
+        HASHES[algorithm]
     except FileNotFoundError:
         return [f"{MANIFEST_FILE} is missing"]
     except (OSError, ValueError, KeyError, TypeError):
@@ -96,7 +105,7 @@ def manifest_problems(root: Path, checksums: bool = True) -> list[str]:
             continue
         if actual != size:
             problems.append(f"{rel} has {actual} bytes instead of {size}")
-        elif checksums and _sha256(p) != digest:
+        elif checksums and _digest(p, algorithm) != digest:
             problems.append(f"{rel} does not match its checksum")
     extra = {p.relative_to(root).as_posix() for p in _artifact_files(root)} - set(files)
     problems += [f"{rel} is not in the manifest" for rel in sorted(extra)]

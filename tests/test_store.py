@@ -261,3 +261,21 @@ def test_progress_off_a_terminal_is_one_line_per_item(capsys):
     assert "left" in lines[0] and "left" not in lines[-1]
     from eelrom.parallel import format_duration
     assert [format_duration(s) for s in (42, 720, 12240)] == ["42 s", "12 min", "3.4 h"]
+
+
+def _die():
+    os._exit(1)
+
+
+def test_a_killed_worker_is_one_sentence():
+    import dask
+    from distributed import LocalCluster
+
+    from eelrom.errors import EelromError
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0",
+                          silence_logs=50) as cluster:
+            with Executor(scheduler=cluster.scheduler_address, quiet=True) as ex:
+                with pytest.raises(EelromError, match="a worker died while running a job"):
+                    ex.map(_die, [(), ()], "trials")

@@ -7,7 +7,7 @@ experiments:
   - name: best_training
     feasible_trials: [40, 17, 36]
   # beyond the paper: the best-case LOpInf with a single-segment trial (5) added to its training set,
-  # which then spans all three input directions (README, "Beyond the paper")
+  # which then spans all three input directions (docs/differences.md, "Findings beyond the paper")
   - name: span_completed
     controllers:
       - {method: lopinf, r: 18, trials: [40, 17, 36, 5]}

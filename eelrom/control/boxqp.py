@@ -11,19 +11,17 @@ conditions exactly (up to rounding), so a converged answer is the QP's optimum.
 Each iteration costs one Cholesky factorization of the smaller of two blocks:
 ``H_FF`` on the free set F, or ``(H^-1)_AA`` on the active set A with
 ``H^-1`` precomputed. A receding-horizon loop warm-starts from the previous
-step's sets shifted by one block; a saturated ERA plan at T = 499 (75% of
-1500 variables at a bound) converges in about five iterations where DAQP,
-which adds or drops one constraint per iteration, needed about seventy.
+step's sets shifted by one block, so a saturated plan, whose active set changes
+by many bounds at once, converges in a few iterations where DAQP, which adds or
+drops one constraint per iteration, needs one per change (``benchmarks/bench_mpc.py``
+prints both on the same QPs).
 
 The method can cycle on Hessians that are not M-matrices; after
 ``max_iter`` iterations (or if the answer fails its KKT check) the solve is
 handed to DAQP, set up on first use, and counted in ``fallbacks``. Some QPs of
-an unstable ROM take 50-60 iterations, oscillating before they settle: on the
-first 300 QPs of a quick-mesh DMDc r = 18 loop (spectral radius 1.009, 99% of
-inputs at a bound) ``max_iter`` 30 sent 69 to DAQP and took 169 s, 100 sent
-33 and took 28 s (``benchmarks/bench_loop_qp.py``); in one-off runs, 300 sent
-22 and took 29 s, and Judice & Pires' safeguard (single switches by Murty's
-rule after three iterations without progress) took 266 s.
+an unstable ROM oscillate for dozens of iterations before they settle, and DAQP
+is slow on them, so ``max_iter`` is 100 rather than a few tens
+(``benchmarks/bench_loop_qp.py`` replays a stored loop's QPs with either).
 """
 
 from __future__ import annotations

@@ -34,6 +34,15 @@ from ..rom.base import LinearROM
 from .boxqp import BoxQP, QPFailed
 
 
+def l2_cache_bytes(default: int = 2 ** 21) -> int:
+    """One core's L2 cache size in bytes, from Linux's sysfs; ``default`` where it cannot be read."""
+    try:
+        text = open("/sys/devices/system/cpu/cpu0/cache/index2/size").read().strip().upper()
+        return int(text[:-1]) * {"K": 2 ** 10, "M": 2 ** 20}[text[-1]] if text[-1] in "KM" else int(text)
+    except (OSError, ValueError, IndexError, KeyError):
+        return default
+
+
 def antagonistic_map(m: int) -> np.ndarray:
     """``T`` (m, m/2) with ``u = T w``: ``u_{2j} = w_j``, ``u_{2j+1} = -w_j``."""
     if m % 2:
@@ -109,8 +118,9 @@ class MPC:
     antagonistic : optimize the m/2 independent channels of antagonistic pairs
     """
 
-    #: above this size of H the QP's products H v go through the model (2 MiB: one core's L2 here)
-    DENSE_H_BYTES = 2 ** 21
+    #: above this size of H the QP's products H v go through the model: a dense H that fits one
+    #: core's L2 cache is faster to multiply as it is (the size is read from the OS, 2 MiB if unknown)
+    DENSE_H_BYTES = l2_cache_bytes()
 
     def __init__(self, rom: LinearROM, *, horizon: int, output_weights, input_weight: float, rate_weight: float,
                  u_max: float, antagonistic: bool = True):
@@ -182,8 +192,8 @@ class MPC:
         if not np.isfinite(self.H).all() or not np.isfinite(self.fx).all():
             raise EelromError(self._ill_posed())
         self._a, self._bt, self._c, self._dt, self._tt = np.ascontiguousarray(a), bt, np.ascontiguousarray(c), dt_, tt
-        # a dense H that stays in a core's cache is faster to multiply than the model (T = 50: 0.17 against
-        # 0.36 ms per solve); a larger one is not (T = 499, 18 MB: see hessian_product)
+        # a dense H that stays in a core's cache is faster to multiply than the model; a larger one is
+        # not (benchmarks/bench_mpc.py times both)
         self.qp = BoxQP(self.H, -self.u_max, self.u_max,
                         hmul=self.hessian_product if self.H.nbytes > self.DENSE_H_BYTES else None)
         self._active = None  # the last solve's active set, shifted one block to warm-start the next

@@ -24,8 +24,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-#: elements per block (the lanes vectorized over; 8, 16, 32, 64 measured: 14.0, 10.7, 9.0, 8.8 ms per
-#: quick-mesh pass before the upper-triangle scatter, so 32)
+#: elements per block: the lanes the compiled pass vectorizes over (wider blocks gain little past 32
+#: and cost registers; ``benchmarks/bench_fom.py`` times the pass)
 B = 32
 
 #: local (row, column) pairs of the element matrix's upper triangle, row <= column (78)

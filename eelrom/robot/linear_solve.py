@@ -30,9 +30,8 @@ class GeneralLU:
     """LU of a general (nonsymmetric) sparse matrix for the static solves, whose follower-load
     tangent is not symmetric: SuperLU up to :attr:`SUPERLU_MAX` unknowns, PARDISO (real
     nonsymmetric, with its default pivoting, scaling and refinement) above where pypardiso is
-    installed. One static solve at 1 kPa: quick mesh SuperLU 3.1 s (0.22 s per factorization),
-    PARDISO 4.4 s (0.37 s, analysis included); desktop mesh PARDISO 77 s (1.2 s per factorization),
-    SuperLU not done in 15 minutes."""
+    installed: SuperLU is faster on small meshes and does not finish on the desktop mesh in
+    minutes, where PARDISO takes about a second per factorization."""
 
     SUPERLU_MAX = 20_000
 
@@ -41,6 +40,7 @@ class GeneralLU:
         if a.shape[0] > self.SUPERLU_MAX and pardiso_available():
             import pypardiso
 
+            configure_mkl_threads()
             self._pardiso = pypardiso.PyPardisoSolver(mtype=11)
             self._pardiso.factorize(self._a)
         else:
@@ -60,10 +60,15 @@ class GeneralLU:
                 pass
 
 
-def pardiso_available() -> bool:
-    # MKL's OpenMP threads spin 200 ms after each parallel region by default; on a busy machine
-    # that made a quick-mesh step 936 ms instead of 350 ms (0 here) or 217 ms with SuperLU
+def configure_mkl_threads() -> None:
+    """MKL's OpenMP threads spin 200 ms after each parallel region by default, which on a busy
+    machine takes the cores from the other work of a step; 0 makes them sleep at once. Must run
+    before MKL starts (the first PARDISO call); a value the user set is kept."""
     os.environ.setdefault("KMP_BLOCKTIME", "0")
+
+
+def pardiso_available() -> bool:
+    """True when MKL PARDISO can be loaded (pypardiso is installed)."""
     try:
         import pypardiso  # noqa: F401  (MKL; x86_64 only)
     except (ImportError, OSError):
@@ -87,6 +92,7 @@ class PardisoCholesky:
     def __init__(self, a: sp.spmatrix, single: bool = False):
         import pypardiso
 
+        configure_mkl_threads()
         self._lib = pypardiso.PyPardisoSolver(mtype=2)  # finds mkl_rt; owns the handle pt
         self._dtype = np.float32 if single else np.float64
         iparm = np.zeros(64, dtype=np.int32)
@@ -177,10 +183,9 @@ class SolverStats:
         return dict(self.__dict__)
 
 
-#: a numerical factorization's cost in preconditioned CG iterations. PARDISO reuses its
-#: symbolic analysis; measured on the desktop mesh (session 4, float32 factor): about 0.1-0.13 s
-#: per factorization against 20-25 ms per CG iteration (a solve, a matvec and the warp).
-#: SuperLU orders and factors from scratch each time.
+#: a numerical factorization's cost in preconditioned CG iterations: PARDISO reuses its symbolic
+#: analysis, SuperLU orders and factors from scratch each time (``integrator.refactor_cost``
+#: overrides it; ``benchmarks/bench_fom.py`` prints the factorizations and CG iterations per step).
 REFACTOR_COST = {"pardiso": 6.0, "superlu": 40.0}
 
 

@@ -1,6 +1,6 @@
 """The linear reduced-order model shared by every method, and zero-order-hold discretization.
 
-Convention everywhere (DESIGN.md §3): ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_k + D u_k``.
+Convention everywhere (docs/design.md): ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_k + D u_k``.
 """
 
 from __future__ import annotations

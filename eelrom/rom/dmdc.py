@@ -63,10 +63,8 @@ def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: flo
     ``A`` and ``B`` divide by the ``q`` kept singular values of ``Omega``
     (``metadata['omega_singular_values']``), so data perturbations along the smallest
     are amplified by ``s_max / s_q``. The study's default keeps all of them down to
-    ``rtol``: on the desktop trial 40, whose 31st value is 1.0e-7 of the largest, a
-    1e-12 relative perturbation of the states moved the r = 2 ROM's first 300 Markov
-    parameters by 4%, and by 1e-5 with ``q = 22``
-    (``benchmarks/bench_dmdc_conditioning.py``, README).
+    ``rtol``; ``benchmarks/bench_dmdc_conditioning.py`` prints how far a round-off-size
+    perturbation of the states moves the ROM at each q (docs/differences.md).
     """
     if snapshots not in ("positions", "velocity", "delay"):
         raise ValueError(f"snapshots must be positions, velocity or delay, got {snapshots!r}")

@@ -1,0 +1,35 @@
+"""The docs match the code: the README's library example runs, its links resolve, and nothing in the
+repository refers to a file outside it."""
+
+import re
+import subprocess
+
+import numpy as np
+
+from conftest import ROOT
+
+
+def test_the_readme_library_example_runs_and_plans_within_the_bound():
+    text = (ROOT / "README.md").read_text()
+    (code,) = re.findall(r"```python\n(.*?)```", text, re.S)
+    scope: dict = {}
+    exec(compile(code, "README.md", "exec"), scope)
+    plan = scope["plan"]
+    assert plan.shape == (2, 50) and np.abs(plan).max() <= 1.0 + 1e-12
+    assert np.allclose(scope["rom"].simulate(scope["u"]), scope["y"], atol=1e-8)  # ERA recovers the plant
+
+
+def test_links_in_the_readme_and_docs_resolve():
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for target in re.findall(r"\]\(([^)#]+)\)", page.read_text()):
+            if "://" not in target:
+                assert (page.parent / target).exists(), f"{page.name} links to missing {target}"
+
+
+def test_nothing_refers_to_a_file_outside_the_repository():
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    for name in files:
+        path = ROOT / name
+        if path.suffix in {".py", ".md", ".yaml", ".toml", ".cfg", ""} and path.is_file() and name != "tests/test_docs.py":
+            text = path.read_text(errors="ignore")
+            assert "DESIGN.md" not in text and "../shared" not in text, name
