@@ -67,7 +67,7 @@ def main() -> None:
     basis = PODBasis(pod.load("vectors"), pod.load("values"))
     noisy = x * (1 + args.eps * np.random.default_rng(0).standard_normal(x.shape))
     print(f"plan {plan.name}, trial {args.trial} ({x.shape[0]} DOF), states times (1 + {args.eps:g} noise); "
-          f"{platform.node()}, {platform.platform()}")
+          f"{platform.platform()}")
     for j in jobs:
         r, q_opt = j.config["r"], j.config["options"]["q"]
         stored = load_rom(store.open(j.ref))

@@ -42,7 +42,7 @@ def main() -> None:
               for t in plan.simulate.run_trials}
     dt = plan.simulate.integrator.dt
     roms = [j for j in stages.train_jobs(plan)[1] if j.config["method"] == "era"]
-    print(f"plan {plan.name}, {len(trials)} trials of {plan.simulate.steps} steps; {platform.node()}, "
+    print(f"plan {plan.name}, {len(trials)} trials of {plan.simulate.steps} steps; "
           f"{platform.processor() or platform.machine()}; radius limit {STABLE_RADIUS}")
     print(f"{'trials':>12s} {'r':>3s} | {'direct: radius  train  held-out':>31s} | "
           f"{'okid: radius  train  held-out':>29s} | stability rule | evidence rule")

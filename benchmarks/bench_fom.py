@@ -137,7 +137,7 @@ def main() -> None:
     ap.add_argument("--a-high", type=float, default=None,
                     help="A_H (kPa) of the trial-40 inputs (default: 10 on tiny's smooth chambers, else 80)")
     args = ap.parse_args()
-    print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")
     rows = []
     plan = {"tiny": (200, 20, 10.0), "quick": (200, 10, 80.0), "desktop": (60, 2, 80.0)}

@@ -46,7 +46,7 @@ def main() -> None:
     ap.add_argument("--target", default="5,15", help="calibration targets (deg)")
     ap.add_argument("--small", type=float, default=0.02, help="fraction of the inputs for the linear reference")
     args = ap.parse_args()
-    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores; trial {args.trial}, "
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; trial {args.trial}, "
           f"{args.steps} steps, linear reference at {args.small:g} x the inputs")
     cfg = SimulateConfig()
     designs = {"smooth": GeometryConfig(chamber_ribs=0), "ribbed": GeometryConfig()}

@@ -56,7 +56,7 @@ def main():
     ap.add_argument("--method", default="era,dmdc,lopinf")
     ap.add_argument("--keys", default="", help="comma-separated run keys to replay instead (eelrom status -a)")
     args = ap.parse_args()
-    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")
     plan, store = load_plan(args.plan), ArtifactStore(args.store)
     done = [j for j in stages.control_jobs(plan)[2] if store.exists(j.ref)]

@@ -166,10 +166,10 @@ def main():
                     help="reference amplitude (in units of u_max) of the saturated loop")
     args = ap.parse_args()
     warnings.filterwarnings("ignore", message="Converted matrix")  # qpsolvers: dense H given to sparse backends
-    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
     rom = test_rom()
     # the study's weights: c_z = 0.6 on z only, c_u = 1500 and c_du = 1600 on inputs whose bound is 0.1;
-    # here the bound is 1, so the input weights scale by (0.1 / 1)^2
+    # the bound is 1, so the input weights scale by (0.1 / 1)^2
     u_max = 1.0
     weights = (np.tile([0.0, 0.6], 20), 1500 * (0.1 / u_max) ** 2, 1600 * (0.1 / u_max) ** 2)
     for horizon in (int(h) for h in args.horizons.split(",")):

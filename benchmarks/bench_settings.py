@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -49,7 +48,7 @@ def main() -> None:
     for name, spec in (("A", args.a), ("B", args.b)):
         sets = [s for s in spec.split(",") if s]
         sides[name] = (*run_side(args.plan, sets, Path(args.store_root) / name), sets)
-    print(f"plan {args.plan}; {platform.node()}, {os.cpu_count()} cores")
+    print(f"plan {args.plan}; {os.cpu_count()} cores")
     for name, (_, _, secs, sets) in sides.items():
         print(f"  {name}: {' '.join(sets) or '(defaults)'}  ({secs:.0f} s)")
     (pa, sa, _, _), (pb, sb, _, _) = sides["A"], sides["B"]

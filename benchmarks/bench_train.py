@@ -113,7 +113,7 @@ def main():
     t0 = time.perf_counter()
     write_store(root, args.dof, max(counts))
     data_gib = args.dof * K * 8 / 2**30
-    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, "
           f"{os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30:.0f} GiB; n = {args.dof}, "
           f"K = {K} per trial ({data_gib:.2f} GiB of states each); store written in {time.perf_counter() - t0:.0f} s")
     for nt in counts:

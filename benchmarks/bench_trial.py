@@ -51,7 +51,7 @@ def main() -> None:
     base.step(u[:, 0])
     tb = time_steps(lambda k: baseline_step(base, u[:, k + 1]), args.baseline_steps)
     st = sim.solver.stats
-    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, one thread, "
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, one thread, "
           f"python {platform.python_version()}")
     print(f"{args.mesh} ({mesh.n_dof} DOF): {args.steps}-step trial {trial:.1f} s ({1e3 * trial / args.steps:.1f} ms "
           f"per step, {st.factorizations} factorizations, CG {st.cg_iterations / st.solves:.1f} per step); "

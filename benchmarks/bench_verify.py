@@ -70,7 +70,7 @@ def main() -> None:
     ap.add_argument("--dof", type=int, default=45258)
     ap.add_argument("--samples", type=int, default=1001)
     args = ap.parse_args()
-    print(f"{platform.node()}, {os.cpu_count()} cores, {platform.processor() or platform.machine()}")
+    print(f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}")
     print(f"{'artifacts':34s} {'count':>5s} {'MiB':>9s} | {'manifest':>8s} {'sizes':>7s} {'blake3':>8s} "
           f"{'sha256':>8s} | {'load':>7s} | {'b3/load':>6s} {'size/load':>8s}   (seconds; sha256: the baseline)")
     with tempfile.TemporaryDirectory() as tmp:

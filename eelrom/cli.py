@@ -88,7 +88,7 @@ def _print_mesh(plan: Plan, st: ArtifactStore) -> None:
 def mesh(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
          quiet: QuietOpt = False,
          preset: Annotated[Optional[str], typer.Option(help="tiny | quick | desktop | paper (configs/mesh/)")] = None,
-         export: Annotated[Optional[Path], typer.Option(help="also write the mesh here (.vtu, .xdmf, .msh) via meshio")] = None):
+         export: Annotated[Optional[Path], typer.Option(help="also write the mesh to this file (.vtu, .xdmf, .msh) via meshio")] = None):
     """Build the parametric eel and mesh it with tetrahedra (gmsh)."""
     sets = list(set or [])
     if preset:

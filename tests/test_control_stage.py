@@ -105,9 +105,9 @@ def test_output_weights_weigh_z_only_posterior_points_and_not_the_clamped_head()
 
 def test_feasible_loop_applies_the_mpcs_plans_from_the_observers_estimates(trained):
     """The best-case LOpInf controller of the tiny plan on a reference from its own training trial.
-    The study's weights act on inputs where A_H = 0.08, so here (A_H = 10 kPa) they are scaled by
+    The study's weights act on inputs where A_H = 0.08, so for the tiny plan (A_H = 10 kPa) they are scaled by
     (0.08 / 10)^2. Each recorded estimate follows the observer's recursion on the recorded outputs, and
-    each applied input is the first input the MPC plans from it, both recomputed here; the loop does
+    each applied input is the first input the MPC plans from it, both recomputed; the loop does
     better than the do-nothing policy (e_r = 1 exactly, which a controller that outputs zeros scores)."""
     from eelrom.stages.closed_loop import control_problem
 

@@ -211,3 +211,27 @@ def test_sigkill_mid_stage_leaves_only_a_temporary_that_no_stage_reads(tmp_path,
                                                                            "simulate.run_trials=[40]"]), store)}
     assert status[("simulate", ref.key)] == "partial"
     rerun_completes(store, ref)
+
+
+def test_a_store_that_cannot_rename_names_the_artifact_and_leaves_no_temporary(tmp_path, reference_store,
+                                                                               monkeypatch):
+    """A file system without rename across its directories (EXDEV, as some network and object-store
+    mounts report): the completion step fails, and nothing partial or complete-looking is left."""
+    root = tmp_path / "s"
+    store = upstream_only(reference_store, root)
+    before = sorted(map(str, store.complete_refs()))
+    real_rename = Path.rename
+
+    def no_rename(self, target):
+        if self.name.startswith(".tmp-"):
+            raise OSError(errno.EXDEV, os.strerror(errno.EXDEV), str(self), str(target))
+        return real_rename(self, target)
+
+    monkeypatch.setattr(Path, "rename", no_rename)
+    r = cli("run", TINY, *CLI_SETS, "--store", str(root), "--out", str(tmp_path / "report"), "--quiet")
+    assert r.exit_code == 1
+    line = one_line(r)
+    assert "the store cannot rename across file systems" in line and "are kept" in line
+    monkeypatch.undo()
+    assert sorted(map(str, store.complete_refs())) == before
+    assert not any(p.name.startswith(".tmp-") for d in root.iterdir() for p in d.iterdir())

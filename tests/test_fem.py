@@ -1,7 +1,5 @@
 """Corotational FEM against closed-form answers: beam theory, rigid motions, vibration, cavities."""
 
-import math
-
 import sys
 
 import numpy as np
@@ -24,7 +22,7 @@ def needs_pardiso():
     import platform
 
     if platform.machine() == "x86_64" and sys.platform != "darwin":
-        import pypardiso  # noqa: F401  (a dependency here: a failed import is a broken install)
+        import pypardiso  # noqa: F401  (a dependency on this platform: a failed import is a broken install)
     else:
         pytest.skip("PARDISO (MKL) is installed on x86_64 Linux and Windows only")
 

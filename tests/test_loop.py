@@ -84,7 +84,7 @@ def test_disturbance_estimate_removes_the_offset_of_a_wrong_steady_state_gain():
 def test_study_code_loop_timing_follows_its_recursions():
     """observer_timing 'current' and previous_input 'zero' (the study's loop): the recorded estimates obey
     x_k = (A - L C) x_{k-1} + (B - L D) u_{k-1} + L y_k from x_{-1} = 0, and every applied input is the
-    first input the MPC plans from that estimate with u_{-1} = 0, recomputed here solve by solve."""
+    first input the MPC plans from that estimate with u_{-1} = 0, recomputed solve by solve."""
     rom = plant_rom(2)
     steps, horizon = 30, 12
     t = np.arange(steps + horizon + 1) * 0.01

@@ -94,7 +94,7 @@ def test_report_renders_in_headless_chromium(tiny_run, tmp_path):
 
     browser = _browser()
     if browser is None:
-        pytest.skip("no Chromium here; the report test above checks every linked figure instead")
+        pytest.skip("no Chromium installed; the report test above checks every linked figure instead")
     out = tiny_run[1]
     shot = tmp_path / "shot.png"
     # no background networking: on a machine without internet its refused connections slow the start

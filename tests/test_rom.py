@@ -204,6 +204,25 @@ def test_dmdc_agrees_with_pydmd():
         assert np.allclose(ours, theirs, atol=1e-8 * np.abs(theirs).max())
 
 
+def test_dmdc_default_q_recovers_a_known_system_from_white_noise():
+    """The default q (Omega's numerical rank) on full-state data of a known system driven by white noise:
+    the ROM at r = n has the system's eigenvalues and Markov parameters to 1e-8."""
+    rng = np.random.default_rng(8)
+    n, m, kk = 10, 3, 400
+    a = np.linalg.qr(rng.standard_normal((n, n)))[0] * np.linspace(0.5, 0.95, n)
+    b = rng.standard_normal((n, m))
+    u = rng.standard_normal((m, kk))
+    x = np.zeros((n, kk))
+    for i in range(kk - 1):
+        x[:, i + 1] = a @ x[:, i] + b @ u[:, i]
+    rom = fit_dmdc(x, u, x, r=n, dt=0.01)
+    assert len(rom.metadata["omega_singular_values"]) == n + m
+    assert np.allclose(np.sort_complex(np.linalg.eigvals(rom.A)), np.sort_complex(np.linalg.eigvals(a)), atol=1e-8)
+    for k in range(20):
+        true = np.linalg.matrix_power(a, k) @ b
+        assert np.allclose(rom.C @ np.linalg.matrix_power(rom.A, k) @ rom.B, true, atol=1e-8 * np.abs(b).max())
+
+
 def test_dmdc_clips_q_to_the_rank_of_antagonistic_inputs():
     rng = np.random.default_rng(1)
     n, kk = 10, 200
@@ -368,7 +387,7 @@ def known_mimo_system(seed=0):
 
 def test_era_default_recovers_a_known_mimo_system_from_white_noise():
     """fit_era's default on 800 samples of white noise: the true Markov parameters to 1e-8 (the direct
-    Y U^+ estimate, which the default must not take here, is about 90% off)."""
+    Y U^+ estimate, which the default must not take, is about 90% off)."""
     sys = known_mimo_system()
     u = np.random.default_rng(1).standard_normal((3, 800))
     rom = fit_era(u, sys.simulate(u), r=6, dt=0.01)
@@ -395,7 +414,7 @@ def test_era_default_recovers_a_known_system_from_antagonistic_six_chamber_noise
 
 def test_era_markov_auto_keeps_the_candidate_that_reproduces_the_training_data(monkeypatch):
     """'auto' fits the direct (one trial) and the OKID estimate and keeps the realization with the
-    smaller training output error, recomputed here; an unstable one only if both are."""
+    smaller training output error, recomputed; an unstable one only if both are."""
     import eelrom.rom.era as era_module
 
     sys = random_system(r=4, m=1, seed=5)

@@ -13,6 +13,7 @@ from scipy.signal import place_poles
 
 from ..errors import EelromError
 from ..rom.base import LinearROM
+from ..rom.linalg import numerical_rank
 
 
 def default_poles(r: int, low: float = -0.5, high: float = 0.5) -> np.ndarray:
@@ -39,7 +40,7 @@ def luenberger_gain(rom: LinearROM, poles=None, tol: float = 1e-6) -> np.ndarray
     if len(poles) != r:
         raise EelromError(f"{len(poles)} poles given for a ROM of dimension {r}")
     u, s, vt = np.linalg.svd(c, full_matrices=False)
-    k = int((s > 1e-10 * s[0]).sum()) if s.size and s[0] > 0 else 0
+    k = numerical_rank(s, 1e-10)
     if k == 0:
         raise EelromError("the observer poles cannot be placed: the ROM's C is zero")
     ck = s[:k, None] * vt[:k]  # (k, r) = U_k^T C

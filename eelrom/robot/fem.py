@@ -11,7 +11,7 @@ tangent without the rotation-derivative term, as in SOFA's
 TetrahedronFEMForceField. Global vectors are node-major: ``[x0, y0, z0, x1, ...]``.
 
 The model evaluates forces and tangents with the compiled element loop of
-:mod:`eelrom.robot.kernels`; the numpy functions here (:func:`rotations`,
+:mod:`eelrom.robot.kernels`; the numpy functions of this module (:func:`rotations`,
 :func:`block_rotate`, :func:`reference_force`) are the readable reference it is
 tested against.
 """

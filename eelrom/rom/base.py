@@ -12,6 +12,8 @@ from typing import Iterator
 import numpy as np
 from scipy.linalg import expm
 
+from .linalg import numerical_rank
+
 
 def zero_order_hold(ac: np.ndarray, bc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact discretization of ``x' = Ac x + Bc u`` with ``u`` held over each step.
@@ -51,8 +53,7 @@ def input_span(inputs: Iterable[np.ndarray], rtol: float = 1e-6) -> np.ndarray:
     """
     u = np.hstack([np.asarray(x, float) for x in inputs])
     q, s, _ = np.linalg.svd(u, full_matrices=False)
-    keep = s > rtol * s[0] if s.size and s[0] > 0 else np.zeros(s.shape, bool)
-    return q[:, keep]
+    return q[:, :numerical_rank(s, rtol)]
 
 
 def as_trial_list(a) -> list[np.ndarray]:

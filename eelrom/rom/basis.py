@@ -19,6 +19,8 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
+from .linalg import gram_eig, numerical_rank
+
 from .base import trial_arrays
 
 
@@ -43,13 +45,8 @@ class PODBasis:
 
 def _gram_svd(w: np.ndarray, rank: int, rtol: float) -> tuple[np.ndarray, np.ndarray]:
     """Thin SVD of ``w`` (n, c) from its Gram matrix: returns ``(U S, S)`` with ``rank`` columns at most."""
-    g = w.T @ w
-    evals, evecs = np.linalg.eigh(g)
-    order = np.argsort(evals)[::-1]
-    evals, evecs = np.clip(evals[order], 0, None), evecs[:, order]
-    s = np.sqrt(evals)
-    keep = s > rtol * s[0] if s.size and s[0] > 0 else np.zeros(0, bool)
-    k = min(rank, int(keep.sum()))
+    s, evecs = gram_eig(w.T @ w)
+    k = min(rank, numerical_rank(s, rtol))
     return w @ evecs[:, :k], s[:k]
 
 

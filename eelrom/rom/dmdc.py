@@ -32,12 +32,12 @@ import numpy as np
 from .base import LinearROM, as_trial_list, trial_arrays
 from .basis import PODBasis, pod_basis
 from .ddt import derivative
+from .linalg import gram_eig, numerical_rank
 
 
 def _eig_desc(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    w, v = np.linalg.eigh(0.5 * (g + g.T))
-    order = np.argsort(w)[::-1]
-    return np.sqrt(np.clip(w[order], 0, None)), v[:, order]
+    """:func:`gram_eig` of the symmetric part of an accumulated Gram matrix."""
+    return gram_eig(0.5 * (g + g.T))
 
 
 def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: float = 1e-7,
@@ -95,12 +95,12 @@ def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: flo
         y_x += y[:, :-1] @ z[:, :-1].T
         n_pairs += z.shape[1] - 1
     s_o, ut = _eig_desc(g_o)
-    rank_o = int((s_o > rtol * s_o[0]).sum())
+    rank_o = numerical_rank(s_o, rtol)
     q_req = min(1000, n_pairs) if q is None else q
     q_used = min(q_req, rank_o)
     s_o, ut = s_o[:q_used], ut[:, :q_used]
     s_h, uh = _eig_desc(g_h)
-    rank_h = int((s_h > rtol * s_h[0]).sum())
+    rank_h = numerical_rank(s_h, rtol)
     if r > rank_h:
         raise ValueError(f"r = {r} exceeds the rank of the shifted snapshots ({rank_h})")
     s_h, uh = s_h[:r], uh[:, :r]  # (k, r) orthonormal
@@ -108,7 +108,7 @@ def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: flo
     a = xp_vt_sinv @ (ut[:k].T @ uh)
     b = xp_vt_sinv @ ut[k:].T
     s_x, ux = _eig_desc(g_o[:k, :k])  # X X^T
-    kx = int((s_x > rtol * s_x[0]).sum())
+    kx = numerical_rank(s_x, rtol)
     s_x, ux = s_x[:kx], ux[:, :kx]
     c = y_x @ (ux / s_x**2) @ (ux.T @ uh)
     meta = {"projection_rank": proj_rank, "snapshots": snapshots, "q_requested": q_req, "q": q_used,

@@ -21,8 +21,11 @@ from __future__ import annotations
 import numpy as np
 
 from .base import LinearROM, as_trial_list, input_span
+from .linalg import numerical_rank
 
 
+#: singular values of the Hankel matrix above this fraction of the largest count toward its rank
+HANKEL_RTOL = 1e-12
 #: markov='auto' keeps the direct estimate while its realization's spectral radius is at most this
 #: (1.001^499 = 1.6: harmless over the MPC's horizon)
 STABLE_RADIUS = 1.001
@@ -130,7 +133,7 @@ def era(markov: np.ndarray, r: int, hankel_size: int, dt: float) -> LinearROM:
             h[i * p:(i + 1) * p, j * m:(j + 1) * m] = markov[1 + i + j]
             h2[i * p:(i + 1) * p, j * m:(j + 1) * m] = markov[2 + i + j]
     uu, s, vt = np.linalg.svd(h, full_matrices=False)
-    rank = int((s > 1e-12 * s[0]).sum())
+    rank = numerical_rank(s, HANKEL_RTOL)
     if r > rank:
         raise ValueError(f"r = {r} exceeds the rank of the Hankel matrix ({rank})")
     ur, sr, vr = uu[:, :r], s[:r], vt[:r].T

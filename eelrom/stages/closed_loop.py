@@ -80,7 +80,7 @@ class ControlProblem:
     rom : the controller's LinearROM
     reference : (p, steps + horizon + 1) centered reference
     weights : (p,) output weights
-    input_scale : factor on the study's input weights ((A_H study / A_H here)^2)
+    input_scale : factor on the study's input weights ((A_H of the study / A_H of the dataset)^2)
     u_max : input bound (kPa)
     """
 

@@ -3,7 +3,7 @@
 Keys are computed from configs alone (a stage's key hashes its config and its
 upstream keys), so ``status`` knows every artifact of a plan before anything
 runs, and a rerun skips what is complete. Impossible requests (an odd LOpInf r,
-a trial the dataset lacks) are refused here, before any work starts.
+a trial the dataset lacks) are refused when the jobs are made, before any work starts.
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ def rom_job(plan: Plan, method: str, r: int, trials: list[int], pods: dict) -> J
 
 
 def train_jobs(plan: Plan) -> tuple[list[Job], list[Job]]:
-    """(POD jobs, ROM jobs) of the training sweep; impossible requests are refused here."""
+    """(POD jobs, ROM jobs) of the training sweep; impossible requests are refused."""
     pods, roms = {}, []
     for method in METHODS:
         sweep = getattr(plan.train, method)
