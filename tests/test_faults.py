@@ -175,7 +175,9 @@ def _signal_mid_trial(tmp_path, mesh_store, sig):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "eelrom.cli", "simulate", "--config", TINY, "--set",
                              LONG, "--set", "simulate.run_trials=[40]", "--store", str(root),
-                             "--quiet"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--quiet"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            # a shell's background job ignores SIGINT, and Python keeps that: restore it
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     while proc.poll() is None and not store.progress(ref):  # until the trial records progress
         time.sleep(0.1)
     assert proc.poll() is None, proc.communicate()
