@@ -89,7 +89,7 @@ def case(kind: str, root: Path, n_trials: int) -> dict:
         fit_lopinf(states, us, ys, dt=0.01, r=18, basis=basis)
     else:
         basis = pod_basis(states, 1000, per_trial_rank=200)
-        fit_dmdc(states, us, ys, r=18, basis=basis)
+        fit_dmdc(states, us, ys, r=18, basis=basis, dt=0.01)
     return {"seconds": time.perf_counter() - t0,
             "peak_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
 

@@ -125,7 +125,7 @@ def test_a_rom_is_exact_inside_its_training_input_span_and_blind_outside():
 
     u_train = mix @ rng.standard_normal((2, kk))
     x_train = run(u_train)
-    rom = fit_dmdc(x_train, u_train, x_train, r=n)
+    rom = fit_dmdc(x_train, u_train, x_train, r=n, dt=0.01)
     span = input_span([u_train])
     inside = mix @ rng.standard_normal((2, 300))
     missing = np.ones((3, 1)) @ rng.standard_normal((1, 300))

@@ -192,7 +192,7 @@ def test_dmdc_agrees_with_pydmd():
     x = np.zeros((n, kk))
     for i in range(kk - 1):
         x[:, i + 1] = a @ x[:, i] + b @ u[:, i]
-    rom = fit_dmdc(x, u, x, r=r, q=n + m)
+    rom = fit_dmdc(x, u, x, r=r, q=n + m, dt=0.01)
     ref = pydmd.DMDc(svd_rank=r, svd_rank_omega=n + m).fit(x, u[:, :-1])
     assert np.allclose(np.sort_complex(np.linalg.eigvals(rom.A)), np.sort_complex(ref.eigs), atol=1e-8)
     # full-space Markov parameters: ours C A^k B with outputs = states (C = Uh); PyDMD's Uh Atilde^k Uh^T B
@@ -233,7 +233,7 @@ def test_dmdc_clips_q_to_the_rank_of_antagonistic_inputs():
     x = np.zeros((n, kk))
     for i in range(kk - 1):
         x[:, i + 1] = a @ x[:, i] + b @ u[:, i]
-    rom = fit_dmdc(x, u, x[:4], r=4)
+    rom = fit_dmdc(x, u, x[:4], r=4, dt=0.01)
     assert rom.metadata["q_requested"] == kk - 1
     assert rom.metadata["q"] == rom.metadata["omega_rank"] == n + 3  # 6 inputs of rank 3
     assert np.isfinite(rom.A).all() and np.abs(rom.B).max() < 1e6
@@ -259,10 +259,10 @@ def test_dmdc_in_pod_coordinates_equals_full_state_dmdc():
         xs.append(embed @ x)
         us.append(u)
     ys = [x[:7] for x in xs]
-    full = fit_dmdc(xs, us, ys, r=8)
+    full = fit_dmdc(xs, us, ys, r=8, dt=0.01)
     basis = pod_basis(xs, rank=50, per_trial_rank=50)
     assert basis.vectors.shape[1] == n_small
-    proj = fit_dmdc([lambda x=x: x for x in xs], us, ys, r=8, basis=basis)
+    proj = fit_dmdc([lambda x=x: x for x in xs], us, ys, r=8, basis=basis, dt=0.01)
     assert proj.metadata["projection_rank"] == n_small and full.metadata["projection_rank"] == n
     assert np.allclose(np.sort_complex(np.linalg.eigvals(proj.A)), np.sort_complex(np.linalg.eigvals(full.A)),
                        atol=1e-8)
@@ -287,7 +287,7 @@ def test_dmdc_with_delay_or_velocity_snapshots_recovers_a_second_order_chain():
     true = np.sort_complex(np.linalg.eigvals(ad))
     errors = {}
     for snap, r in (("delay", 2 * n), ("velocity", 2 * n), ("positions", n)):
-        rom = fit_dmdc(q, u, q, r=r, snapshots=snap, q=r + 2)
+        rom = fit_dmdc(q, u, q, r=r, snapshots=snap, q=r + 2, dt=0.01)
         assert rom.metadata["snapshots"] == snap and rom.metadata["projection_rank"] == n
         if r == 2 * n:  # the chain's 8 eigenvalues (delay: approximately, since C B_d != 0 couples u_{k-1})
             assert np.abs(np.sort_complex(np.linalg.eigvals(rom.A)) - true).max() < 5e-3
@@ -298,13 +298,13 @@ def test_dmdc_with_delay_or_velocity_snapshots_recovers_a_second_order_chain():
     # an error near 1, that of predicting zero
     assert errors["delay"] < 0.1 and errors["velocity"] < 0.1 and errors["positions"] > 0.5
     with pytest.raises(ValueError, match="snapshots"):
-        fit_dmdc(q, u, q, r=2, snapshots="accel")
+        fit_dmdc(q, u, q, r=2, snapshots="accel", dt=0.01)
 
 
 def test_dmdc_refuses_impossible_r():
     x = np.random.default_rng(0).standard_normal((3, 50))
     with pytest.raises(ValueError, match="exceeds the rank"):
-        fit_dmdc(x, np.ones((1, 50)), x, r=5)
+        fit_dmdc(x, np.ones((1, 50)), x, r=5, dt=0.01)
 
 
 # --------------------------------------------------------------------------- ERA / OKID

@@ -31,7 +31,7 @@ def test_stage_equals_a_direct_fit_on_the_centered_data(trained):
     pod = store.open(stages.pod_job(plan, [40]).ref)  # DMDc runs in the coordinates of the streamed POD
     basis = PODBasis(pod.load("vectors"), pod.load("values"))
     direct = {"lopinf": fit_lopinf(xs, us, ys, dt=0.01, r=4),
-              "dmdc": fit_dmdc(xs[:1], us[:1], ys[:1], r=4, basis=basis),
+              "dmdc": fit_dmdc(xs[:1], us[:1], ys[:1], r=4, basis=basis, dt=0.01),
               "era": fit_era(us, ys, r=4, dt=0.01)}
     for j in stages.train_jobs(plan)[1]:
         want = {"lopinf": [40, 17], "dmdc": [40], "era": [40, 17]}[j.config["method"]]

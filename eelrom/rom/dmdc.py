@@ -40,8 +40,8 @@ def _eig_desc(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return gram_eig(0.5 * (g + g.T))
 
 
-def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: float = 1e-7,
-             dt: float = 0.01, basis: PODBasis | None = None,
+def fit_dmdc(states, inputs, outputs, *, r: int, dt: float, q: int | None = None, rtol: float = 1e-7,
+             basis: PODBasis | None = None,
              snapshots: Literal["positions", "velocity", "delay"] = "positions") -> LinearROM:
     """DMDc ROM of dimension ``r``.
 
@@ -51,6 +51,7 @@ def fit_dmdc(states, inputs, outputs, *, r: int, q: int | None = None, rtol: flo
     inputs : (m, K) or list of (m, K_i)
     outputs : (p, K) or list of (p, K_i), centered
     r : rank of the output space (ROM dimension)
+    dt : sampling time (s), required as for the other fits
     q : rank of the input space; default min(1000, number of pairs); clipped to the
         numerical rank of Omega (singular values above ``rtol * s_max``; singular
         values from a Gram matrix are accurate to about sqrt(machine eps) relative,
