@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eelrom.store import ArtifactRef, ArtifactStore, _digest, manifest_problems, write_manifest
+from eelrom.store import ArtifactRef, ArtifactStore, file_digest, manifest_problems, write_manifest
 
 
 def timed(fn) -> float:
@@ -49,7 +49,7 @@ def digest_files(path: Path, algorithm: str) -> None:
     default key, the baseline)."""
     for p in path.rglob("*"):
         if p.is_file():
-            _digest(p, algorithm)
+            file_digest(p, algorithm)
 
 
 def row(label: str, store: ArtifactStore, refs: list[ArtifactRef], write: bool) -> None:

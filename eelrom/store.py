@@ -55,7 +55,7 @@ warnings.filterwarnings("ignore", message=f"Object at {MANIFEST_FILE} is not rec
 HASHES = {"blake3": blake3.blake3, "sha256": hashlib.sha256}
 
 
-def _digest(path: Path, algorithm: str = "blake3") -> str:
+def file_digest(path: Path, algorithm: str = "blake3") -> str:
     """The hex digest of a file's bytes."""
     h = HASHES[algorithm]()
     with open(path, "rb") as f:
@@ -75,7 +75,7 @@ def write_manifest(root: Path) -> dict[str, list]:
     -------
     the manifest's ``files`` mapping
     """
-    files = {p.relative_to(root).as_posix(): [p.stat().st_size, _digest(p)] for p in _artifact_files(root)}
+    files = {p.relative_to(root).as_posix(): [p.stat().st_size, file_digest(p)] for p in _artifact_files(root)}
     (root / MANIFEST_FILE).write_text(json.dumps({"algorithm": "blake3", "files": files}, sort_keys=True))
     return files
 
@@ -105,7 +105,7 @@ def manifest_problems(root: Path, checksums: bool = True) -> list[str]:
             continue
         if actual != size:
             problems.append(f"{rel} has {actual} bytes instead of {size}")
-        elif checksums and _digest(p, algorithm) != digest:
+        elif checksums and file_digest(p, algorithm) != digest:
             problems.append(f"{rel} does not match its checksum")
     extra = {p.relative_to(root).as_posix() for p in _artifact_files(root)} - set(files)
     problems += [f"{rel} is not in the manifest" for rel in sorted(extra)]

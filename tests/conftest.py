@@ -25,7 +25,7 @@ def tiny_plan():
 
 @pytest.fixture(scope="session")
 def tiny_mesh_store(tmp_path_factory, tiny_plan):
-    """A store holding the tiny mesh (built once per session)."""
+    """A store holding the tiny mesh, built once per test run."""
     from eelrom import stages
     from eelrom.parallel import Executor
     from eelrom.store import ArtifactStore
@@ -50,7 +50,7 @@ TRAIN_SETS = ["simulate.steps=40", "simulate.run_trials=[40,17,36]"]
 
 @pytest.fixture(scope="session")
 def trained(tmp_path_factory, tiny_mesh_store):
-    """The tiny plan simulated (3 trials of 40 steps) and its training sweep, in a session store."""
+    """The tiny plan simulated (3 trials of 40 steps) and its training sweep, in a store shared by the test run."""
     import shutil
 
     from eelrom import stages

@@ -27,9 +27,10 @@ def test_links_in_the_readme_and_docs_resolve():
 
 
 def test_nothing_refers_to_a_file_outside_the_repository():
+    outside = ("DESIGN" + ".md", "../" + "shared")  # spelt apart so that this file does not match itself
     files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
     for name in files:
         path = ROOT / name
-        if path.suffix in {".py", ".md", ".yaml", ".toml", ".cfg", ""} and path.is_file() and name != "tests/test_docs.py":
+        if path.suffix in {".py", ".md", ".yaml", ".toml", ".cfg", ""} and path.is_file():
             text = path.read_text(errors="ignore")
-            assert "DESIGN.md" not in text and "../shared" not in text, name
+            assert not any(word in text for word in outside), name
