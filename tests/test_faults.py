@@ -189,7 +189,7 @@ def _signal_mid_trial(tmp_path, mesh_store, sig):
 
 def test_sigint_mid_stage_stops_with_one_line_and_leaves_nothing_partial(tmp_path, tiny_mesh_store):
     code, output, seconds, store, ref = _signal_mid_trial(tmp_path, tiny_mesh_store, signal.SIGINT)
-    assert code == 130
+    assert code == 130, output
     lines = [ln for ln in output.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("interrupted:"), output
     assert not store.exists(ref) and not store.partial(ref), "the writer removes its temporary as it unwinds"

@@ -44,6 +44,8 @@ def execute_job(store_root: str, job: Job, force: bool, quiet: bool = True) -> s
     store.job_started = time.time()
     try:
         RUNNERS[job.ref.stage](store, job, force, (lambda s: None) if quiet else print)
+    except InterruptedError:  # Ctrl-C inside a system call some library does not retry: still Ctrl-C
+        raise KeyboardInterrupt from None
     except OSError as exc:
         raise StoreIOError(f"writing {job.ref.stage} artifact {job.ref.key} failed: {describe_os_error(exc)}; "
                            f"the complete artifacts in {store.root} are kept and the partial one was "
