@@ -39,7 +39,7 @@ def main() -> None:
     with Executor("sequential", quiet=True) as ex:
         stages.run_stage("simulate", plan, store, ex, force=False, quiet=True)
     trials = {t: centered_trial(store.open(stages.trial_job(plan, t).ref), states=False)
-              for t in plan.simulate.run_trials}
+              for t in plan.simulate.trial_numbers}
     dt = plan.simulate.integrator.dt
     roms = [j for j in stages.train_jobs(plan)[1] if j.config["method"] == "era"]
     print(f"plan {plan.name}, {len(trials)} trials of {plan.simulate.steps} steps; "

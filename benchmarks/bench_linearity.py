@@ -22,14 +22,14 @@ import numpy as np
 from eelrom.config import GeometryConfig, MeshConfig, SimulateConfig
 from eelrom.errors import EelromError
 from eelrom.robot.geometry import build_mesh
-from eelrom.robot.simulator import output_matrix
+from eelrom.robot.robot_mesh import output_matrix
 from eelrom.robot.trials import build_simulator, calibrate_high_amplitude, trial_inputs
 
 
 def run(mesh, cfg, u: np.ndarray, scale: float):
     """Centered outputs (p, K) divided by ``scale`` and the largest nodal displacement (mm)."""
     sim = build_simulator(mesh, cfg)
-    c_out = output_matrix(mesh.control_nodes, sim.model.n_dof)
+    c_out = output_matrix(mesh)
     y0 = c_out @ sim.state.x
     ys, moved = [np.zeros(len(y0))], 0.0
     for k in range(u.shape[1] - 1):
@@ -68,7 +68,7 @@ def main() -> None:
             z = slice(1, None, 2)
             dev = np.linalg.norm(y_full[z] - y_lin[z]) / np.linalg.norm(y_lin[z])
             print(f"{name:6s} {mesh.n_dof:6d} DOF, target {target:4.1f} deg: A_H {cal['amplitude_high']:6.1f} kPa, "
-                  f"small-load gain {cal['small_load_gain_deg_per_kPa']:.3f} deg/kPa, largest nodal motion "
+                  f"small-load gain {cal['small_load_gain']:.3f} deg/kPa, largest nodal motion "
                   f"{moved:5.1f} mm, departure from linear {dev:.3f}", flush=True)
 
 

@@ -54,7 +54,7 @@ def main() -> None:
     (pa, sa, _, _), (pb, sb, _, _) = sides["A"], sides["B"]
 
     print("\ntrial | rel. diff of outputs A vs B | max |z| A (mm) | max |z| B (mm)")
-    for t in pa.simulate.run_trials:
+    for t in pa.simulate.trial_numbers:
         ya = centered_trial(sa.open(stages.trial_job(pa, t).ref), states=False)["outputs"]
         yb = centered_trial(sb.open(stages.trial_job(pb, t).ref), states=False)["outputs"]
         print(f"{t:5d} | {np.linalg.norm(ya - yb) / np.linalg.norm(yb):27.4f} | {np.abs(ya[1::2]).max():14.2f} | "

@@ -78,10 +78,17 @@ def _print_mesh(plan: Plan, st: ArtifactStore) -> None:
 
     art = st.open(stages.mesh_jobs(plan)[0].ref)
     s = art.attrs["summary"]
-    out.print(f"mesh {art.ref.key} ({plan.mesh.name}): {s['nodes']} nodes, {s['dof']} DOF, {s['tets']} tetrahedra "
+    if plan.mesh.robot is not None:
+        from .robot_file import load_robot_file
+
+        name = f"robot {load_robot_file(plan.mesh.robot).name}, {s['inputs']} inputs, {s['outputs']} outputs"
+    else:
+        name = plan.mesh.name
+    out.print(f"mesh {art.ref.key} ({name}): {s['nodes']} nodes, {s['dof']} DOF, {s['tets']} tetrahedra "
               f"({', '.join(f'{k} {v}' for k, v in s['tets_per_region'].items())}), "
-              f"{s['chamber_triangles']} chamber triangles; quality (min SICN) min {s['quality_min']:.3f} "
-              f"mean {s['quality_mean']:.3f}, {s['quality_below_0.1']} below 0.1")
+              f"{s['chamber_triangles']} chamber triangles"
+              + ("" if s["quality_min"] is None else f"; quality (min SICN) min {s['quality_min']:.3f} "
+                 f"mean {s['quality_mean']:.3f}, {s['quality_below_0.1']} below 0.1"), highlight=False)
 
 
 @app.command()
@@ -89,7 +96,7 @@ def mesh(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT
          quiet: QuietOpt = False,
          preset: Annotated[Optional[str], typer.Option(help="tiny | quick | desktop | paper (configs/mesh/)")] = None,
          export: Annotated[Optional[Path], typer.Option(help="also write the mesh to this file (.vtu, .xdmf, .msh) via meshio")] = None):
-    """Build the parametric eel and mesh it with tetrahedra (gmsh)."""
+    """Mesh the plan's robot: the parametric eel, or the robot file that mesh.robot names."""
     sets = list(set or [])
     if preset:
         if not (package_data_dir("configs") / "mesh" / f"{preset}.yaml").is_file():
@@ -364,6 +371,32 @@ def verify(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
                  if bad else ""))
     if bad:
         raise typer.Exit(1)
+
+
+EXAMPLES = ("finger", "eel", "eel-sofa")
+
+
+@app.command()
+def example(name: Annotated[str, typer.Argument(help="finger | eel | eel-sofa")],
+            out_dir: Annotated[Path, typer.Argument(help="directory to write, e.g. examples/finger/parts")],
+            preset: Annotated[str, typer.Option(help="eel: the mesh preset its robot file uses (configs/mesh/)")] = "quick"):
+    """Write an example robot's files: the finger's STEP parts (for examples/finger/robot.yaml), the
+    parametric eel as STEP parts with its robot file (eel), or as a volume mesh and chamber STLs (eel-sofa)."""
+    from .robot.examples import write_eel, write_finger, write_sofa
+
+    if name not in EXAMPLES:
+        _fail(ConfigError(f"example '{name}' does not exist ({', '.join(EXAMPLES)})"))
+    try:
+        if name == "finger":
+            written = write_finger(out_dir)
+        else:
+            plan = load_plan(None, [f"mesh.base=mesh/{preset}"])
+            robot = write_eel(plan.mesh, out_dir / "cad" if name == "eel-sofa" else out_dir)
+            written = [write_sofa(robot, out_dir) if name == "eel-sofa" else robot]
+    except EelromError as exc:
+        _fail(exc)
+    for path in written:
+        out.print(f"wrote {path}", highlight=False)
 
 
 @app.callback(invoke_without_command=True)

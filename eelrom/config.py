@@ -77,9 +77,11 @@ class GeometryConfig(Strict):
 
 
 class MeshConfig(Strict):
-    """Mesh sizes (mm) and the output map."""
+    """The robot to mesh: a robot file, or the parametric eel with its mesh sizes (mm) and output map."""
 
     name: str = Field("custom", description="preset name, for display only")
+    robot: str | None = Field(None, description="robot file (docs/robot-file.md), relative to the plan; "
+                              "when given, the robot file alone describes the robot and its mesh")
     geometry: GeometryConfig = GeometryConfig()
     size: float = Field(40.0, gt=0, description="target element size away from the chambers")
     size_chamber: float = Field(20.0, gt=0, description="target element size on the chamber walls")
@@ -147,9 +149,39 @@ class IntegratorConfig(Strict):
     gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
-class TrialsConfig(Strict):
-    """Table I of the paper: 5 frequencies x 8 amplitude patterns."""
+class ScheduledTrial(Strict):
+    """One trial of a schedule: a sinusoid per input, ``u_j(t) = A_H (offset_j + amplitude_j
+    sin(2 pi f t + phase_j))``, or the inputs read from a CSV file (``time, u_0, u_1, ...`` in s
+    and kPa, with a header row; linear between its samples)."""
 
+    frequency: float | None = Field(None, gt=0, description="Hz")
+    amplitude: list[float] | None = Field(None, min_length=1, description="per input, in units of A_H "
+                                          "(1: the calibrated amplitude)")
+    phase_deg: list[float] | None = Field(None, description="per input (deg); default 0")
+    offset: list[float] | None = Field(None, description="per input, in units of A_H; default 0 (e.g. equal to "
+                                       "the amplitude for a chamber that takes no vacuum)")
+    csv: str | None = Field(None, description="inputs from this file instead, relative to the plan")
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> "ScheduledTrial":
+        if self.csv is not None:
+            if any(v is not None for v in (self.frequency, self.amplitude, self.phase_deg, self.offset)):
+                raise ValueError("a trial read from csv takes no frequency, amplitude, phase_deg or offset")
+            return self
+        if self.frequency is None or self.amplitude is None:
+            raise ValueError("a sinusoidal trial needs frequency and amplitude (or give csv)")
+        for name in ("phase_deg", "offset"):
+            v = getattr(self, name)
+            if v is not None and len(v) != len(self.amplitude):
+                raise ValueError(f"{name} has {len(v)} entries, amplitude {len(self.amplitude)}")
+        return self
+
+
+class TrialsConfig(Strict):
+    """The dataset's inputs: Table I of the paper (5 frequencies x 8 amplitude patterns on the eel's
+    three antagonistic pairs), or a ``schedule`` of sinusoids, one trial per entry."""
+
+    schedule: list[ScheduledTrial] | None = Field(None, description="trial n is entry n (1-based); null: Table I")
     frequencies: list[float] = Field(default=[0.1, 0.3, 0.5, 1.0, 1.5])
     phases_deg: tuple[float, float, float] = Field(
         (0.0, -120.0, -240.0), description="input phase of each segment (deg); the study's dataset (a wave "
@@ -184,17 +216,28 @@ class SimulateConfig(Strict):
     integrator: IntegratorConfig = IntegratorConfig()
     trials: TrialsConfig = TrialsConfig()
     steps: int = Field(1000, ge=1)
-    run_trials: list[int] = Field(default=list(range(1, 41)), description="trial numbers (1..40) to simulate")
+    run_trials: list[int] | None = Field(None, description="trial numbers to simulate (1..40 for Table I, "
+                                         "1..len(schedule) for a schedule); null: all")
 
-    @field_validator("run_trials")
-    @classmethod
-    def _trial_numbers(cls, v: list[int]) -> list[int]:
-        bad = [t for t in v if not 1 <= t <= 40]
+    @property
+    def n_trials(self) -> int:
+        """How many trials the dataset defines (40 for Table I)."""
+        return len(self.trials.schedule) if self.trials.schedule else 8 * len(self.trials.frequencies)
+
+    @property
+    def trial_numbers(self) -> list[int]:
+        """The trials to simulate."""
+        return list(range(1, self.n_trials + 1)) if self.run_trials is None else list(self.run_trials)
+
+    @model_validator(mode="after")
+    def _trial_numbers(self) -> "SimulateConfig":
+        v = self.run_trials or []
+        bad = [t for t in v if not 1 <= t <= self.n_trials]
         if bad:
-            raise ValueError(f"trial numbers must be in 1..40, got {bad}")
+            raise ValueError(f"trial numbers must be in 1..{self.n_trials}, got {bad}")
         if len(set(v)) != len(v):
             raise ValueError("trial numbers must be unique")
-        return v
+        return self
 
 
 # --------------------------------------------------------------------------- train
@@ -218,8 +261,8 @@ class _MethodSweep(Strict):
     @classmethod
     def _sets(cls, v: list[TrialSet]) -> list[TrialSet]:
         for s in v:
-            if not s or any(not 1 <= t <= 40 for t in s) or len(set(s)) != len(s):
-                raise ValueError(f"trial set {s} must be distinct trial numbers in 1..40")
+            if not s or any(t < 1 for t in s) or len(set(s)) != len(s):
+                raise ValueError(f"trial set {s} must be distinct positive trial numbers")
         return v
 
 
@@ -375,7 +418,9 @@ class ControlConfig(Strict):
         "x_k = A x_{k-1} + B u_{k-1} + L (y_k - C x_{k-1} - D u_{k-1}), the study's loop")
     input_weight: float = Field(1500.0, ge=0, description="c_u on the study's input scale")
     rate_weight: float = Field(1600.0, ge=0, description="c_du on the study's input scale")
-    output_weight: float = Field(0.6, ge=0, description="c_z on z of every scored point")
+    tracked_axis: Literal["x", "y", "z"] = Field("z", description="the output coordinate the MPC tracks "
+                                                  "and e_r scores (the eel's lateral z); one of the robot's outputs")
+    output_weight: float = Field(0.6, ge=0, description="c_z on the tracked coordinate of every scored point")
     weighting: Literal["equal", "posterior"] = "equal"
     posterior_weight: float = Field(1.2, ge=0, description="posterior weighting: c_z on the 10 posterior points")
     study_input_scale: float = Field(0.08, gt=0, description="A_H on the study's (SOFA) input scale: weights "
@@ -563,6 +608,25 @@ def apply_profile(data: dict) -> dict:
     return out
 
 
+#: plan entries that name files, resolved against the plan's directory
+PLAN_PATHS = (("mesh", "robot"),)
+
+
+def _relative_to(data: dict, base: Path) -> None:
+    """Make the plan's file paths (:data:`PLAN_PATHS`, schedule CSVs) absolute, relative ones from ``base``."""
+    def fix(d, key):
+        if isinstance(d, dict) and isinstance(d.get(key), str) and not Path(d[key]).is_absolute():
+            d[key] = str((base / d[key]).resolve())
+
+    for section, key in PLAN_PATHS:
+        fix(data.get(section), key)
+    sim = data.get("simulate")
+    trials = sim.get("trials") if isinstance(sim, dict) else None
+    schedule = trials.get("schedule") if isinstance(trials, dict) else None
+    for entry in schedule if isinstance(schedule, list) else []:
+        fix(entry, "csv")
+
+
 def embedded_plan_path(name: str = "quick") -> Path:
     return package_data_dir("pipelines") / f"{name}.yaml"
 
@@ -582,6 +646,8 @@ def load_plan(path: str | Path | None = None, sets: list[str] | None = None,
         base = load_yaml(embedded_plan_path())
         base[stage] = data
         data = base
+    if path is not None:
+        _relative_to(data, Path(path).parent)
     # overrides first, bases second: `--set mesh.base=mesh/tiny --set mesh.size=9` works
     for s in sets or []:
         parts, value = parse_set(s)
@@ -592,6 +658,7 @@ def load_plan(path: str | Path | None = None, sets: list[str] | None = None,
             parts = [stage] + parts
         apply_set(data, parts, value)
     data = apply_profile(data)
+    _relative_to(data, Path.cwd())  # a --set path is relative to where eelrom runs
     data = {k: (resolve_bases(v) if isinstance(v, dict) and k in STAGE_SECTIONS + ("execution",) else v)
             for k, v in data.items()}
     try:

@@ -19,6 +19,11 @@ class ConfigError(EelromError):
     exit_code = 2
 
 
+class RobotFileError(ConfigError):
+    """A robot file, or a file it names, describes a robot eelrom cannot build (open surface,
+    chamber outside the body, parts that overlap, a fixed set that selects nothing, ...)."""
+
+
 class MissingArtifactError(EelromError):
     """An upstream artifact does not exist or is incomplete."""
 

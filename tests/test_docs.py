@@ -34,3 +34,12 @@ def test_nothing_refers_to_a_file_outside_the_repository():
         if path.suffix in {".py", ".md", ".yaml", ".toml", ".cfg", ""} and path.is_file():
             text = path.read_text(errors="ignore")
             assert not any(word in text for word in outside), name
+
+
+def test_the_robot_file_page_shows_the_finger_example_as_it_is():
+    import yaml
+
+    text = (ROOT / "docs" / "robot-file.md").read_text()
+    blocks = [b.split("```", 1)[0] for b in text.split("```yaml\n")[1:]]
+    shown = next(yaml.safe_load(b) for b in blocks if b.startswith("name: finger"))
+    assert shown == yaml.safe_load((ROOT / "examples" / "finger" / "robot.yaml").read_text())

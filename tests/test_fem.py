@@ -187,7 +187,7 @@ def closed_cavity_block():
     key = np.sort(faces, axis=1)
     _, idx, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
     boundary = faces[idx[counts == 1]]
-    from eelrom.robot.geometry import orient_tris_out_of_cavity
+    from eelrom.robot.robot_mesh import orient_tris_out_of_cavity
 
     return nodes, tets, orient_tris_out_of_cavity(nodes, tets, boundary)
 

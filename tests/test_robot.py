@@ -6,7 +6,8 @@ import pytest
 from conftest import ROOT, run_cli
 from eelrom import stages
 from eelrom.config import TrialsConfig, load_plan
-from eelrom.robot.geometry import COUPLE, LAYER, chamber_boxes, tet_volumes
+from eelrom.robot.geometry import COUPLE, LAYER, chamber_boxes
+from eelrom.robot.robot_mesh import tet_volumes
 from eelrom.robot.pressure import cavity_volumes
 from eelrom.robot.trials import (build_simulator, calibrate_high_amplitude, segment_bend_deg, trial_inputs,
                                  trial_parameters)
@@ -21,7 +22,7 @@ def tiny(tiny_mesh_store, tiny_plan):
     return stages.load_mesh(art), tiny_plan
 
 
-def test_mesh_artifact_has_regions_chambers_pivots_and_output_map(tiny):
+def test_mesh_artifact_has_regions_chambers_fixed_nodes_and_output_map(tiny):
     mesh, plan = tiny
     g = plan.mesh.geometry
     assert (tet_volumes(mesh.nodes, mesh.tets) > 0).all()
@@ -35,10 +36,10 @@ def test_mesh_artifact_has_regions_chambers_pivots_and_output_map(tiny):
     box = chamber_boxes(g)[0]
     box_volume = (box[1] - box[0]) * (box[3] - box[2]) * (box[5] - box[4])
     assert np.allclose(vols, vols[0], rtol=0.05) and 0.6 * box_volume < vols[0] < box_volume
-    p = mesh.nodes[mesh.pivots]
+    p = mesh.nodes[mesh.fixed_nodes]
     assert p[0, 1] > 0.9 * g.height / 2 and p[1, 1] < -0.9 * g.height / 2
-    assert mesh.control_nodes.shape == (20, 20)
-    assert mesh.control_points[0, 0] == 0 and mesh.control_points[-1, 0] == pytest.approx(-g.length)
+    assert mesh.output_nodes.shape == (20, 20)
+    assert mesh.output_points[0, 0] == 0 and mesh.output_points[-1, 0] == pytest.approx(-g.length)
 
 
 def test_antagonistic_pressure_bends_toward_the_depressurized_side(tiny):

@@ -6,9 +6,10 @@ At step k, with estimate ``x_0 = x^_k`` and the previous input ``u_{-1}``, choos
     sum_{i=1..T} |C x_i + D u_i - y*_i|^2_Wy + sum_{i=0..T-1} (|u_i|^2_Wu + |u_i - u_{i-1}|^2_Wdu)
         [+ |u_T|^2_Wu when D != 0]
 
-subject to ``x_{i+1} = A x_i + B u_i``, ``|u_i|_inf <= u_max`` and ``u = T w`` (the
-antagonistic pairs ``u_{2j+1} = -u_{2j}``: ``w`` holds the three independent
-channels). States are eliminated ("condensed"), leaving ``min 1/2 w'Hw + f'w``
+subject to ``x_{i+1} = A x_i + B u_i``, ``u_min <= u_i <= u_max`` (``u_min = -u_max``
+unless an input has its own floor) and ``u = T w`` (the
+antagonistic pairs, ``u_b = -u_a``: ``w`` holds the independent channels, three for
+the eel). States are eliminated ("condensed"), leaving ``min 1/2 w'Hw + f'w``
 with box bounds. ``H`` is assembled from the Markov parameters in O(T^2 p n_w^2)
 without forming the (pT x n_w T) prediction matrix; per step only ``f`` changes,
 
@@ -43,13 +44,27 @@ def l2_cache_bytes(default: int = 2 ** 21) -> int:
         return default
 
 
-def antagonistic_map(m: int) -> np.ndarray:
-    """``T`` (m, m/2) with ``u = T w``: ``u_{2j} = w_j``, ``u_{2j+1} = -w_j``."""
-    if m % 2:
-        raise EelromError(f"antagonistic inputs come in pairs; the ROM has {m} inputs")
-    t = np.zeros((m, m // 2))
-    for j in range(m // 2):
-        t[2 * j, j], t[2 * j + 1, j] = 1.0, -1.0
+def antagonistic_map(m: int, pairs=None) -> np.ndarray:
+    """``T`` (m, m - k) with ``u = T w``: a column ``e_a - e_b`` for each of the ``k`` antagonistic
+    ``pairs`` (a, b), then ``e_i`` for each unpaired input. ``pairs`` None: (0, 1), (2, 3), ...
+
+    Returns
+    -------
+    (m, m - k) float
+    """
+    if pairs is None:
+        if m % 2:
+            raise EelromError(f"antagonistic inputs come in pairs; the ROM has {m} inputs")
+        pairs = np.arange(m).reshape(-1, 2)
+    pairs = np.asarray(pairs, int).reshape(-1, 2)
+    if pairs.size and (pairs.max() >= m or len(np.unique(pairs)) != pairs.size):
+        raise EelromError(f"antagonistic pairs {pairs.tolist()} must be distinct inputs of the ROM's {m}")
+    free = [i for i in range(m) if i not in set(pairs.ravel().tolist())]
+    t = np.zeros((m, len(pairs) + len(free)))
+    for j, (a, b) in enumerate(pairs):
+        t[a, j], t[b, j] = 1.0, -1.0
+    for j, i in enumerate(free):
+        t[i, len(pairs) + j] = 1.0
     return t
 
 
@@ -115,7 +130,9 @@ class MPC:
     input_weight : scalar c_u (W_u = c_u I on the m inputs)
     rate_weight : scalar c_du (W_du = c_du I)
     u_max : bound on |u_i|_inf
-    antagonistic : optimize the m/2 independent channels of antagonistic pairs
+    antagonistic : optimize only the independent channels of the antagonistic ``input_pairs``
+    input_pairs : (k, 2) antagonistic pairs (a, b), ``u_b = -u_a``; None: (0, 1), (2, 3), ...
+    u_min : (m,) lowest value of each input (``-inf``: ``-u_max``); an input in a pair takes ``-u_max``
     """
 
     #: above this size of H the QP's products H v go through the model: a dense H that fits one
@@ -123,7 +140,7 @@ class MPC:
     DENSE_H_BYTES = l2_cache_bytes()
 
     def __init__(self, rom: LinearROM, *, horizon: int, output_weights, input_weight: float, rate_weight: float,
-                 u_max: float, antagonistic: bool = True):
+                 u_max: float, antagonistic: bool = True, input_pairs=None, u_min=None):
         if horizon < 1:
             raise EelromError("the MPC horizon must be at least 1")
         if u_max <= 0:
@@ -137,9 +154,16 @@ class MPC:
         w_y = np.broadcast_to(np.asarray(output_weights, float), (p,)).copy()
         if (w_y < 0).any():
             raise EelromError("output weights must be non-negative")
-        self.tmap = antagonistic_map(m) if antagonistic else np.eye(m)
+        self.tmap = antagonistic_map(m, input_pairs) if antagonistic else np.eye(m)
         nw = self.tmap.shape[1]
         self.nw = nw
+        low = np.full(m, -self.u_max) if u_min is None else np.maximum(np.asarray(u_min, float), -self.u_max)
+        if (low >= self.u_max).any():
+            raise EelromError(f"an input's lower bound {low.max():.4g} is not below u_max = {self.u_max:.4g}")
+        self.u_low = low  # (m,)
+        # a w channel that is one input keeps that input's bound; an antagonistic pair's is symmetric
+        single = (np.abs(self.tmap).sum(axis=0) == 1)
+        self.w_low = np.where(single, (np.abs(self.tmap) * low[:, None]).sum(axis=0), -self.u_max)
         self.has_d = bool(np.abs(d).max() > 0)
         tu = horizon + 1 if self.has_d else horizon  # number of input blocks
         self.n_blocks = tu
@@ -194,7 +218,7 @@ class MPC:
         self._a, self._bt, self._c, self._dt, self._tt = np.ascontiguousarray(a), bt, np.ascontiguousarray(c), dt_, tt
         # a dense H that stays in a core's cache is faster to multiply than the model; a larger one is
         # not (benchmarks/bench_mpc.py times both)
-        self.qp = BoxQP(self.H, -self.u_max, self.u_max,
+        self.qp = BoxQP(self.H, np.tile(self.w_low, self.n_blocks), self.u_max,
                         hmul=self.hessian_product if self.H.nbytes > self.DENSE_H_BYTES else None)
         self._active = None  # the last solve's active set, shifted one block to warm-start the next
 
@@ -290,6 +314,6 @@ class MPC:
             self._last = shifted
             return shifted
         wb = w.reshape(self.n_blocks, self.nw)
-        self.last_full = np.clip(self.tmap @ wb.T, -self.u_max, self.u_max)  # includes u_T when D != 0
+        self.last_full = np.clip(self.tmap @ wb.T, self.u_low[:, None], self.u_max)  # includes u_T when D != 0
         self._last = self.last_full[:, : self.T]
         return self._last

@@ -49,8 +49,7 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
     mesh_ref = stages.mesh_jobs(plan)[0].ref
     if store.exists(mesh_ref):
         m = store.open(mesh_ref)
-        fg.mesh_figure(m.load("nodes"), m.load("tets"), m.load("region"), m.load("tris"), m.load("tri_chamber"),
-                       m.load("control_points"), m.load("pivots"), fig_dir / "mesh.png")
+        fg.mesh_figure(stages.load_mesh(m), fig_dir / "mesh.png")
         s = m.attrs["summary"]
         quality = ("" if s.get("quality_mean") is None else f", quality (minSICN) min {s['quality_min']:.2g}, "
                    f"mean {s['quality_mean']:.3f}, {s['quality_below_0.1']} tetrahedra below 0.1")
@@ -286,8 +285,13 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
     dt = plan.simulate.integrator.dt
     t = np.arange(a0.load("outputs").shape[1]) * dt
     ref = a0.load("reference")
+    mesh = stages.load_mesh(store.open(stages.mesh_jobs(plan)[0].ref))
+    axis = plan.control.tracked_axis
     fg.timeseries_figure(t, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / f"{name}_z.png",
-                         f"z at head, middle, tail: reference {first_ref}")
+                         f"{axis} at head, middle, tail: reference {first_ref}", stages.tracked_layout(mesh, axis))
+    # one panel per independent channel: the second input of each antagonistic pair, then the unpaired
+    paired = {int(i) for i in mesh.input_pairs.ravel()}
+    channels = [int(b) for _, b in mesh.input_pairs] + [i for i in range(mesh.n_inputs) if i not in paired]
     data = store.open(runs[0].upstream["dataset"])
     neutral = data.load("neutral_output")
     steps, freq = None, _reference_frequency(store, a0)
@@ -298,7 +302,8 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
                       "centerlines: reference (black) and controllers" + (" over the last cycle" if steps is not None
                                                                         else ""), steps=steps)
     fg.inputs_figure(t[:-1], {c: a.load("inputs") for c, a in same.items()}, float(a0.attrs["u_max"]),
-                     fig_dir / f"{name}_inputs.png", "inputs u1, u3, u5 (dotted: u_max)")
+                     fig_dir / f"{name}_inputs.png",
+                     f"inputs {', '.join(f'u{i}' for i in channels)} (dotted: u_max)", channels)
     imgs += [f"{name}_z.png", f"{name}_overlay.png", f"{name}_inputs.png"]
     lop = [c for c in same if c.startswith("lopinf")]
     if lop and animate:

@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 COLORS = {"era": "tab:red", "dmdc": "tab:blue", "lopinf": "tab:green"}
-REGION_COLORS = ("0.75", "tab:orange", "0.3")
+REGION_COLORS = ("0.75", "tab:orange", "0.3", "tab:green", "tab:purple", "tab:brown")
 
 
 def _save(fig, path: Path, svg: bool = True) -> Path:
@@ -24,23 +24,30 @@ def _save(fig, path: Path, svg: bool = True) -> Path:
     return path
 
 
-def mesh_figure(nodes, tets, region, tris, tri_chamber, control_points, pivots, path: Path) -> Path:
-    """Top (x-z) and side (x-y) views: element centroids by region, chamber walls, control points, pivots."""
-    c = nodes[tets].mean(axis=1)
-    fig, axes = plt.subplots(2, 1, figsize=(10, 4.2), sharex=True)
-    for ax, (i, j, lab) in zip(axes, ((0, 2, "z (mm)"), (0, 1, "y (mm)"))):
-        for reg, name in enumerate(("silicone", "layer", "couple")):
-            sel = region == reg
-            ax.scatter(c[sel, i], c[sel, j], s=2, color=REGION_COLORS[reg], label=name)
-        tc = nodes[tris].mean(axis=1)
-        ax.scatter(tc[:, i], tc[:, j], s=2, c=tri_chamber, cmap="tab10", label="chamber walls")
-        ax.scatter(control_points[:, i], control_points[:, j], s=18, color="red", label="control points")
-        ax.scatter(nodes[pivots, i], nodes[pivots, j], s=40, marker="x", color="k", label="pivots")
-        ax.set_ylabel(lab)
+def mesh_figure(mesh, path: Path) -> Path:
+    """Two views of a :class:`~eelrom.robot.robot_mesh.RobotMesh` along its longest axis: element
+    centroids by region, chamber walls, output points and the fixed nodes."""
+    nodes = mesh.nodes
+    c = nodes[mesh.tets].mean(axis=1)
+    order = np.argsort(-np.ptp(nodes, axis=0))  # longest axis first
+    long_, views = int(order[0]), [(int(order[0]), int(order[1])), (int(order[0]), int(order[2]))]
+    span = np.ptp(nodes, axis=0)
+    height = 2 * 10 * max(span[order[1]], span[order[2]]) / max(span[long_], 1e-9) + 1.6
+    fig, axes = plt.subplots(2, 1, figsize=(10, min(max(height, 3.5), 9)), sharex=True)
+    tc = nodes[mesh.tris].mean(axis=1)
+    for ax, (i, j) in zip(axes, views):
+        for reg, name in enumerate(mesh.region_names):
+            sel = mesh.region == reg
+            ax.scatter(c[sel, i], c[sel, j], s=2, color=REGION_COLORS[reg % len(REGION_COLORS)], label=name)
+        ax.scatter(tc[:, i], tc[:, j], s=2, c=mesh.tri_chamber, cmap="tab10", label="chamber walls")
+        ax.scatter(mesh.output_points[:, i], mesh.output_points[:, j], s=18, color="red", label="output points")
+        ax.scatter(nodes[mesh.fixed_nodes, i], nodes[mesh.fixed_nodes, j], s=30, marker="x", color="k",
+                   label="fixed nodes")
+        ax.set_ylabel(f"{'xyz'[j]} (mm)")
         ax.set_aspect("equal")
-    axes[1].set_xlabel("x (mm)")
+    axes[1].set_xlabel(f"{'xyz'[long_]} (mm)")
     axes[1].legend(loc="upper center", bbox_to_anchor=(0.5, -0.3), fontsize=7, ncol=6, markerscale=3)  # below, off the body
-    axes[0].set_title("mesh: regions, chambers, control points (top) and side view")
+    axes[0].set_title("mesh: regions, chamber walls, output points and fixed nodes in two views")
     return _save(fig, path, svg=False)  # thousands of points: PNG only
 
 
@@ -102,26 +109,31 @@ def control_bars(labels: list[str], values: list[float], colors: list[str], titl
 
 
 def pointwise_figure(curves: dict[str, np.ndarray], ylabel: str, title: str, path: Path) -> Path:
-    """Per-point error along the body (point 0 head .. 19 tail), one line per controller."""
+    """Per-point error along the body (point 0 at the head), one line per controller."""
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for name, v in curves.items():
         ax.plot(np.arange(len(v)), v, "-o", ms=3, color=COLORS.get(name.split()[0], None), label=name)
     ax.axhline(1.0, color="k", ls=":", lw=1) if ylabel.startswith("e_r") else None
     ax.set_xticks(range(0, max(len(v) for v in curves.values()), 2))
-    ax.set_xlabel("control point (0 = head, 19 = tail)")
+    n = max(len(v) for v in curves.values())
+    ax.set_xlabel(f"output point (0 = head, {n - 1} = tail)")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.legend(fontsize=7)
     return _save(fig, path)
 
 
-def timeseries_figure(t, reference, runs: dict[str, np.ndarray], path: Path, title: str) -> Path:
-    """z(t) at head, middle and tail: the reference (black) and each controller."""
+def timeseries_figure(t, reference, runs: dict[str, np.ndarray], path: Path, title: str,
+                      layout: tuple[int, int] = (1, 2)) -> Path:
+    """The tracked coordinate over time at head, middle and tail: the reference (black) and each
+    controller. ``layout``: (position of the tracked coordinate within a point, coordinates per point)."""
+    coord, n = layout
+    last = reference.shape[0] // n - 1
     fig, axes = plt.subplots(1, 3, figsize=(12, 3), sharey=False)
-    for ax, j, name in zip(axes, (0, 10, 19), ("head", "middle", "tail")):
-        ax.plot(t, reference[2 * j + 1], "k", lw=1.5, label="reference")
+    for ax, j, name in zip(axes, (0, (last + 1) // 2, last), ("head", "middle", "tail")):
+        ax.plot(t, reference[n * j + coord], "k", lw=1.5, label="reference")
         for lab, y in runs.items():
-            ax.plot(t, y[2 * j + 1], lw=1, color=COLORS.get(lab.split()[0], None), label=lab)
+            ax.plot(t, y[n * j + coord], lw=1, color=COLORS.get(lab.split()[0], None), label=lab)
         ax.set_title(f"point {j} ({name})")
         ax.set_xlabel("t (s)")
     axes[0].set_ylabel("z (mm, centered)")
@@ -208,14 +220,17 @@ def heatmap_figure(matrix: np.ndarray, rows: list[str], cols: list[str], title: 
     return _save(fig, path)
 
 
-def inputs_figure(t, runs: dict[str, np.ndarray], u_max: float, path: Path, title: str) -> Path:
-    fig, axes = plt.subplots(3, 1, figsize=(8, 5), sharex=True)
-    for i, ax in enumerate(axes):
+def inputs_figure(t, runs: dict[str, np.ndarray], u_max: float, path: Path, title: str,
+                  channels=(1, 3, 5)) -> Path:
+    """The inputs ``channels`` over time, one panel each, with the bound u_max dotted."""
+    fig, axes = plt.subplots(len(channels), 1, figsize=(8, 1.2 + 1.3 * len(channels)), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for ax, i in zip(axes, channels):
         for lab, u in runs.items():
-            ax.plot(t, u[2 * i + 1], lw=1, color=COLORS.get(lab.split()[0]), label=lab)
+            ax.plot(t, u[i], lw=1, color=COLORS.get(lab.split()[0]), label=lab)
         ax.axhline(u_max, color="k", ls=":", lw=0.8)
         ax.axhline(-u_max, color="k", ls=":", lw=0.8)
-        ax.set_ylabel(f"u{2 * i + 1} (kPa)")
+        ax.set_ylabel(f"u{i} (kPa)")
     axes[-1].set_xlabel("t (s)")
     axes[0].legend(fontsize=7)
     axes[0].set_title(title)

@@ -47,12 +47,14 @@ class Simulator:
     tris : (T, 3) chamber wall triangles (normals out of the cavity)
     tri_chamber : (T,) chamber index of each triangle
     integrator : IntegratorConfig
+    chamber_inputs : (C, m) chamber pressures per unit input; None: one input per chamber
     """
 
     model: CorotationalModel
     tris: np.ndarray
     tri_chamber: np.ndarray
     integrator: IntegratorConfig = field(default_factory=IntegratorConfig)
+    chamber_inputs: np.ndarray | None = None
 
     def __post_init__(self):
         c = self.integrator
@@ -67,9 +69,13 @@ class Simulator:
         self._history, self._next, self._filled = None, 0, 0
         self._blas = openblas_controller() if self.solver.factorization == "pardiso" else None
 
+    def tri_pressure(self, u: np.ndarray) -> np.ndarray:
+        """Pressure (kPa) on each wall triangle, (T,), under inputs ``u`` (m,)."""
+        u = np.asarray(u, float)
+        return (u if self.chamber_inputs is None else self.chamber_inputs @ u)[self.tri_chamber]
+
     def external_force(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        f = pressure_force(x, self.tris, np.asarray(u, float)[self.tri_chamber], self.model.n_dof)
-        return f + self.gravity_force
+        return pressure_force(x, self.tris, self.tri_pressure(u), self.model.n_dof) + self.gravity_force
 
     def reset(self) -> None:
         self.state = State(x=self.model.nodes.ravel().copy(), v=np.zeros(self.model.n_dof))
@@ -183,7 +189,7 @@ class Simulator:
                 # modified Newton: keep the factorization while it still contracts well
                 fresh = lu is None or it % 10 == 0 or (last is not None and norm > 0.5 * last)
                 if fresh:
-                    kp = pressure_stiffness(x, self.tris, ul[self.tri_chamber], m.n_dof)[free][:, free]
+                    kp = pressure_stiffness(x, self.tris, self.tri_pressure(ul), m.n_dof)[free][:, free]
                     lu = GeneralLU(m.tangent(x) - kp + reg)
                 last = norm
                 dx = lu.solve(res)
@@ -220,11 +226,3 @@ class Simulator:
                     return trial, res_t
             step *= 0.5
         return None, None
-
-
-def output_matrix(control_nodes: np.ndarray, n_dof: int) -> sp.csr_matrix:
-    """Sparse output map (2P, 3N): row 2j = mean x, row 2j+1 = mean z of point j's nodes."""
-    p, k = control_nodes.shape
-    rows = np.concatenate([np.repeat(2 * np.arange(p), k), np.repeat(2 * np.arange(p) + 1, k)])
-    cols = np.concatenate([3 * control_nodes.ravel(), 3 * control_nodes.ravel() + 2])
-    return sp.csr_matrix((np.full(len(rows), 1.0 / k), (rows, cols)), shape=(2 * p, n_dof))

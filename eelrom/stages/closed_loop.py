@@ -58,17 +58,30 @@ def control_reference(spec: dict, store: ArtifactStore, job: Job, n: int, dt: fl
     return y - refs.rest_outputs(geometry.length, y.shape[0] // 2)[:, None]
 
 
-def control_weights(cfg: dict, kind: str, p: int) -> np.ndarray:
-    """Diagonal output weights: c_z on z (equal) or on the 10 posterior z (posterior); none on x."""
+def control_weights(cfg: dict, kind: str, p: int, layout: tuple[int, int] = (1, 2)) -> np.ndarray:
+    """Diagonal output weights (p,): c_z on the tracked coordinate of every point (equal) or of the
+    last 10 points (posterior); none on the other coordinates. ``layout`` is (position of the
+    tracked coordinate within a point, coordinates per point): the eel's z of (x, z)."""
+    coord, n = layout
     w = np.zeros(p)
-    n_pts = p // 2
+    n_pts = p // n
     if cfg["weighting"] == "posterior":
-        w[2 * np.arange(n_pts - 10, n_pts) + 1] = cfg["posterior_weight"]
+        w[n * np.arange(max(n_pts - 10, 0), n_pts) + coord] = cfg["posterior_weight"]
     else:
-        w[1::2] = cfg["output_weight"]
+        w[coord::n] = cfg["output_weight"]
     if kind.startswith("physical"):
-        w[[1, 3]] = 0.0  # the two anterior points are clamped on the physical robot
+        w[[coord, n + coord]] = 0.0  # the two anterior points are clamped on the physical robot
     return w
+
+
+def tracked_layout(mesh, axis: str) -> tuple[int, int]:
+    """(position of ``axis`` among a point's output coordinates, coordinates per point)."""
+    axes = [int(a) for a in mesh.output_axes]
+    index = "xyz".index(axis)
+    if index not in axes:
+        raise EelromError(f"control.tracked_axis = {axis} is not an output of this robot (outputs: "
+                          f"{', '.join('xyz'[a] for a in axes)})")
+    return axes.index(index), len(axes)
 
 
 @dataclass
@@ -80,6 +93,9 @@ class ControlProblem:
     rom : the controller's LinearROM
     reference : (p, steps + horizon + 1) centered reference
     weights : (p,) output weights
+    layout : (position of the tracked coordinate within a point, coordinates per point)
+    input_pairs : (k, 2) antagonistic input pairs
+    input_lower : (m,) lowest pressure of each input (-inf: -u_max)
     input_scale : factor on the study's input weights ((A_H of the study / A_H of the dataset)^2)
     u_max : input bound (kPa)
     """
@@ -87,6 +103,9 @@ class ControlProblem:
     rom: object
     reference: np.ndarray
     weights: np.ndarray
+    layout: tuple[int, int]
+    input_pairs: np.ndarray
+    input_lower: np.ndarray
     input_scale: float
     u_max: float
 
@@ -99,7 +118,8 @@ class ControlProblem:
         gain = luenberger_gain(self.rom, default_poles(self.rom.r, *mpc_cfg["poles"]))
         mpc = MPC(self.rom, horizon=mpc_cfg["horizon"], output_weights=self.weights,
                   input_weight=mpc_cfg["input_weight"] * self.input_scale,
-                  rate_weight=mpc_cfg["rate_weight"] * self.input_scale, u_max=self.u_max)
+                  rate_weight=mpc_cfg["rate_weight"] * self.input_scale, u_max=self.u_max,
+                  input_pairs=self.input_pairs, u_min=self.input_lower)
         return gain, mpc
 
 
@@ -114,18 +134,25 @@ def control_problem(store: ArtifactStore, job: Job) -> ControlProblem:
     rom = load_rom(store.open(job.upstream["rom"]))
     data = store.open(job.upstream["dataset"])
     dt = dataset_sim_config(data).integrator.dt
-    geometry = MeshConfig.model_validate(store.open(job.upstream["mesh"]).config).geometry
-    reference = control_reference(spec, store, job, mpc_cfg["steps"] + mpc_cfg["horizon"] + 1, dt, geometry)
+    mesh_art = store.open(job.upstream["mesh"])
+    mesh_cfg = MeshConfig.model_validate(mesh_art.config)
+    if spec["kind"] != "feasible" and mesh_cfg.robot is not None:
+        raise EelromError(f"{spec['kind']} references follow the parametric eel's centerline; a robot file's "
+                          "robot tracks feasible references (control.reference: feasible)")
+    mesh = load_mesh(mesh_art)
+    layout = tracked_layout(mesh, mpc_cfg["tracked_axis"])
+    reference = control_reference(spec, store, job, mpc_cfg["steps"] + mpc_cfg["horizon"] + 1, dt,
+                                  mesh_cfg.geometry)
     # the study's weights are on inputs where A_H = 0.08
     scale = (mpc_cfg["study_input_scale"] / float(data.attrs["amplitude_high"])) ** 2
-    return ControlProblem(rom, reference, control_weights(mpc_cfg, spec["kind"], rom.p), scale,
-                          float(data.attrs["u_max"]))
+    return ControlProblem(rom, reference, control_weights(mpc_cfg, spec["kind"], rom.p, layout), layout,
+                          mesh.input_pairs, mesh.input_lower, scale, float(data.attrs["u_max"]))
 
 
 def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     from ..control.loop import run_closed_loop
     from ..control.metrics import last_seconds, pointwise_rms_error, pointwise_tracking_error, tracking_error
-    from ..robot.simulator import output_matrix
+    from ..robot.robot_mesh import output_matrix
     from ..robot.trials import build_simulator
 
     cfg, spec, mpc_cfg = job.config, job.config["reference"], job.config["mpc"]
@@ -144,14 +171,15 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
         with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()},
                           force=force) as w:
             w.write("reference", reference[:, : steps + 1], ("output", "time"))
-            w.attrs.update({"e_r": float("nan"), "e_r_point": [float("nan")] * (rom.p // 2),
-                            "e_rms_point": [float("nan")] * (rom.p // 2), "failures": 0, "diverged_at": None,
+            n_pts = rom.p // problem.layout[1]
+            w.attrs.update({"e_r": float("nan"), "e_r_point": [float("nan")] * n_pts,
+                            "e_rms_point": [float("nan")] * n_pts, "failures": 0, "diverged_at": None,
                             "controller_error": str(exc), "synthetic_reference": spec["kind"] == "physical",
                             "controller": cfg["controller"], "reference_spec": spec, "u_max": u_max})
         return
     setup = time.perf_counter() - t0
     sim = build_simulator(mesh, sim_cfg)
-    plant = FullOrderPlant(sim, output_matrix(mesh.control_nodes, sim.model.n_dof), y_neutral)
+    plant = FullOrderPlant(sim, output_matrix(mesh), y_neutral)
     # the artifact is open (as a temporary) while the loop runs, so `eelrom status` shows how far it is
     with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()}, force=force) as w:
         def progress(k: int) -> None:
@@ -168,11 +196,12 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
             log(f"control {cfg['controller']} on {spec}: the robot diverged at step {logd.diverged_at}")
         ref = reference[:, : steps + 1]
         scored = slice(None) if spec["kind"] == "feasible" else last_seconds(steps + 1, dt)
-        points = list(range(2, rom.p // 2)) if spec["kind"].startswith("physical") else None
+        lay = problem.layout
+        points = list(range(2, rom.p // lay[1])) if spec["kind"].startswith("physical") else None
         # a diverged run scores NaN (the report shows where it diverged)
-        metrics = {"e_r": tracking_error(ref, logd.outputs, points=points, window=scored),
-                   "e_r_point": pointwise_tracking_error(ref, logd.outputs, window=scored).tolist(),
-                   "e_rms_point": pointwise_rms_error(ref, logd.outputs, window=scored).tolist(),
+        metrics = {"e_r": tracking_error(ref, logd.outputs, points=points, window=scored, layout=lay),
+                   "e_r_point": pointwise_tracking_error(ref, logd.outputs, window=scored, layout=lay).tolist(),
+                   "e_rms_point": pointwise_rms_error(ref, logd.outputs, window=scored, layout=lay).tolist(),
                    "diverged_at": logd.diverged_at, "divergence": logd.divergence}
         w.write("outputs", logd.outputs, ("output", "time"))
         w.write("reference", ref, ("output", "time"))

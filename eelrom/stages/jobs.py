@@ -15,8 +15,8 @@ from ..errors import EelromError
 from ..store import ArtifactRef
 
 # A stage's number goes up when its results change for the same config, so older artifacts are not reused.
-# control 2: u_T (ROMs with D != 0) is penalized like every input. estimate 2: records input_outside.
-SCHEMA = {"mesh": 1, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 2, "estimate_table": 1,
+# mesh 2: the general robot (fixed set, output axes, chamber inputs). control 2: u_T (ROMs with D != 0) is penalized like every input. estimate 2: records input_outside.
+SCHEMA = {"mesh": 2, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 2, "estimate_table": 1,
           "control": 2}
 METHODS = ("lopinf", "dmdc", "era")
 STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
@@ -31,13 +31,22 @@ class Job:
     upstream: dict[str, ArtifactRef] = field(default_factory=dict)
 
 
-def _job(stage: str, config: dict, upstream: dict[str, ArtifactRef], command: str) -> Job:
-    key = artifact_key(stage, SCHEMA[stage], config, {k: r.key for k, r in upstream.items()})
+def _job(stage: str, config: dict, upstream: dict[str, ArtifactRef], command: str,
+         identity: dict | None = None) -> Job:
+    """The job of ``config``; its key hashes ``identity`` (default: the config) and the upstream keys."""
+    key = artifact_key(stage, SCHEMA[stage], config if identity is None else identity,
+                       {k: r.key for k, r in upstream.items()})
     return Job(ArtifactRef(stage, key, command), config, upstream)
 
 
 def mesh_jobs(plan: Plan) -> list[Job]:
-    return [_job("mesh", plan.mesh.model_dump(mode="json"), {}, "eelrom mesh")]
+    """The mesh; a robot file's mesh is keyed by the content of the file and of every file it names."""
+    cfg = plan.mesh.model_dump(mode="json")
+    if plan.mesh.robot is None:
+        return [_job("mesh", cfg, {}, "eelrom mesh")]
+    from ..robot_file import robot_digest
+
+    return [_job("mesh", {"robot": plan.mesh.robot}, {}, "eelrom mesh", identity={"robot": robot_digest(plan.mesh.robot)})]
 
 
 def calibration_job(plan: Plan) -> Job | None:
@@ -45,6 +54,15 @@ def calibration_job(plan: Plan) -> Job | None:
     if sim.trials.amplitude_high != "auto":
         return None
     cfg = {"material": sim.material.model_dump(mode="json"), "target_bend_deg": sim.trials.target_bend_deg}
+    if plan.mesh.robot is not None:  # the robot file's target, in mm
+        from ..robot_file import UNIT_MM, load_robot_file
+
+        robot = load_robot_file(plan.mesh.robot)
+        if robot.calibration is None:
+            raise EelromError(f"robot file {plan.mesh.robot} has no calibration section: give one, or set "
+                              "simulate.trials.amplitude_high in kPa")
+        cfg = {"robot_calibration": robot.calibration.model_dump(mode="json"), "unit_mm": UNIT_MM[robot.units],
+               "size_mm": robot.mesh.size * UNIT_MM[robot.units]}
     return _job("calibration", cfg, {"mesh": mesh_jobs(plan)[0].ref}, "eelrom simulate")
 
 
@@ -56,15 +74,30 @@ def trial_job(plan: Plan, trial: int) -> Job:
     cal = calibration_job(plan)
     if cal is not None:
         upstream["calibration"] = cal.ref
-    return _job("simulate", {**sim, "trial": trial}, upstream, "eelrom simulate")
+    cfg = {**sim, "trial": trial}
+    schedule = sim["trials"].get("schedule")
+    if not schedule:
+        return _job("simulate", cfg, upstream, "eelrom simulate")
+    # a scheduled trial is keyed by its own entry (a CSV by the file's bytes, not where it is)
+    entry = dict(schedule[trial - 1])
+    if entry.get("csv"):
+        from pathlib import Path
+
+        from ..store import file_digest
+
+        if not Path(entry["csv"]).is_file():
+            raise EelromError(f"simulate.trials.schedule: trial {trial}'s file {entry['csv']} does not exist")
+        entry["csv"] = file_digest(Path(entry["csv"]))
+    identity = {**cfg, "trials": {**sim["trials"], "schedule": [entry]}}
+    return _job("simulate", cfg, upstream, "eelrom simulate", identity=identity)
 
 
 def simulate_jobs(plan: Plan) -> list[Job]:
-    return [trial_job(plan, t) for t in plan.simulate.run_trials]
+    return [trial_job(plan, t) for t in plan.simulate.trial_numbers]
 
 
 def _check_trials(plan: Plan, trials: list[int], what: str) -> None:
-    missing = [t for t in trials if t not in plan.simulate.run_trials]
+    missing = [t for t in trials if t not in plan.simulate.trial_numbers]
     if missing:
         raise EelromError(f"{what} uses trial(s) {missing} that are not in the dataset; "
                           f"add them to simulate.run_trials")
@@ -86,7 +119,7 @@ def rom_job(plan: Plan, method: str, r: int, trials: list[int], pods: dict) -> J
     _check_trials(plan, trials, f"a {method} ROM")
     if method == "lopinf" and r % 2:
         raise EelromError(f"LOpInf needs an even r (state [q; q']), got r = {r}")
-    _check_r(method, r, trials, plan.simulate.steps + 1, sweep)
+    _check_r(method, r, trials, plan.simulate.steps + 1, sweep, independent_inputs(plan))
     upstream = {f"trial{t}": trial_job(plan, t).ref for t in trials}
     if method == "lopinf" or (method == "dmdc" and sweep.projection_rank):
         key = tuple(trials)
@@ -108,7 +141,16 @@ def train_jobs(plan: Plan) -> tuple[list[Job], list[Job]]:
     return list(pods.values()), roms
 
 
-def _check_r(method: str, r: int, trials: list[int], steps: int, sweep) -> None:
+def independent_inputs(plan: Plan) -> int:
+    """Independent input channels of the plan's robot (the eel: one per segment)."""
+    if plan.mesh.robot is None:
+        return len(plan.mesh.geometry.segments)
+    from ..robot_file import load_robot_file
+
+    return load_robot_file(plan.mesh.robot).n_independent_inputs
+
+
+def _check_r(method: str, r: int, trials: list[int], steps: int, sweep, n_inputs: int) -> None:
     """Bounds that need no data: refuse before any work starts."""
     if method == "lopinf" and r // 2 > len(trials) * steps:
         raise EelromError(f"lopinf r = {r} needs {r // 2} POD vectors but {len(trials)} trial(s) of {steps} "
@@ -119,8 +161,9 @@ def _check_r(method: str, r: int, trials: list[int], steps: int, sweep) -> None:
         th = sweep.hankel_size or steps // 2 - 1
         if 2 * th + 1 > steps:
             raise EelromError(f"era hankel_size = {th} needs {2 * th + 1} samples per trial, trials have {steps}")
-        if r > th * 3:
-            raise EelromError(f"era r = {r} exceeds what a Hankel size of {th} with 3 independent inputs can realize")
+        if r > th * n_inputs:
+            raise EelromError(f"era r = {r} exceeds what a Hankel size of {th} with {n_inputs} independent inputs "
+                              "can realize")
         if sweep.markov == "direct" and len(trials) > 1:
             raise EelromError(f"era markov = 'direct' uses one trial; trial set {trials} has {len(trials)}")
 
@@ -130,7 +173,7 @@ def estimate_jobs(plan: Plan, roms: list[Job]) -> list[Job]:
     cfg = plan.estimate.model_dump(mode="json")
     jobs = []
     for rom in roms:
-        tests = [t for t in plan.simulate.run_trials if t not in rom.config["trials"]]
+        tests = [t for t in plan.simulate.trial_numbers if t not in rom.config["trials"]]
         if not tests:
             continue
         upstream = {"rom": rom.ref, **{f"trial{t}": trial_job(plan, t).ref for t in tests}}

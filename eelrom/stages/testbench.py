@@ -14,11 +14,16 @@ from .jobs import Job
 
 
 def make_mesh(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
-    from ..robot.geometry import build_mesh
-
     cfg = MeshConfig.model_validate(job.config)
     t0 = time.perf_counter()
-    mesh = build_mesh(cfg)
+    if cfg.robot is not None:
+        from ..robot.from_file import build_robot
+
+        mesh = build_robot(cfg.robot)
+    else:
+        from ..robot.geometry import build_mesh
+
+        mesh = build_mesh(cfg)
     with store.writer(job.ref, config=job.config, force=force) as w:
         write_mesh(w, mesh)
         w.attrs["summary"] = mesh_summary(mesh)
@@ -26,47 +31,55 @@ def make_mesh(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], 
 
 
 def write_mesh(w, mesh) -> None:
-    w.write("nodes", mesh.nodes, ("node", "xyz"))
-    w.write("tets", mesh.tets, ("tet", "vertex"))
-    w.write("region", mesh.region, ("tet",))
-    w.write("quality", mesh.quality, ("tet",))
-    w.write("tris", mesh.tris, ("tri", "corner"))
-    w.write("tri_chamber", mesh.tri_chamber, ("tri",))
-    w.write("pivots", mesh.pivots, ("pivot",))
-    w.write("control_points", mesh.control_points, ("point", "xyz"))
-    w.write("control_nodes", mesh.control_nodes, ("point", "neighbor"))
+    from ..robot.robot_mesh import ARRAYS
+
+    for name in ARRAYS:
+        w.write(name, np.asarray(getattr(mesh, name)), _DIMS[name])
+    w.attrs["region_names"] = list(mesh.region_names)
+    w.attrs["chamber_names"] = list(mesh.chamber_names)
+
+
+_DIMS = {"nodes": ("node", "xyz"), "tets": ("tet", "vertex"), "region": ("tet",), "tris": ("tri", "corner"),
+         "tri_chamber": ("tri",), "fixed_nodes": ("fixed",), "output_points": ("point", "xyz"),
+         "output_nodes": ("point", "neighbor"), "output_axes": ("axis",), "chamber_inputs": ("chamber", "input"),
+         "input_pairs": ("pair", "side"), "input_lower": ("input",), "materials": ("region", "property"), "quality": ("tet",)}
 
 
 def mesh_summary(mesh) -> dict:
-    from ..robot.geometry import REGIONS
-
     q = mesh.quality
     return {"nodes": len(mesh.nodes), "dof": mesh.n_dof, "tets": len(mesh.tets),
-            "chamber_triangles": len(mesh.tris),
-            "tets_per_region": {name: int((mesh.region == i).sum()) for i, name in enumerate(REGIONS)},
+            "chamber_triangles": len(mesh.tris), "chambers": mesh.n_chambers, "inputs": mesh.n_inputs,
+            "outputs": mesh.n_outputs, "fixed_nodes": len(mesh.fixed_nodes),
+            "tets_per_region": {name: int((mesh.region == i).sum()) for i, name in enumerate(mesh.region_names)},
             "quality_min": float(q.min()) if len(q) else None,
             "quality_mean": float(q.mean()) if len(q) else None,
             "quality_below_0.1": int((q < 0.1).sum()) if len(q) else None}
 
 
 def load_mesh(art: Artifact):
-    from ..robot.geometry import EelMesh
+    from ..robot.robot_mesh import ARRAYS, RobotMesh
 
-    return EelMesh(**{k: art.load(k) for k in ("nodes", "tets", "region", "tris", "tri_chamber", "pivots",
-                                                "control_points", "control_nodes", "quality")})
+    return RobotMesh(**{k: art.load(k) for k in ARRAYS}, region_names=tuple(art.attrs["region_names"]),
+                     chamber_names=tuple(art.attrs["chamber_names"]))
 
 
 def make_calibration(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     from ..config import IntegratorConfig
-    from ..robot.trials import build_simulator, calibrate_high_amplitude
+    from ..robot.trials import build_simulator, calibrate_high_amplitude, robot_calibration
+    from ..robot_file import Calibration
 
     mesh_art = store.open(job.upstream["mesh"])
     mesh = load_mesh(mesh_art)
-    geometry = MeshConfig.model_validate(mesh_art.config).geometry
-    sim_cfg = SimulateConfig(material=job.config["material"], integrator=IntegratorConfig(rotation="polar"))
+    cfg = job.config
+    sim_cfg = SimulateConfig(material=cfg.get("material", {}), integrator=IntegratorConfig(rotation="polar"))
     sim = build_simulator(mesh, sim_cfg)
     try:
-        result = calibrate_high_amplitude(sim, mesh, geometry, job.config["target_bend_deg"], log=log)
+        if "robot_calibration" in cfg:
+            result = robot_calibration(sim, mesh, Calibration.model_validate(cfg["robot_calibration"]),
+                                       cfg["unit_mm"], cfg["size_mm"], log=log)
+        else:
+            geometry = MeshConfig.model_validate(mesh_art.config).geometry
+            result = calibrate_high_amplitude(sim, mesh, geometry, cfg["target_bend_deg"], log=log)
     except SimulationDiverged as exc:
         raise EelromError(f"calibration failed: {exc}") from None
     with store.writer(job.ref, config=job.config, upstream={"mesh": mesh_art.ref.key}, force=force) as w:
@@ -84,7 +97,7 @@ def amplitude_high(store: ArtifactStore, plan_or_job_config: dict, upstream: dic
 
 
 def make_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
-    from ..robot.simulator import output_matrix
+    from ..robot.robot_mesh import output_matrix
     from ..robot.trials import build_simulator, trial_inputs, trial_parameters
 
     cfg = SimulateConfig.model_validate({k: v for k, v in job.config.items() if k != "trial"})
@@ -97,9 +110,18 @@ def make_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str],
         raise EelromError(f"u_max = {u_max:.4g} kPa (from A_H = {a_high:.4g} kPa) exceeds "
                           f"trials.pressure_limit = {cfg.trials.pressure_limit:g} kPa")
     steps, dt = cfg.steps, cfg.integrator.dt
-    u = trial_inputs(trial, a_high, cfg.trials, steps, dt)
+    u = trial_inputs(trial, a_high, cfg.trials, steps, dt, mesh.n_inputs)
+    low = np.flatnonzero(u.min(axis=1) < mesh.input_lower - 1e-9 * max(a_high, 1e-30))
+    if len(low):
+        i = int(low[0])
+        raise EelromError(f"trial {trial} takes input {i} to {u[i].min():.4g} kPa, below its min_pressure "
+                          f"{mesh.input_lower[i]:g} kPa; give the schedule an offset")
+    for a, b in mesh.input_pairs:
+        if not np.allclose(u[b], -u[a]):
+            raise EelromError(f"trial {trial} drives inputs {a} and {b}, an antagonistic pair, with u_{b} != -u_{a}; "
+                              f"give input {b} minus input {a}'s amplitude and the same phase")
     sim = build_simulator(mesh, cfg)
-    c_out = output_matrix(mesh.control_nodes, sim.model.n_dof)
+    c_out = output_matrix(mesh)
     n = sim.model.n_dof
     x_neutral = sim.state.x.copy()
     chunk = 50

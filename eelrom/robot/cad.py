@@ -1,0 +1,144 @@
+"""A robot from CAD parts: solids or closed surfaces fragmented into one conforming tetrahedral mesh.
+
+All parts and chambers go into one OpenCASCADE fragment with ``mesh.tolerance`` as the
+boolean tolerance, so parts that touch (an exported assembly, a plate set into a pocket) come
+out sharing their interface faces, and faces that nearly coincide are fused. Each piece of the
+fragment then belongs to the parts and chambers it came from:
+
+- a piece of one part is body, with that part's region;
+- a piece of a chamber is cavity, whether the parts still fill it (it is cut out) or already
+  have it cut (the chamber solid fills the hole); its boundary faces are that chamber's walls;
+- a piece of two parts, or of two chambers, is an overlap: an error.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import RobotFileError
+from ..robot_file import CAD_SUFFIXES, RobotFile
+from .surfaces import add_surface_solid, read_closed_surface
+
+
+def _import(occ, path: Path, what: str) -> list[int]:
+    """Volume tags of one CAD file or closed surface."""
+    if path.suffix.lower() in CAD_SUFFIXES:
+        try:
+            ents = occ.importShapes(str(path), highestDimOnly=True)
+        except Exception as exc:
+            raise RobotFileError(f"{what} {path} could not be read by OpenCASCADE: {exc}") from None
+        vols = [t for d, t in ents if d == 3]
+        if not vols:
+            raise RobotFileError(f"{what} {path} holds no solid (only {sorted({d for d, _ in ents})}-dimensional "
+                                 "shapes); export the part as a solid")
+        return vols
+    return [add_surface_solid(occ, read_closed_surface(path, what))]
+
+
+def mesh_parts(robot: RobotFile, base: Path, verbose: bool = False):
+    """Mesh the parts and chambers of ``robot`` (files relative to ``base``), in file units.
+
+    Returns
+    -------
+    nodes : (N, 3) float
+    tets : (E, 4) int
+    region : (E,) int
+        Index of each element's region in ``region_names``.
+    region_names : list of str
+    tris : (T, 3) int
+        Wall triangles.
+    tri_chamber : (T,) int
+        Chamber (index into ``robot.chambers``) of each.
+    quality : (E,) float
+    part_of_tet : (E,) int
+        The part each element came from.
+    """
+    from .gmsh_mesh import gmsh_model, read_mesh, set_sizes
+
+    m = robot.mesh
+    with gmsh_model(robot.name, verbose) as gmsh:
+        occ = gmsh.model.occ
+        gmsh.option.setNumber("Geometry.ToleranceBoolean", m.tolerance)
+        gmsh.option.setNumber("Geometry.OCCFixSmallFaces", 1)
+        part_vols = [_import(occ, base / p.file, f"part {p.region}") for p in robot.parts]
+        chamber_vols = [_import(occ, base / c.file, f"chamber {c.name}") for c in robot.chambers]
+        inputs = [(i, t) for i, vols in enumerate(part_vols) for t in vols]
+        inputs += [(len(robot.parts) + c, t) for c, vols in enumerate(chamber_vols) for t in vols]
+        try:
+            _, out_map = occ.fragment([(3, t) for _, t in inputs], [], removeTool=True)
+        except Exception as exc:
+            raise RobotFileError(f"OpenCASCADE could not fragment the parts and chambers of {robot.name}: {exc}; "
+                                 "try a larger mesh.tolerance") from None
+        occ.synchronize()
+        owners: dict[int, set[int]] = {}
+        for (owner, _), pieces in zip(inputs, out_map):
+            for d, t in pieces:
+                if d == 3:
+                    owners.setdefault(t, set()).add(owner)
+        total = sum(occ.getMass(3, t) for t in owners)
+        n_parts = len(robot.parts)
+        vol_part, vol_chamber = {}, {}
+        for t, own in owners.items():
+            parts = sorted(o for o in own if o < n_parts)
+            chambers = sorted(o - n_parts for o in own if o >= n_parts)
+            overlap = occ.getMass(3, t)
+            if len(chambers) > 1:
+                names = " and ".join(robot.chambers[c].name for c in chambers)
+                raise RobotFileError(f"chambers {names} overlap ({overlap:.4g} cubic {robot.units}); "
+                                     "each chamber must be a separate cavity")
+            if chambers:
+                vol_chamber[t] = chambers[0]
+            elif len(parts) > 1:
+                if overlap > 1e-6 * total:
+                    names = " and ".join(robot.parts[p].file for p in parts)
+                    raise RobotFileError(f"parts {names} overlap ({overlap:.4g} cubic {robot.units}); a point of "
+                                         "the body must belong to one part")
+                vol_part[t] = parts[0]
+            else:
+                vol_part[t] = parts[0]
+        walls = _chamber_walls(gmsh, robot, vol_part, vol_chamber)
+        missing = [c.name for i, c in enumerate(robot.chambers) if i not in walls.values()]
+        if missing:
+            raise RobotFileError(f"chamber {missing[0]} has no wall inside the body; is it inside a part?")
+        occ.remove([(3, t) for t in vol_chamber], recursive=False)
+        occ.synchronize()
+        set_sizes(gmsh, list(walls), m.size, m.size_chamber or m.size, m.refine_distance, m.optimize)
+        try:
+            gmsh.model.mesh.generate(3)
+        except Exception as exc:
+            names = ", ".join(p.file for p in robot.parts)
+            raise RobotFileError(f"gmsh could not mesh the assembly of {names}: {str(exc).splitlines()[0]}; "
+                                 "change mesh.tolerance (fuses nearly coincident faces) or mesh.size") from None
+        regions = sorted({p.region for p in robot.parts}, key=[p.region for p in robot.parts].index)
+        vol_index = {t: i for i, t in enumerate(vol_part)}
+        nodes, tets, vol_of_tet, tris, tri_chamber, quality = read_mesh(gmsh, vol_index, walls)
+    part_of_tet = np.array([vol_part[t] for t in vol_index])[vol_of_tet]
+    region = np.array([regions.index(p.region) for p in robot.parts])[part_of_tet]
+    return nodes, tets, region, regions, tris, tri_chamber, quality, part_of_tet
+
+
+def _chamber_walls(gmsh, robot: RobotFile, vol_part: dict, vol_chamber: dict) -> dict[int, int]:
+    """Surface tag -> chamber of every face between a chamber's cavity and the body.
+
+    Raises if a cavity face borders nothing (the chamber reaches outside the body) or another
+    chamber's cavity (two chambers touch).
+    """
+    walls = {}
+    for t, c in vol_chamber.items():
+        for _, s in gmsh.model.getBoundary([(3, t)], oriented=False):
+            up, _ = gmsh.model.getAdjacencies(2, s)
+            others = [v for v in up if v != t]
+            name = robot.chambers[c].name
+            if not others:
+                lo = gmsh.model.getBoundingBox(2, s)
+                raise RobotFileError(f"chamber {name} is not inside the body: its face near "
+                                     f"({lo[0]:.4g}, {lo[1]:.4g}, {lo[2]:.4g}) is on the outside")
+            other = others[0]
+            if other in vol_chamber and vol_chamber[other] != c:
+                raise RobotFileError(f"chambers {name} and {robot.chambers[vol_chamber[other]].name} touch; "
+                                     "leave a wall between them")
+            if other in vol_part:
+                walls[s] = c
+    return walls

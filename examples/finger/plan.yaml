@@ -1,0 +1,34 @@
+# The finger from CAD to a tracking controller:  eelrom example finger examples/finger/parts
+#                                                eelrom run examples/finger/plan.yaml
+name: finger
+description: a pneumatic finger from STEP parts (two chambers on one input), its ROMs and a reduced-order MPC
+mesh:
+  robot: robot.yaml             # relative to this plan
+simulate:
+  steps: 400                    # 4 s per trial
+  integrator: {dt: 0.01}
+  trials:
+    amplitude_high: auto        # calibrated: robot.yaml's 0.6 deg bend
+    schedule:                   # trial n is entry n; per input, in units of A_H: A_H (offset + amplitude sin)
+      - {frequency: 0.25, amplitude: [0.5], offset: [0.5]}
+      - {frequency: 0.5, amplitude: [0.5], offset: [0.5]}
+      - {frequency: 1.0, amplitude: [0.5], offset: [0.5]}
+      - {frequency: 2.0, amplitude: [0.5], offset: [0.5]}
+      - {frequency: 0.5, amplitude: [0.25], offset: [0.25]}
+      - {frequency: 1.0, amplitude: [0.25], offset: [0.25]}
+      - {frequency: 1.5, amplitude: [0.4], offset: [0.5]}
+      - {frequency: 0.75, amplitude: [0.3], offset: [0.7]}
+train:
+  lopinf: {r: [2, 4, 6, 8], trial_sets: [[3], [3, 1]]}
+  dmdc: {r: [2, 4, 6], trial_sets: [[3], [3, 1]], projection_rank: 100}
+  era: {r: [2, 4, 6], trial_sets: [[3], [3, 1]]}
+control:
+  reference: feasible
+  feasible_trials: [5, 7]
+  controllers:
+    - {method: lopinf, r: 6, trials: [3, 1]}
+    - {method: dmdc, r: 4, trials: [3, 1]}
+    - {method: era, r: 4, trials: [3, 1]}
+  horizon: 100
+  tracked_axis: z
+  output_weight: 5000           # c_z: the study's 0.6 is for the eel's tens of mm; the finger moves 0.3 mm

@@ -1,0 +1,317 @@
+"""Robot files: the schema, the CAD and volume-mesh sources, their keys, and every bad input."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+import yaml
+
+from conftest import ROOT, run_cli
+from eelrom.errors import ConfigError, RobotFileError
+from eelrom.robot.from_file import build_robot
+from eelrom.robot.pressure import cavity_volumes
+from eelrom.robot.robot_mesh import tet_volumes
+from eelrom.robot_file import load_robot_file, robot_digest
+
+FINGER = ROOT / "examples" / "finger"
+SILICONE = {"young": 600.0, "poisson": 0.45, "density": 1070.0}
+
+
+def _box(lo, hi) -> trimesh.Trimesh:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return trimesh.creation.box(extents=hi - lo, transform=trimesh.transformations.translation_matrix((lo + hi) / 2))
+
+
+def _robot(tmp: Path, parts: dict, chambers: dict, **over) -> Path:
+    """A robot file in ``tmp`` from STL boxes: parts {name: (lo, hi)} and chambers {name: (lo, hi)}."""
+    tmp.mkdir(parents=True, exist_ok=True)
+    for name, (lo, hi) in {**parts, **chambers}.items():
+        _box(lo, hi).export(tmp / f"{name}.stl")
+    data = {"name": "block", "units": "mm",
+            "parts": [{"file": f"{n}.stl", "region": n, "material": SILICONE} for n in parts],
+            "chambers": [{"name": n, "file": f"{n}.stl"} for n in chambers],
+            "inputs": [{"chambers": list(chambers)}],
+            "fixed": {"plane": {"axis": "x", "side": "min"}},
+            "outputs": {"centerline": {"n": 4, "axis": "x", "start": "min"}},
+            "mesh": {"size": 4.0}}
+    data.update(over)
+    path = tmp / "robot.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+BLOCK = {"body": ((0, -5, -5), (40, 5, 5))}
+CAVITY = {"c": ((10, -2, -2), (30, 2, 2))}
+
+
+@pytest.fixture(scope="module")
+def finger_parts(tmp_path_factory) -> Path:
+    """The finger example's robot file with its STEP parts, as `eelrom example finger` writes them."""
+    d = tmp_path_factory.mktemp("finger")
+    shutil.copy(FINGER / "robot.yaml", d / "robot.yaml")
+    shutil.copy(FINGER / "plan.yaml", d / "plan.yaml")
+    r = run_cli("example", "finger", str(d / "parts"))
+    assert r.returncode == 0, r.stderr
+    return d
+
+
+@pytest.fixture(scope="module")
+def finger(finger_parts):
+    return build_robot(finger_parts / "robot.yaml")
+
+
+def test_finger_from_step_parts_has_exact_regions_cavities_and_selections(finger):
+    """Region volumes are the CAD's (boxes: the mesh is exact), both cavities (one cut in the body part,
+    one left for the mesh stage to cut) are closed with walls pointing out of the cavity, and the
+    fixed set and output points are where the robot file says."""
+    m = finger
+    assert m.region_names == ("silicone", "layer", "clamp")
+    vol = np.bincount(m.region, weights=tet_volumes(m.nodes, m.tets))
+    body, pocket, chamber = 80 * 16 * 18, 76 * 12 * 2.5, 32 * 10 * 8.5
+    assert vol == pytest.approx([body - pocket - 2 * chamber, pocket, 6 * 20 * 22], rel=1e-9)
+    cav = cavity_volumes(m.nodes.ravel(), m.tris, m.tri_chamber.astype(int), 2)
+    assert cav == pytest.approx([chamber, chamber], rel=1e-9)
+    assert m.chamber_inputs.tolist() == [[1.0], [1.0]] and m.input_lower.tolist() == [0.0]
+    assert np.allclose(m.nodes[m.fixed_nodes, 0], -6.0) and len(m.fixed_nodes) > 10
+    assert m.output_points.shape == (8, 3) and m.output_points[[0, -1], 0].tolist() == [-6.0, 80.0]
+    assert m.materials[:, 2] == pytest.approx(vol * np.array([1070, 1200, 1250]) * 1e-9, rel=1e-9)
+
+
+def test_mesh_key_covers_file_content_and_not_location(finger_parts, tmp_path):
+    key = robot_digest(finger_parts / "robot.yaml")
+    moved = tmp_path / "elsewhere"
+    shutil.copytree(finger_parts, moved)
+    assert robot_digest(moved / "robot.yaml") == key
+    step = moved / "parts" / "plate.step"
+    step.write_bytes(step.read_bytes().replace(b"76.", b"75.", 1))
+    assert robot_digest(moved / "robot.yaml") != key
+    text = (moved / "robot.yaml").read_text()
+    (moved / "robot.yaml").write_text(text.replace("young: 600", "young: 650"))
+    assert robot_digest(moved / "robot.yaml") != key
+
+
+def test_a_cavity_in_a_block_from_closed_surfaces(tmp_path):
+    """STL parts become solids: a block with one chamber inside, meshed and its cavity exact."""
+    m = build_robot(_robot(tmp_path, BLOCK, CAVITY))
+    assert cavity_volumes(m.nodes.ravel(), m.tris, m.tri_chamber.astype(int), 1) == pytest.approx([20 * 4 * 4])
+    assert tet_volumes(m.nodes, m.tets).sum() == pytest.approx(40 * 10 * 10 - 20 * 4 * 4)
+
+
+def test_volume_mesh_with_chamber_surfaces_matches_the_cad_path(finger, tmp_path):
+    """The SOFA convention (a volume mesh and one closed STL per chamber): the walls located on the
+    mesh give the same cavity volumes and total pressure load as the CAD path."""
+    import meshio
+
+    from eelrom.robot.pressure import pressure_force
+
+    m = finger
+    phys = (m.region + 1).astype(int)
+    meshio.write(tmp_path / "finger.msh", meshio.Mesh(
+        m.nodes, [("tetra", m.tets)], cell_data={"gmsh:physical": [phys], "gmsh:geometrical": [phys]},
+        field_data={n: np.array([i + 1, 3]) for i, n in enumerate(m.region_names)}), file_format="gmsh22",
+        binary=False)
+    for c, name in enumerate(m.chamber_names):
+        # a separate tessellation of the cavity surface: the box's 12 triangles
+        lo, hi = m.nodes[m.tris[m.tri_chamber == c]].reshape(-1, 3).min(0), m.nodes[m.tris[m.tri_chamber == c]].reshape(-1, 3).max(0)
+        _box(lo, hi).export(tmp_path / f"{name}.stl")
+    robot = yaml.safe_load((FINGER / "robot.yaml").read_text())
+    del robot["parts"]
+    robot["volume_mesh"] = {"file": "finger.msh", "regions": {p: SILICONE for p in m.region_names}}
+    robot["chambers"] = [{"name": n, "file": f"{n}.stl"} for n in m.chamber_names]
+    (tmp_path / "robot.yaml").write_text(yaml.safe_dump(robot, sort_keys=False))
+    v = build_robot(tmp_path / "robot.yaml")
+    assert len(v.nodes) == len(m.nodes) and v.region_names == m.region_names
+    cav = cavity_volumes(v.nodes.ravel(), v.tris, v.tri_chamber.astype(int), 2)
+    assert cav == pytest.approx(cavity_volumes(m.nodes.ravel(), m.tris, m.tri_chamber.astype(int), 2), rel=1e-9)
+    for c in range(2):
+        load = [np.abs(pressure_force(mm.nodes.ravel(), mm.tris[mm.tri_chamber == c], np.ones((mm.tri_chamber == c).sum()),
+                                      mm.n_dof)).sum() for mm in (m, v)]
+        assert load[1] == pytest.approx(load[0], rel=1e-9)
+
+
+@pytest.mark.parametrize("case, match", [
+    ("open", "is not closed: 3 edges have one face, e.g. the edge at"),
+    ("outside", "chamber c is not inside the body"),
+    ("touching", "chambers c and d (touch|overlap)"),
+    ("overlap", "overlap"),
+    ("gap", "falls into 2 pieces"),
+    ("no_fixed", "the fixed box .* holds no node"),
+    ("far_point", "output point .* outside the body"),
+    ("unit", "the body is 0.04 mm long in units mm; if its files are in m, set units: m"),
+])
+def test_bad_geometry_is_one_sentence(tmp_path, case, match):
+    parts, chambers, over = dict(BLOCK), dict(CAVITY), {}
+    if case == "open":
+        mesh = _box(*CAVITY["c"])
+        mesh.update_faces(np.arange(len(mesh.faces)) != 0)
+        _robot(tmp_path, parts, chambers)
+        mesh.export(tmp_path / "c.stl")
+        path = tmp_path / "robot.yaml"
+    else:
+        if case == "outside":
+            chambers = {"c": ((10, -2, -2), (45, 2, 2))}
+        elif case == "touching":
+            chambers = {"c": ((10, -2, -2), (20, 2, 2)), "d": ((20, -2, -2), (30, 2, 2))}
+        elif case == "overlap":
+            parts = {"body": ((0, -5, -5), (40, 5, 5)), "plate": ((30, -5, -5), (50, 5, 5))}
+        elif case == "gap":
+            parts = {"body": ((0, -5, -5), (40, 5, 5)), "tip": ((41, -5, -5), (50, 5, 5))}
+        elif case == "no_fixed":
+            over = {"fixed": {"box": {"min": [100, 100, 100], "max": [101, 101, 101]}}}
+        elif case == "far_point":
+            over = {"outputs": {"points": [[0, 0, 0], [200, 0, 0]]}}
+        elif case == "unit":
+            parts = {"body": ((0, -0.005, -0.005), (0.04, 0.005, 0.005))}
+            chambers = {"c": ((0.01, -0.002, -0.002), (0.03, 0.002, 0.002))}
+            over = {"mesh": {"size": 0.004}}
+        path = _robot(tmp_path, parts, chambers, **over)
+        if case == "touching":
+            data = yaml.safe_load(path.read_text())
+            data["inputs"] = [{"chambers": ["c"]}, {"chambers": ["d"]}]
+            path.write_text(yaml.safe_dump(data))
+    with pytest.raises(RobotFileError, match=match):
+        build_robot(path)
+
+
+def test_bad_volume_meshes_are_refused(finger, tmp_path):
+    import meshio
+
+    m = finger
+    tets = m.tets.copy()
+    tets[:3] = tets[:3][:, [1, 0, 2, 3]]  # three inverted elements
+    meshio.write(tmp_path / "bad.vtu", meshio.Mesh(m.nodes, [("tetra", tets)]))
+    robot = {"name": "bad", "units": "mm", "volume_mesh": {"file": "bad.vtu", "regions": {"all": SILICONE}},
+             "chambers": [{"name": "c", "file": "c.stl"}], "inputs": [{"chambers": ["c"]}],
+             "fixed": {"plane": {"axis": "x", "side": "min"}},
+             "outputs": {"points": [[80, 0, 0]]}, "mesh": {"size": 4}}
+    _box((6, -5, -1.5), (38, 5, 7)).export(tmp_path / "c.stl")
+    (tmp_path / "robot.yaml").write_text(yaml.safe_dump(robot, sort_keys=False))
+    with pytest.raises(RobotFileError, match="3 of .* tetrahedra are inverted"):
+        build_robot(tmp_path / "robot.yaml")
+    flat = m.tets.copy()
+    flat[0, 3] = flat[0, 2]
+    meshio.write(tmp_path / "bad.vtu", meshio.Mesh(m.nodes, [("tetra", flat)]))
+    with pytest.raises(RobotFileError, match="1 tetrahedra are degenerate"):
+        build_robot(tmp_path / "robot.yaml")
+    meshio.write(tmp_path / "bad.vtu", meshio.Mesh(m.nodes, [("tetra", m.tets)]))
+    _box((100, -5, -1.5), (120, 5, 7)).export(tmp_path / "c.stl")
+    with pytest.raises(RobotFileError, match="is not a cavity of the volume mesh"):
+        build_robot(tmp_path / "robot.yaml")
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda d: d.pop("fixed"), "fixed"),
+    (lambda d: d.update(colour="red"), "unknown config key 'colour'"),
+    (lambda d: d["inputs"].append({"chambers": ["nope"]}), "inputs name chambers \\['nope'\\]"),
+    (lambda d: d["chambers"][0].update(file="missing.stl"), "chamber file missing.stl does not exist"),
+    (lambda d: d.update(antagonistic=[[0, 0]]), "antagonistic pairs must be distinct"),
+    (lambda d: d["parts"][0].update(file="body.dwg"), "body.dwg: need a CAD solid or a closed surface"),
+])
+def test_bad_robot_files_are_config_errors(tmp_path, edit, match):
+    path = _robot(tmp_path, BLOCK, CAVITY)
+    data = yaml.safe_load(path.read_text())
+    edit(data)
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match=match):
+        load_robot_file(path)
+
+
+def test_bad_robot_file_through_the_cli_is_one_line_and_exit_2(tmp_path):
+    _robot(tmp_path, BLOCK, {"c": ((10, -2, -2), (45, 2, 2))})
+    plan = tmp_path / "plan.yaml"
+    plan.write_text(yaml.safe_dump({"mesh": {"robot": "robot.yaml"}}))
+    store = tmp_path / "store"
+    r = run_cli("mesh", "--config", str(plan), "--store", str(store))
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "chamber c is not inside the body" in lines[0], r.stderr
+    assert not any(p.is_dir() and any(p.iterdir()) for p in store.glob("mesh/*")) if store.exists() else True
+    (tmp_path / "c.stl").write_text("solid nothing\nendsolid\n")
+    r = run_cli("mesh", "--config", str(plan), "--store", str(store))
+    assert r.returncode == 2 and "holds no triangles" in r.stderr
+
+
+def test_a_one_input_robot_runs_from_cad_to_a_tracking_controller(finger_parts, tmp_path):
+    """The finger (m = 1 input, p = 16 outputs, a clamped face) through calibration, trials, the three
+    ROM methods, estimation and MPC, from its STEP parts with no code, on a coarse mesh."""
+    from eelrom import stages
+    from eelrom.config import load_plan
+    from eelrom.store import ArtifactStore
+
+    robot = (finger_parts / "robot.yaml").read_text().replace("size: 4.0", "size: 6.0")
+    (finger_parts / "coarse.yaml").write_text(robot)
+    plan = yaml.safe_load((finger_parts / "plan.yaml").read_text())
+    plan["mesh"]["robot"] = "coarse.yaml"
+    plan["simulate"]["steps"] = 80
+    plan["train"] = {"lopinf": {"r": [4], "trial_sets": [[3, 1]]}, "dmdc": {"r": [4], "trial_sets": [[3, 1]]},
+                     "era": {"r": [4], "trial_sets": [[3, 1]]}}
+    plan["control"].update(horizon=20, feasible_trials=[5])
+    (finger_parts / "coarse-plan.yaml").write_text(yaml.safe_dump(plan, sort_keys=False))
+    store = tmp_path / "store"
+    r = run_cli("run", str(finger_parts / "coarse-plan.yaml"), "--store", str(store), "--out", str(tmp_path / "report"),
+                "-q", timeout=1800)
+    assert r.returncode == 0, r.stderr[-2000:]
+    p = load_plan(finger_parts / "coarse-plan.yaml")
+    st = ArtifactStore(store)
+    cal = st.open(stages.calibration_job(p).ref).attrs["calibration"]
+    assert cal["achieved"] == pytest.approx(0.6, rel=0.02) and cal["amplitude_high"] > 0
+    trial = st.open(stages.trial_job(p, 3).ref)
+    assert trial.load("inputs").shape == (1, 81) and trial.load("outputs").shape == (16, 81)
+    assert trial.load("inputs").min() >= 0.0  # the schedule's offset keeps the chambers out of vacuum
+    runs = {a.attrs["controller"]["method"]: a for a in (st.open(j.ref) for j in stages.control_jobs(p)[2])}
+    assert runs["lopinf"].load("inputs").shape[0] == 1 and runs["lopinf"].load("inputs").min() >= -1e-12
+    assert runs["lopinf"].attrs["e_r"] < 0.5 and runs["dmdc"].attrs["e_r"] < 0.5
+    assert (tmp_path / "report" / "index.html").is_file()
+
+
+def test_the_eel_as_step_parts_and_as_sofa_files_matches_the_parametric_mesh(tmp_path):
+    """The round trip of docs/robot-file.md on the tiny mesh: the eel exported as STEP parts and
+    imported back has the parametric mesh's region volumes (0.5%) and segment bend (2%); its SOFA
+    files (volume mesh + separately tessellated chamber STLs) the CAD path's cavities and loads (1%)."""
+    from eelrom.robot.examples import eel_round_trip
+
+    r = eel_round_trip("tiny", tmp_path, target_deg=3.0)
+    assert max(r["region_rel"]) < 5e-3 and r["cavity_cad_rel"] < 1e-2
+    assert r["bend_param"] == pytest.approx(3.0, abs=0.05) and r["bend_rel"] < 2e-2
+    assert r["cavity_sofa_rel"] < 1e-2 and r["load_sofa_rel"] < 1e-2
+
+
+def test_schedule_trials_are_keyed_by_their_own_entry_and_csv_content(tmp_path):
+    from eelrom import stages
+    from eelrom.config import load_plan
+    from eelrom.robot.trials import csv_inputs
+
+    t = np.arange(5) * 0.01
+    (tmp_path / "u.csv").write_text("time,u0\n0,0\n0.02,2\n0.05,2\n")
+    assert csv_inputs(str(tmp_path / "u.csv"), t, 1, 1).tolist() == [[0.0, 1.0, 2.0, 2.0, 2.0]]
+    with pytest.raises(Exception, match="covers 0..0.05 s but the trial runs 0..0.06 s"):
+        csv_inputs(str(tmp_path / "u.csv"), np.arange(7) * 0.01, 1, 1)
+    robot = _robot(tmp_path, BLOCK, CAVITY)
+    plan = {"mesh": {"robot": robot.name}, "simulate": {"steps": 4, "trials": {"amplitude_high": 2.0, "schedule": [
+        {"frequency": 1.0, "amplitude": [1.0]}, {"csv": "u.csv"}]}}}
+    (tmp_path / "plan.yaml").write_text(yaml.safe_dump(plan))
+    keys = [stages.trial_job(load_plan(tmp_path / "plan.yaml"), n).ref.key for n in (1, 2)]
+    plan["simulate"]["trials"]["schedule"].append({"frequency": 2.0, "amplitude": [0.5]})
+    (tmp_path / "plan.yaml").write_text(yaml.safe_dump(plan))
+    assert [stages.trial_job(load_plan(tmp_path / "plan.yaml"), n).ref.key for n in (1, 2)] == keys
+    (tmp_path / "u.csv").write_text("time,u0\n0,0\n0.02,3\n0.05,2\n")
+    assert stages.trial_job(load_plan(tmp_path / "plan.yaml"), 2).ref.key != keys[1]
+
+
+def test_a_robot_file_that_does_not_parse_and_a_surface_that_is_not_manifold(tmp_path):
+    path = _robot(tmp_path, BLOCK, CAVITY)
+    path.write_text("name: [unclosed\n")
+    with pytest.raises(ConfigError, match="is not valid YAML"):
+        load_robot_file(path)
+    a, b = _box((0, 0, 0), (1, 1, 1)), _box((1, 1, 0), (2, 2, 1))  # two cubes sharing only an edge
+    both = trimesh.Trimesh(np.vstack([a.vertices, b.vertices]), np.vstack([a.faces, b.faces + len(a.vertices)]))
+    both.merge_vertices()
+    both.export(tmp_path / "c.stl")
+    _robot(tmp_path / "x", BLOCK, CAVITY)
+    shutil.copy(tmp_path / "c.stl", tmp_path / "x" / "c.stl")
+    with pytest.raises(RobotFileError, match="is not manifold: 1 edges have more than two faces"):
+        build_robot(tmp_path / "x" / "robot.yaml")
