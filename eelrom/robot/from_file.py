@@ -176,6 +176,9 @@ def output_points(robot: RobotFile, nodes: np.ndarray, path: Path) -> np.ndarray
     others = [a for a in range(3) if a != ax]
     for i, x in enumerate(stations):
         sl = nodes[np.abs(c - x) <= half]
+        if not len(sl):
+            raise RobotFileError(f"robot file {path.name}: the centerline's point {i} ({cl.axis} = {x / s:.4g} "
+                                 f"{robot.units}) has no body around it; give outputs.points instead")
         pts[i, ax] = x
         pts[i, others] = 0.5 * (sl[:, others].min(0) + sl[:, others].max(0))
         if cl.snap is not None:
