@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from eelrom.config import IntegratorConfig
 from eelrom.robot.fem import CorotationalModel, reference_force
-from eelrom.robot.pressure import cavity_volumes, pressure_force, pressure_stiffness
+from eelrom.robot.pressure import cavity_volumes, pressure_force
 from eelrom.robot.simulator import Simulator
 from meshes import box_mesh
 
@@ -200,8 +200,6 @@ def test_pressurized_cavity_is_self_equilibrated_and_grows():
     assert np.abs(np.cross(nodes, f).sum(axis=0)).max() < 1e-12
     v0 = cavity_volumes(x, tris, np.zeros(len(tris), int), 1)[0]
     assert v0 == pytest.approx(1.0, rel=1e-12)
-    k = pressure_stiffness(x, tris, np.full(len(tris), 5.0), x.size)
-    assert abs(k - k.T).max() < 1e-12  # symmetric on a closed surface
     # free body (no constraints): the static solve under internal pressure
     model = CorotationalModel(nodes, tets, np.full(len(tets), 1000.0), 0.3, np.full(len(nodes), 1e-3), [])
     sim = Simulator(model, tris, np.zeros(len(tris), int))
@@ -210,21 +208,6 @@ def test_pressurized_cavity_is_self_equilibrated_and_grows():
     assert v1 > v0 * 1.001
     disp = xs.reshape(-1, 3) - nodes
     assert np.abs(disp.mean(axis=0)).max() < 1e-8 * np.abs(disp).max() + 1e-14  # no net drift
-
-
-def test_pressure_stiffness_matches_finite_differences():
-    nodes, tets, tris = closed_cavity_block()
-    rng = np.random.default_rng(0)
-    x = (nodes + 0.05 * rng.standard_normal(nodes.shape)).ravel()
-    pr = np.full(len(tris), 3.0)
-    k = pressure_stiffness(x, tris, pr, x.size).toarray()
-    eps = 1e-6
-    cols = rng.choice(x.size, 12, replace=False)
-    for j in cols:
-        d = np.zeros(x.size)
-        d[j] = eps
-        fd = (pressure_force(x + d, tris, pr, x.size) - pressure_force(x - d, tris, pr, x.size)) / (2 * eps)
-        assert np.allclose(k[:, j], fd, atol=1e-8)
 
 
 def test_nodal_rotations_and_warped_preconditioner_follow_a_rigid_rotation():

@@ -213,3 +213,27 @@ def test_centerline_z_amplification_keeps_the_reference_within_half_the_body():
         ref[-1, 2] = -z
         assert z_exaggeration(neutral, ref) == factor
         assert factor == 1.0 or factor * z <= 0.5 * 1117.0
+
+
+def test_centerline_plane_draws_the_tracked_coordinate_against_the_body_axis():
+    from types import SimpleNamespace
+
+    from eelrom.report.build import centerline_plane
+    from eelrom.report.figures import EEL
+
+    along_y = SimpleNamespace(output_axes=np.array([0, 1, 2]),
+                              output_points=np.c_[np.zeros(5), np.linspace(0, 80, 5), np.ones(5)])
+    p = centerline_plane(along_y, "z")
+    assert (p.along, p.across, p.n, p.names) == (1, 2, 3, ("y", "z"))
+    neutral = np.ravel(along_y.output_points)
+    y = np.zeros((15, 2))
+    y[2::3, 1] = 3.0  # every point 3 mm up at the second instant
+    x, z = p.split(neutral, y)
+    assert np.allclose(x[:, 0], np.linspace(0, 80, 5)) and np.allclose(z[:, 1], 3.0) and p.length(neutral) == 80
+    only_z = SimpleNamespace(output_axes=np.array([2]), output_points=along_y.output_points)
+    q = centerline_plane(only_z, "z")
+    assert (q.along, q.across, q.n) == (None, 0, 1)
+    assert np.allclose(q.split(np.ones(5), np.ones((5, 1)))[0][:, 0], np.arange(5))
+    eel = SimpleNamespace(output_axes=np.array([0, 2]), output_points=np.c_[np.linspace(0, -1117, 20),
+                                                                             np.zeros(20), np.zeros(20)])
+    assert centerline_plane(eel, "z") == EEL

@@ -177,6 +177,28 @@ def test_bad_geometry_is_one_sentence(tmp_path, case, match):
         build_robot(path)
 
 
+def test_an_assembly_the_mesher_refuses_names_its_surfaces_and_the_setting(tmp_path):
+    """A tip part tilted by 1e-4 deg about its bottom edge: its face and the body's nearly coincide
+    and cross. Unfused (tolerance 1e-9 mm), the mesher refuses the overlapping facets; the default
+    tolerance fuses them and the same files mesh."""
+    import math
+
+    tip = ((40, -5, -5), (50, 5, 5))
+    path = _robot(tmp_path, {**BLOCK, "tip": tip}, CAVITY, mesh={"size": 4.0, "tolerance": 1e-9})
+    tilted = _box(*tip)
+    tilted.apply_transform(trimesh.transformations.rotation_matrix(math.radians(-1e-4), [0, 1, 0], point=[40, 0, -5]))
+    tilted.export(tmp_path / "tip.stl")
+    with pytest.raises(RobotFileError, match=r"gmsh could not mesh block \(.*overlapping facets.*\) at surface \d+ "
+                       r"\(.*tip\.stl.*near \(40, -5, -5\)\).*mesh\.tolerance \(1e-09 mm\)"):
+        build_robot(path)
+    data = yaml.safe_load(path.read_text())
+    data["mesh"].pop("tolerance")
+    path.write_text(yaml.safe_dump(data))
+    m = build_robot(path)
+    assert sorted(set(m.region_names)) == ["body", "tip"]
+    assert tet_volumes(m.nodes, m.tets).sum() == pytest.approx(50 * 10 * 10 - 20 * 4 * 4, rel=1e-6)
+
+
 def test_bad_volume_meshes_are_refused(finger, tmp_path):
     import meshio
 
@@ -258,7 +280,7 @@ def test_a_one_input_robot_runs_from_cad_to_a_tracking_controller(finger_parts, 
     p = load_plan(finger_parts / "coarse-plan.yaml")
     st = ArtifactStore(store)
     cal = st.open(stages.calibration_job(p).ref).attrs["calibration"]
-    assert cal["achieved"] == pytest.approx(0.6, rel=0.02) and cal["amplitude_high"] > 0
+    assert cal["achieved"] == pytest.approx(6.0, rel=0.02) and cal["amplitude_high"] > 0
     trial = st.open(stages.trial_job(p, 3).ref)
     assert trial.load("inputs").shape == (1, 81) and trial.load("outputs").shape == (16, 81)
     assert trial.load("inputs").min() >= 0.0  # the schedule's offset keeps the chambers out of vacuum
@@ -278,6 +300,41 @@ def test_the_eel_as_step_parts_and_as_sofa_files_matches_the_parametric_mesh(tmp
     assert max(r["region_rel"]) < 5e-3 and r["cavity_cad_rel"] < 1e-2
     assert r["bend_param"] == pytest.approx(3.0, abs=0.05) and r["bend_rel"] < 2e-2
     assert r["cavity_sofa_rel"] < 1e-2 and r["load_sofa_rel"] < 1e-2
+
+
+@pytest.mark.parametrize("example", ["eel", "eel-sofa"])
+def test_the_eel_example_plans_run_on_the_tiny_mesh(example, tmp_path):
+    """examples/eel-cad and examples/eel-sofa as their comments say (`eelrom example ...`, then
+    `eelrom run`), on the tiny mesh and short runs: six inputs in three antagonistic pairs, the
+    dorsal (x, z) centerline, the ROMs and a best-case controller."""
+    from eelrom import stages
+    from eelrom.config import load_plan
+    from eelrom.store import ArtifactStore
+
+    folder = {"eel": "eel-cad", "eel-sofa": "eel-sofa"}[example]
+    work = tmp_path / folder
+    r = run_cli("example", example, str(work), "--preset", "tiny")
+    assert r.returncode == 0, r.stderr[-2000:]
+    plan = yaml.safe_load((ROOT / "examples" / folder / "plan.yaml").read_text())
+    plan["simulate"]["steps"] = 150
+    plan["train"] = {"lopinf": {"r": [6], "trial_sets": [[40, 17]]}, "dmdc": {"r": [6], "trial_sets": [[40, 17]]},
+                     "era": {"r": [6], "trial_sets": [[40]]}}
+    plan["control"].update(horizon=20, controllers=[{"method": "lopinf", "r": 6, "trials": [40, 17]}])
+    (work / "plan.yaml").write_text(yaml.safe_dump(plan, sort_keys=False))
+    store = tmp_path / "store"
+    r = run_cli("run", str(work / "plan.yaml"), "--store", str(store), "--out", str(tmp_path / "report"), "-q",
+                timeout=1800)
+    assert r.returncode == 0, r.stderr[-2000:]
+    p, st = load_plan(work / "plan.yaml"), ArtifactStore(store)
+    mesh = st.open(stages.mesh_jobs(p)[0].ref)
+    assert mesh.load("chamber_inputs").shape == (6, 6) and mesh.load("input_pairs").tolist() == [[0, 1], [2, 3], [4, 5]]
+    trial = st.open(stages.trial_job(p, 40).ref)
+    assert trial.load("inputs").shape == (6, 151) and trial.load("outputs").shape == (40, 151)
+    u = trial.load("inputs")
+    assert np.allclose(u[1], -u[0]) and 0 < np.abs(u).max() <= 83.45 * (1 + 1e-9)
+    (run,) = [st.open(j.ref) for j in stages.control_jobs(p)[2]]
+    assert run.attrs["e_r"] < 0.5
+    assert (tmp_path / "report" / "index.html").is_file()
 
 
 def test_schedule_trials_are_keyed_by_their_own_entry_and_csv_content(tmp_path):

@@ -37,6 +37,24 @@ def _label(c: dict) -> str:
     return f"{c['method']} r={c['r']} {c['trials']}"
 
 
+def centerline_plane(mesh, axis: str) -> fg.Plane:
+    """The plane the centerline figures draw: the tracked ``axis`` across the body against the
+    other output coordinate along which the output points spread most (the eel: z against x)."""
+    across, n = stages.tracked_layout(mesh, axis)
+    axes = [int(a) for a in mesh.output_axes]
+    others = [i for i in range(n) if i != across]
+    if not others:
+        return fg.Plane(along=None, across=across, n=n, names=("point", axis))
+    along = max(others, key=lambda i: np.ptp(mesh.output_points[:, axes[i]]))
+    return fg.Plane(along=along, across=across, n=n, names=("xyz"[axes[along]], axis))
+
+
+def input_channels(mesh, side: int = 1) -> list[int]:
+    """The independent inputs: input ``side`` (0 or 1) of each antagonistic pair, then the unpaired."""
+    paired = {int(i) for i in mesh.input_pairs.ravel()}
+    return [int(p[side]) for p in mesh.input_pairs] + [i for i in range(mesh.n_inputs) if i not in paired]
+
+
 def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
     """Write ``out/index.html`` and its figures; returns the index path."""
     out.mkdir(parents=True, exist_ok=True)
@@ -47,9 +65,12 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
 
     # mesh and trials
     mesh_ref = stages.mesh_jobs(plan)[0].ref
+    plane, channels = fg.EEL, None
     if store.exists(mesh_ref):
         m = store.open(mesh_ref)
-        fg.mesh_figure(stages.load_mesh(m), fig_dir / "mesh.png")
+        mesh = stages.load_mesh(m)
+        plane, channels = centerline_plane(mesh, plan.control.tracked_axis), input_channels(mesh, 0)
+        fg.mesh_figure(mesh, fig_dir / "mesh.png")
         s = m.attrs["summary"]
         quality = ("" if s.get("quality_mean") is None else f", quality (minSICN) min {s['quality_min']:.2g}, "
                    f"mean {s['quality_mean']:.3f}, {s['quality_below_0.1']} tetrahedra below 0.1")
@@ -63,7 +84,7 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
             fg.trial_figure(a.load("time"), a.load("inputs"), a.load("outputs"), a.load("neutral_output"),
                             f"trial {a.attrs['trial']}: f = {a.attrs['frequency']} Hz, pattern {a.attrs['pattern']}, "
                             f"A_H = {a.attrs['amplitude_high']:.3g} kPa ({a.attrs['amplitude_high_source']})",
-                            fig_dir / name)
+                            fig_dir / name, plane, channels)
             trial_imgs.append(name)
             trial_keys.append(job.ref.key)
     if trial_imgs:
@@ -287,11 +308,9 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
     ref = a0.load("reference")
     mesh = stages.load_mesh(store.open(stages.mesh_jobs(plan)[0].ref))
     axis = plan.control.tracked_axis
+    plane, channels = centerline_plane(mesh, axis), input_channels(mesh)
     fg.timeseries_figure(t, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / f"{name}_z.png",
-                         f"{axis} at head, middle, tail: reference {first_ref}", stages.tracked_layout(mesh, axis))
-    # one panel per independent channel: the second input of each antagonistic pair, then the unpaired
-    paired = {int(i) for i in mesh.input_pairs.ravel()}
-    channels = [int(b) for _, b in mesh.input_pairs] + [i for i in range(mesh.n_inputs) if i not in paired]
+                         f"{axis} at head, middle, tail: reference {first_ref}", plane)
     data = store.open(runs[0].upstream["dataset"])
     neutral = data.load("neutral_output")
     steps, freq = None, _reference_frequency(store, a0)
@@ -300,14 +319,14 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
         steps = np.linspace(ref.shape[1] - 1 - period, ref.shape[1] - 1, 6).astype(int)
     fg.overlay_figure(neutral, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / f"{name}_overlay.png",
                       "centerlines: reference (black) and controllers" + (" over the last cycle" if steps is not None
-                                                                        else ""), steps=steps)
+                                                                        else ""), steps=steps, plane=plane)
     fg.inputs_figure(t[:-1], {c: a.load("inputs") for c, a in same.items()}, float(a0.attrs["u_max"]),
                      fig_dir / f"{name}_inputs.png",
                      f"inputs {', '.join(f'u{i}' for i in channels)} (dotted: u_max)", channels)
     imgs += [f"{name}_z.png", f"{name}_overlay.png", f"{name}_inputs.png"]
     lop = [c for c in same if c.startswith("lopinf")]
     if lop and animate:
-        fg.animation(neutral, ref, same[lop[0]].load("outputs"), fig_dir / f"{name}.gif", lop[0])
+        fg.animation(neutral, ref, same[lop[0]].load("outputs"), fig_dir / f"{name}.gif", lop[0], plane=plane)
         imgs.append(f"{name}.gif")
     if kind == "bio":
         imgs += _grid_maps(arts, planned, fig_dir, ("frequency", "alpha"), "wavenumber", name)

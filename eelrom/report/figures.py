@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -12,6 +13,39 @@ import numpy as np  # noqa: E402
 
 COLORS = {"era": "tab:red", "dmdc": "tab:blue", "lopinf": "tab:green"}
 REGION_COLORS = ("0.75", "tab:orange", "0.3", "tab:green", "tab:purple", "tab:brown")
+
+
+@dataclass(frozen=True)
+class Plane:
+    """How a centerline output vector (p = P points x ``n`` coordinates) is drawn: ``along`` (the
+    coordinate down the body; None: the point index) against ``across`` (the tracked one), both
+    positions within a point, and their axis names. The default is the eel's (x, z)."""
+
+    along: int | None = 0
+    across: int = 1
+    n: int = 2
+    names: tuple[str, str] = ("x", "z")
+
+    def split(self, neutral: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions along the body (P, ...) (neutral plus displacement) and displacements across
+        (P, ...) of the centered outputs ``y`` (p, ...); ``neutral`` (p,)."""
+        across = y[self.across::self.n]
+        if self.along is None:
+            index = np.arange(len(neutral) // self.n, dtype=float)
+            return index.reshape((-1,) + (1,) * (y.ndim - 1)) + 0 * across, across
+        x0 = neutral[self.along::self.n]
+        return x0.reshape((-1,) + (1,) * (y.ndim - 1)) + y[self.along::self.n], across
+
+    def length(self, neutral: np.ndarray) -> float:
+        """The body's extent along the centerline (in points when ``along`` is None)."""
+        return float(np.ptp(neutral[self.along::self.n])) if self.along is not None else len(neutral) / self.n - 1
+
+    @property
+    def along_label(self) -> str:
+        return "output point" if self.along is None else f"{self.names[0]} (mm)"
+
+
+EEL = Plane()
 
 
 def _save(fig, path: Path, svg: bool = True) -> Path:
@@ -51,20 +85,22 @@ def mesh_figure(mesh, path: Path) -> Path:
     return _save(fig, path, svg=False)  # thousands of points: PNG only
 
 
-def trial_figure(t, inputs, outputs, neutral, title: str, path: Path) -> Path:
-    """Inputs (m, K) of a trial and centerline snapshots: z displacement from the neutral output (p,)
-    against x (absolute z would show mostly the mesh's few-mm neutral offsets)."""
+def trial_figure(t, inputs, outputs, neutral, title: str, path: Path, plane: Plane = EEL,
+                 channels=None) -> Path:
+    """Inputs ``channels`` (default every other one: the eel's pairs) of a trial (m, K) and
+    centerline snapshots: the tracked displacement from the neutral output (p,) along the body
+    (absolute positions would show mostly the mesh's few-mm neutral offsets)."""
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 3.5))
-    for i in range(0, inputs.shape[0], 2):
+    for i in range(0, inputs.shape[0], 2) if channels is None else channels:
         a0.plot(t, inputs[i], label=f"u{i}")
     a0.set_xlabel("t (s)")
     a0.set_ylabel("pressure (kPa)")
     a0.legend(fontsize=7)
+    x, z = plane.split(neutral, outputs - neutral[:, None])
     for k in np.linspace(0, outputs.shape[1] - 1, 8).astype(int):
-        a1.plot(outputs[0::2, k], outputs[1::2, k] - neutral[1::2], "-o", ms=2, lw=1,
-                color=plt.cm.viridis(k / outputs.shape[1]), label=f"t = {t[k]:.3g} s")
-    a1.set_xlabel("x (mm)")
-    a1.set_ylabel("z - neutral z (mm)")
+        a1.plot(x[:, k], z[:, k], "-o", ms=2, lw=1, color=plt.cm.viridis(k / outputs.shape[1]), label=f"t = {t[k]:.3g} s")
+    a1.set_xlabel(plane.along_label)
+    a1.set_ylabel(f"{plane.names[1]} - neutral {plane.names[1]} (mm)")
     a1.set_title("centerline snapshots")
     a1.legend(fontsize=6, ncol=2)
     fig.suptitle(title)
@@ -124,10 +160,10 @@ def pointwise_figure(curves: dict[str, np.ndarray], ylabel: str, title: str, pat
 
 
 def timeseries_figure(t, reference, runs: dict[str, np.ndarray], path: Path, title: str,
-                      layout: tuple[int, int] = (1, 2)) -> Path:
+                      plane: Plane = EEL) -> Path:
     """The tracked coordinate over time at head, middle and tail: the reference (black) and each
-    controller. ``layout``: (position of the tracked coordinate within a point, coordinates per point)."""
-    coord, n = layout
+    controller."""
+    coord, n = plane.across, plane.n
     last = reference.shape[0] // n - 1
     fig, axes = plt.subplots(1, 3, figsize=(12, 3), sharey=False)
     for ax, j, name in zip(axes, (0, (last + 1) // 2, last), ("head", "middle", "tail")):
@@ -136,7 +172,7 @@ def timeseries_figure(t, reference, runs: dict[str, np.ndarray], path: Path, tit
             ax.plot(t, y[n * j + coord], lw=1, color=COLORS.get(lab.split()[0], None), label=lab)
         ax.set_title(f"point {j} ({name})")
         ax.set_xlabel("t (s)")
-    axes[0].set_ylabel("z (mm, centered)")
+    axes[0].set_ylabel(f"{plane.names[1]} (mm, centered)")
     axes[0].legend(fontsize=7)
     fig.suptitle(title)
     return _save(fig, path)
@@ -172,36 +208,37 @@ def grouped_bars(values: dict[str, dict[str, float]], title: str, path: Path) ->
     return _save(fig, path)
 
 
-def z_exaggeration(neutral: np.ndarray, reference: np.ndarray) -> float:
-    """The z amplification of a centerline plot: the largest of 5, 2, 1 that keeps the reference's
-    z (2P, K) within half the body length (neutral (2P,)). The trials' references move the tail
-    6-84 mm (x5); the physical-robot references up to 800 mm (x1)."""
-    length = np.ptp(neutral[0::2])
-    z = max(float(np.abs(reference[1::2]).max()), 1e-9)
-    return next((f for f in (5.0, 2.0) if f * z <= 0.5 * length), 1.0)
+def z_exaggeration(neutral: np.ndarray, reference: np.ndarray, plane: Plane = EEL) -> float:
+    """The amplification of a centerline plot across the body: the largest of 5, 2, 1 that keeps
+    the reference's tracked coordinate (p, K) within half the body length (neutral (p,)). The
+    eel's trials move the tail 6-84 mm (x5); the physical-robot references up to 800 mm (x1)."""
+    z = max(float(np.abs(reference[plane.across::plane.n]).max()), 1e-9)
+    return next((f for f in (5.0, 2.0) if f * z <= 0.5 * plane.length(neutral)), 1.0)
 
 
-def _z_label(exaggerate: float) -> str:
-    return f"z amplified x{exaggerate:g}" if exaggerate != 1 else "z not amplified"
+def _z_label(exaggerate: float, plane: Plane) -> str:
+    z = plane.names[1]
+    return f"{z} amplified x{exaggerate:g}" if exaggerate != 1 else f"{z} not amplified"
 
 
 def overlay_figure(neutral, reference, runs: dict[str, np.ndarray], path: Path, title: str,
-                   exaggerate: float | None = None, steps: np.ndarray | None = None):
-    """Centerlines at a few instants (default: 6 over the run; z amplified, by :func:`z_exaggeration`
-    unless given), reference black, controllers in color."""
-    exaggerate = z_exaggeration(neutral, reference) if exaggerate is None else exaggerate
+                   exaggerate: float | None = None, steps: np.ndarray | None = None, plane: Plane = EEL):
+    """Centerlines at a few instants (default: 6 over the run; amplified across the body by
+    :func:`z_exaggeration` unless given), reference black, controllers in color."""
+    exaggerate = z_exaggeration(neutral, reference, plane) if exaggerate is None else exaggerate
     k_all = np.linspace(0, reference.shape[1] - 1, 6).astype(int) if steps is None else np.asarray(steps)
     fig, axes = plt.subplots(len(k_all), 1, figsize=(8, 1.2 * len(k_all)), sharex=True)
+    xr, zr = plane.split(neutral, reference)
+    lines = {lab: plane.split(neutral, y) for lab, y in runs.items()}
     for ax, k in zip(axes, k_all):
-        x0 = neutral[0::2]
-        ax.plot(x0 + reference[0::2, k], exaggerate * reference[1::2, k], "k-o", ms=2, lw=1.5, label="reference")
-        for lab, y in runs.items():
-            ax.plot(x0 + y[0::2, k], exaggerate * y[1::2, k], "-o", ms=2, lw=1, color=COLORS.get(lab.split()[0]),
-                    label=lab)
+        ax.plot(xr[:, k], exaggerate * zr[:, k], "k-o", ms=2, lw=1.5, label="reference")
+        for lab, (x, z) in lines.items():
+            ax.plot(x[:, k], exaggerate * z[:, k], "-o", ms=2, lw=1, color=COLORS.get(lab.split()[0]), label=lab)
         ax.set_ylabel(f"step {k}", fontsize=7)
     axes[0].legend(fontsize=6, ncol=len(runs) + 1, loc="upper center")
-    head_left = neutral[0] < neutral[-2]
-    axes[-1].set_xlabel(f"x (mm), head at the {'left' if head_left else 'right'}; {_z_label(exaggerate)}")
+    head_left = xr[0, 0] < xr[-1, 0]
+    axes[-1].set_xlabel(f"{plane.along_label}, head at the {'left' if head_left else 'right'}; "
+                        f"{_z_label(exaggerate, plane)}")
     axes[0].set_title(title)
     return _save(fig, path)
 
@@ -238,28 +275,30 @@ def inputs_figure(t, runs: dict[str, np.ndarray], u_max: float, path: Path, titl
 
 
 def animation(neutral, reference, outputs, path: Path, title: str, frames: int = 50,
-              exaggerate: float | None = None) -> Path:
-    """A GIF of a controlled centerline (green) against its reference (black); z amplified as in
+              exaggerate: float | None = None, plane: Plane = EEL) -> Path:
+    """A GIF of a controlled centerline (green) against its reference (black); amplified as in
     :func:`overlay_figure`."""
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    exaggerate = z_exaggeration(neutral, reference) if exaggerate is None else exaggerate
+    exaggerate = z_exaggeration(neutral, reference, plane) if exaggerate is None else exaggerate
 
     fig, ax = plt.subplots(figsize=(7, 2.6))
-    x0 = neutral[0::2]
+    xr, zr = plane.split(neutral, reference)
+    xc, zc = plane.split(neutral, outputs)
     (lr,) = ax.plot([], [], "k-o", ms=2, lw=1.5, label="reference")
     (lc,) = ax.plot([], [], "-o", ms=2, lw=1.2, color="tab:green", label="controlled")
-    zmax = exaggerate * max(np.abs(reference[1::2]).max(), np.abs(outputs[1::2]).max(), 1e-6)
-    ax.set_xlim(x0.min() - 50, x0.max() + 50)
+    zmax = exaggerate * max(np.abs(zr).max(), np.abs(zc).max(), 1e-6)
+    pad = 0.1 * max(plane.length(neutral), 1e-6)
+    ax.set_xlim(min(xr.min(), xc.min()) - pad, max(xr.max(), xc.max()) + pad)
     ax.set_ylim(-1.1 * zmax, 1.1 * zmax)
-    ax.set_xlabel(f"x (mm); {_z_label(exaggerate)}")
+    ax.set_xlabel(f"{plane.along_label}; {_z_label(exaggerate, plane)}")
     ax.legend(fontsize=7, loc="upper left")
     ks = np.linspace(0, outputs.shape[1] - 1, frames).astype(int)
 
     def draw(i):
         k = ks[i]
-        lr.set_data(x0 + reference[0::2, k], exaggerate * reference[1::2, k])
-        lc.set_data(x0 + outputs[0::2, k], exaggerate * outputs[1::2, k])
+        lr.set_data(xr[:, k], exaggerate * zr[:, k])
+        lc.set_data(xc[:, k], exaggerate * zc[:, k])
         ax.set_title(f"{title}  (step {k})", fontsize=8)
         return lr, lc
 

@@ -108,9 +108,7 @@ def mesh_parts(robot: RobotFile, base: Path, verbose: bool = False):
         try:
             gmsh.model.mesh.generate(3)
         except Exception as exc:
-            names = ", ".join(p.file for p in robot.parts)
-            raise RobotFileError(f"gmsh could not mesh the assembly of {names}: {str(exc).splitlines()[0]}; "
-                                 "change mesh.tolerance (fuses nearly coincident faces) or mesh.size") from None
+            raise RobotFileError(_refusal(gmsh, str(exc).splitlines()[0], robot, vol_part, walls)) from None
         regions = sorted({p.region for p in robot.parts}, key=[p.region for p in robot.parts].index)
         vol_index = {t: i for i, t in enumerate(vol_part)}
         nodes, tets, vol_of_tet, tris, tri_chamber, quality = read_mesh(gmsh, vol_index, walls)
@@ -142,3 +140,28 @@ def _chamber_walls(gmsh, robot: RobotFile, vol_part: dict, vol_chamber: dict) ->
             if other in vol_part:
                 walls[s] = c
     return walls
+
+
+def _refusal(gmsh, message: str, robot: RobotFile, vol_part: dict, walls: dict) -> str:
+    """The sentence for a mesher error ``message``: the surfaces it names, each with the parts
+    (or chamber walls) on its two sides and where it is, and the settings to change."""
+    import re
+
+    tags = [int(t) for t in re.findall(r"surface (\d+)", message)]
+    where = []
+    for s in dict.fromkeys(tags):
+        try:
+            up, _ = gmsh.model.getAdjacencies(2, s)
+            lo = gmsh.model.getBoundingBox(2, s)
+        except Exception:
+            continue
+        sides = sorted({robot.parts[vol_part[v]].file for v in up if v in vol_part})
+        if s in walls:
+            sides.append(f"chamber {robot.chambers[walls[s]].name}")
+        elif len(up) == 1:
+            sides.append("the outside")
+        where.append(f"surface {s} ({' | '.join(sides)}, near ({lo[0]:.4g}, {lo[1]:.4g}, {lo[2]:.4g}))")
+    names = ", ".join(p.file for p in robot.parts) if not where else " and ".join(where)
+    return (f"gmsh could not mesh {robot.name} ({message}) at {names}; nearly coincident faces are "
+            f"fused within mesh.tolerance ({robot.mesh.tolerance:g} {robot.units}): raise it above their "
+            "distance, or change mesh.size")

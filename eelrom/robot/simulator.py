@@ -24,7 +24,7 @@ from ..config import IntegratorConfig
 from ..errors import SimulationDiverged
 from .fem import CorotationalModel
 from .linear_solve import GeneralLU, LinearSolver, openblas_controller
-from .pressure import pressure_force, pressure_stiffness
+from .pressure import pressure_force
 
 
 @dataclass
@@ -160,12 +160,16 @@ class Simulator:
                      tol: float = 1e-8, max_iterations: int = 300, shift: float = 1e-6) -> np.ndarray:
         """Equilibrium ``f_int(x) + f_ext(x, u) = 0`` (follower loads) by corotational Newton.
 
-        The tangent is ``K(x) - dF_p/dx + shift * k_scale/m_scale * M`` (elastic
-        corotational stiffness, follower-load stiffness, and a small mass shift that
-        only regularizes rigid modes the constraints leave free, e.g. rotation about
-        the pivot line, without moving the equilibrium). The corotational tangent
-        omits the rotation derivative, so convergence is fast but not quadratic;
-        iteration stops when the residual or the increment falls below ``tol``.
+        The iteration matrix is ``K(x) + shift * k_scale/m_scale * M``: the elastic
+        corotational stiffness, as in the time step, and a small mass shift that only
+        regularizes rigid modes the constraints leave free (e.g. rotation about the pivot
+        line) without moving the equilibrium. It omits both the rotation (stress) derivative
+        of the internal force and the follower-load derivative of the pressure. These two
+        nearly cancel on pressurized walls; adding only the second makes the matrix
+        indefinite on a clamped thin-walled body (a finger stalls at a tenth of the
+        pressure it carries), while ``K`` alone is positive definite, so the iteration
+        converges linearly and backtracking keeps it monotone. Iteration stops when the
+        residual or the increment falls below ``tol``.
         """
         m = self.model
         free = m.free
@@ -189,12 +193,10 @@ class Simulator:
                 # modified Newton: keep the factorization while it still contracts well
                 fresh = lu is None or it % 10 == 0 or (last is not None and norm > 0.5 * last)
                 if fresh:
-                    kp = pressure_stiffness(x, self.tris, self.tri_pressure(ul), m.n_dof)[free][:, free]
-                    lu = GeneralLU(m.tangent(x) - kp + reg)
+                    lu = GeneralLU(m.tangent(x) + reg)
                 last = norm
                 dx = lu.solve(res)
-                # backtracking: the corotational tangent misses the rotation derivative,
-                # so a full step can overshoot on thin pressurized walls
+                # backtracking: the approximate tangent can overshoot on thin pressurized walls
                 trial, res_t = self._backtrack(x, dx, ul, norm, residual)
                 if trial is None and not fresh:
                     lu, last = None, None  # the reused factorization went stale: refactor and retry
