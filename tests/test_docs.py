@@ -43,3 +43,17 @@ def test_the_robot_file_page_shows_the_finger_example_as_it_is():
     blocks = [b.split("```", 1)[0] for b in text.split("```yaml\n")[1:]]
     shown = next(yaml.safe_load(b) for b in blocks if b.startswith("name: finger"))
     assert shown == yaml.safe_load((ROOT / "examples" / "finger" / "robot.yaml").read_text())
+
+
+def test_the_api_reference_builds_without_warnings(tmp_path):
+    """docs/api: every module's docstrings through Sphinx autodoc and numpydoc, warnings as errors."""
+    import shutil
+    import sys
+
+    src = tmp_path / "api"
+    shutil.copytree(ROOT / "docs" / "api", src, ignore=shutil.ignore_patterns("generated", "_build"))
+    r = subprocess.run([sys.executable, "-m", "sphinx", "-q", "-W", "-b", "html", str(src), str(tmp_path / "html")],
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    pages = {p.name for p in (tmp_path / "html" / "generated").glob("*.html")}
+    assert {"eelrom.control.mpc.html", "eelrom.rom.lopinf.html", "eelrom.robot_file.html"} <= pages

@@ -1,4 +1,4 @@
-"""Box-constrained QP with a fixed Hessian: ``min 1/2 x'Hx + f'x  s.t.  lo <= x <= hi``.
+"""Box-constrained QP with a fixed Hessian: ``min 1/2 x'Hx + f'x`` subject to ``lo <= x <= hi``.
 
 The MPC solves this QP once per step with the same ``H`` and a new ``f``. The
 solver is the primal-dual active-set method (Hintermüller, Ito & Kunisch 2002,

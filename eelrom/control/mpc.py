@@ -1,7 +1,7 @@
 """Reduced-order MPC: a dense box-constrained QP, built once and solved every step.
 
 At step k, with estimate ``x_0 = x^_k`` and the previous input ``u_{-1}``, choose
-``u_0 .. u_{T-1}`` (and ``u_T`` when D != 0, which only enters ``y_T``) to minimize
+``u_0 .. u_{T-1}`` (and ``u_T`` when D != 0, which only enters ``y_T``) to minimize::
 
     sum_{i=1..T} |C x_i + D u_i - y*_i|^2_Wy + sum_{i=0..T-1} (|u_i|^2_Wu + |u_i - u_{i-1}|^2_Wdu)
         [+ |u_T|^2_Wu when D != 0]
@@ -11,7 +11,7 @@ unless an input has its own floor) and ``u = T w`` (the
 antagonistic pairs, ``u_b = -u_a``: ``w`` holds the independent channels, three for
 the eel). States are eliminated ("condensed"), leaving ``min 1/2 w'Hw + f'w``
 with box bounds. ``H`` is assembled from the Markov parameters in O(T^2 p n_w^2)
-without forming the (pT x n_w T) prediction matrix; per step only ``f`` changes,
+without forming the (pT x n_w T) prediction matrix; per step only ``f`` changes::
 
     f = 2 [Fx x_0 - Gamma' Q y* - S' Rd e w_prev],
 
@@ -129,7 +129,7 @@ class MPC:
     output_weights : (p,) diagonal of W_y
     input_weight : scalar c_u (W_u = c_u I on the m inputs)
     rate_weight : scalar c_du (W_du = c_du I)
-    u_max : bound on |u_i|_inf
+    u_max : bound on ``|u_i|_inf``
     antagonistic : optimize only the independent channels of the antagonistic ``input_pairs``
     input_pairs : (k, 2) antagonistic pairs (a, b), ``u_b = -u_a``; None: (0, 1), (2, 3), ...
     u_min : (m,) lowest value of each input (``-inf``: ``-u_max``); an input in a pair takes ``-u_max``

@@ -181,10 +181,10 @@ def eel_round_trip(preset: str, work: Path, target_deg: float = 15.0) -> dict:
     Returns
     -------
     dict
-        ``region_rel`` (per region, |CAD / parametric - 1| of its volume), ``cavity_cad_rel``,
+        ``region_rel`` (per region, ``|CAD / parametric - 1|`` of its volume), ``cavity_cad_rel``,
         ``bend_param``, ``bend_cad``, ``bend_rel`` (segment 1's static bend under the antagonistic
         pressure ``a_high`` that bends the parametric mesh by ``target_deg``), ``cavity_sofa_rel`` and
-        ``load_sofa_rel`` (largest |SOFA / CAD - 1| of a chamber's volume and total pressure load),
+        ``load_sofa_rel`` (largest ``|SOFA / CAD - 1|`` of a chamber's volume and total pressure load),
         node counts and meshing seconds.
     """
     import numpy as np

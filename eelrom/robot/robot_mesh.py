@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from ..errors import EelromError
 
@@ -121,6 +120,8 @@ def output_matrix(mesh: RobotMesh) -> sp.csr_matrix:
 
 def nodes_near(nodes: np.ndarray, points: np.ndarray, k: int) -> np.ndarray:
     """The ``k`` nodes nearest each point, (P, k)."""
+    from scipy.spatial import cKDTree
+
     k = min(k, len(nodes))
     _, near = cKDTree(nodes).query(np.asarray(points, float).reshape(-1, 3), k=k)
     return np.asarray(near, np.int64).reshape(len(points), k)

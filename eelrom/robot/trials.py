@@ -26,7 +26,7 @@ AMPLITUDE_PATTERNS = (("L", 0, 0), (0, "L", 0), (0, 0, "L"), ("L", "L", "L"),
 
 
 def trial_parameters(trial: int, cfg: TrialsConfig) -> tuple[float, tuple]:
-    """Frequency (Hz) and amplitudes of a trial: Table I's pattern (e.g. ``("L", 0, 0)``), or the
+    """Frequency (Hz) and amplitudes of a trial: Table I's pattern (such as ``("L", 0, 0)``), or the
     schedule entry's amplitudes in units of A_H."""
     if cfg.schedule:
         if not 1 <= trial <= len(cfg.schedule):
@@ -71,7 +71,7 @@ def trial_inputs(trial: int, a_high: float, cfg: TrialsConfig, steps: int, dt: f
 
 
 def csv_inputs(path: str, t: np.ndarray, n_inputs: int, trial: int) -> np.ndarray:
-    """Inputs (m, K) at times ``t`` from a CSV of ``time, u_0 .. u_{m-1}`` (s, kPa; a header row),
+    """Inputs (m, K) at times ``t`` from a CSV of ``time, u_0, ..., u_{m-1}`` (s, kPa; a header row),
     linear between its samples."""
     from pathlib import Path
 
