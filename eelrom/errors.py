@@ -1,14 +1,20 @@
-"""User-facing errors.
+"""The errors eelrom raises, in one hierarchy.
 
-Every error a user can cause (bad config, missing artifact, impossible request,
-diverging simulation, infeasible QP) is an :class:`EelromError`; the CLI prints
-its message as one line and exits with :attr:`EelromError.exit_code`. Anything
-else is a bug and keeps its traceback.
+Every error the CLI reports as one sentence is an :class:`EelromError`; it prints the
+message and exits with :attr:`EelromError.exit_code`. Anything else is a bug and keeps its
+traceback. Below the root the errors say whose they are:
+
+* what the user gave: :class:`ConfigError` (exit code 2) and :class:`RobotFileError`;
+* the store: :class:`MissingArtifactError`, :class:`DamagedArtifactError`, :class:`StoreIOError`;
+* the numerical packages (``robot``, ``rom``, ``estimation``, ``control``), for library users
+  also the built-in kinds: :class:`InvalidArgument` (a ``ValueError``: shapes, bounds or counts
+  a routine cannot use) and :class:`NumericalFailure` (a ``RuntimeError``: valid arguments, but
+  the computation failed), with :class:`SimulationDiverged` and :class:`QPFailed` under it.
 """
 
 
 class EelromError(Exception):
-    """An error caused by the user's input; its message is one sentence."""
+    """An error reported as one sentence; its message says what to change."""
 
     exit_code = 1
 
@@ -32,12 +38,25 @@ class DamagedArtifactError(EelromError):
     """A complete artifact's files no longer match its manifest (removed, truncated or altered)."""
 
 
-class SimulationDiverged(EelromError):
+class StoreIOError(EelromError):
+    """The operating system refused a read or write of the store (disk full, permissions, ...)."""
+
+
+class InvalidArgument(EelromError, ValueError):
+    """A numerical routine was given arguments it cannot use (a shape, bound or count)."""
+
+
+class NumericalFailure(EelromError, RuntimeError):
+    """A computation failed on valid arguments (no positive definite Hessian, poles that
+    cannot be placed, a solve that does not converge)."""
+
+
+class SimulationDiverged(NumericalFailure):
     """The full-order simulation produced NaN/inf or inverted an element."""
 
 
-class StoreIOError(EelromError):
-    """The operating system refused a read or write of the store (disk full, permissions, ...)."""
+class QPFailed(NumericalFailure):
+    """Neither the active-set method nor DAQP solved a step's QP."""
 
 
 _OS_REASONS = {28: "no space is left on the device", 13: "permission is denied", 1: "the operation is not permitted",

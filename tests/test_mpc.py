@@ -97,7 +97,8 @@ def test_an_unstable_rom_over_a_long_horizon_is_refused_clearly():
 
 
 def test_a_failed_solve_applies_the_previous_plan_shifted_and_is_counted(monkeypatch):
-    from eelrom.control.boxqp import BoxQP, QPFailed
+    from eelrom.control.boxqp import BoxQP
+    from eelrom.errors import QPFailed
     from eelrom.control.loop import LinearPlant, run_closed_loop
 
     rom = rom_fixture()

@@ -453,3 +453,24 @@ def test_era_refuses_impossible_requests():
         fit_era(u, sys.simulate(u), r=200, dt=0.01)
     with pytest.raises(ValueError, match="one trial"):
         fit_era([u, u], [sys.simulate(u)] * 2, r=2, dt=0.01, markov="direct")
+
+
+def test_a_rom_saved_to_npz_loads_back_with_its_metadata(tmp_path):
+    import doctest
+
+    import eelrom.rom.base as base
+    from eelrom.rom.base import LinearROM
+
+    rng = np.random.default_rng(3)
+    rom = LinearROM(A=rng.standard_normal((4, 4)), B=rng.standard_normal((4, 2)), C=rng.standard_normal((3, 4)),
+                    D=np.zeros((3, 2)), dt=0.01, method="lopinf",
+                    metadata={"trials": [40, 17], "residual": np.float64(1e-3), "shape": np.array([4, 2])})
+    path = rom.save(tmp_path / "rom")
+    assert path.name == "rom.npz"
+    back = LinearROM.load(path)
+    for k, v in rom.arrays().items():
+        assert np.array_equal(getattr(back, k), v)
+    assert (back.dt, back.method) == (0.01, "lopinf")
+    assert back.metadata == {"trials": [40, 17], "residual": 1e-3, "shape": [4, 2]}
+    run = doctest.testmod(base)
+    assert run.attempted >= 3 and run.failed == 0

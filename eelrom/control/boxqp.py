@@ -32,7 +32,7 @@ from typing import Callable
 import numpy as np
 import scipy.linalg as sl
 
-from ..errors import EelromError
+from ..errors import InvalidArgument, NumericalFailure, QPFailed
 
 
 class BoxQP:
@@ -54,11 +54,11 @@ class BoxQP:
         self.lo = np.broadcast_to(np.asarray(lo, float), (n,)).copy()
         self.hi = np.broadcast_to(np.asarray(hi, float), (n,)).copy()
         if not (self.lo < self.hi).all():
-            raise EelromError("box QP bounds need lo < hi")
+            raise InvalidArgument("box QP bounds need lo < hi")
         try:
             chol = sl.cho_factor(self.H, lower=True)
         except np.linalg.LinAlgError as exc:
-            raise EelromError("the MPC QP's Hessian is not positive definite") from exc
+            raise NumericalFailure("the MPC QP's Hessian is not positive definite") from exc
         hinv = sl.cho_solve(chol, np.eye(n))
         self.Hinv = 0.5 * (hinv + hinv.T)
         self._h_max = float(np.abs(self.H).max())
@@ -136,7 +136,7 @@ class BoxQP:
             self._daqp = daqp.Model()
             flag = self._daqp.setup(self.H, f, np.zeros((0, len(f))), self.hi, self.lo)[0]
             if flag < 0:
-                raise EelromError(f"DAQP could not set up the MPC QP (exit flag {flag})")
+                raise NumericalFailure(f"DAQP could not set up the MPC QP (exit flag {flag})")
         else:
             self._daqp.update(f=f)
         x, _, flag, _ = self._daqp.solve()
@@ -147,7 +147,3 @@ class BoxQP:
         s[x >= self.hi - self.xtol] = 1
         s[x <= self.lo + self.xtol] = -1
         return np.clip(x, self.lo, self.hi), s
-
-
-class QPFailed(RuntimeError):
-    """Neither the active-set method nor DAQP solved this step's QP."""

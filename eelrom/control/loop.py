@@ -21,7 +21,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from ..errors import SimulationDiverged
+from ..errors import InvalidArgument, SimulationDiverged
 from .mpc import MPC
 
 
@@ -90,14 +90,14 @@ def run_closed_loop(plant: Plant, mpc: MPC, gain: np.ndarray, reference: np.ndar
     LoopLog ; ``estimates[:, k]`` is the estimate that seeded step k
     """
     if not 0.0 <= disturbance_gain < 1.0:
-        raise ValueError(f"disturbance_gain must be in [0, 1), got {disturbance_gain}")
+        raise InvalidArgument(f"disturbance_gain must be in [0, 1), got {disturbance_gain}")
     if previous_input not in ("applied", "zero") or observer_timing not in ("predictor", "current"):
-        raise ValueError(f"previous_input {previous_input!r} / observer_timing {observer_timing!r} unknown")
+        raise InvalidArgument(f"previous_input {previous_input!r} / observer_timing {observer_timing!r} unknown")
     if disturbance_gain and observer_timing != "predictor":
-        raise ValueError("the disturbance estimate needs observer_timing 'predictor'")
+        raise InvalidArgument("the disturbance estimate needs observer_timing 'predictor'")
     rom, horizon = mpc.rom, mpc.T
     if reference.shape[1] < steps + horizon + 1:
-        raise ValueError(f"the reference needs {steps + horizon + 1} columns, has {reference.shape[1]}")
+        raise InvalidArgument(f"the reference needs {steps + horizon + 1} columns, has {reference.shape[1]}")
     current = observer_timing == "current"
     y = np.full((rom.p, steps + 1), np.nan)
     u = np.full((rom.m, steps), np.nan)

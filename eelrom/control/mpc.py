@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from ..errors import EelromError
+from ..errors import InvalidArgument, NumericalFailure, QPFailed
 from ..rom.base import LinearROM
-from .boxqp import BoxQP, QPFailed
+from .boxqp import BoxQP
 
 
 def l2_cache_bytes(default: int = 2 ** 21) -> int:
@@ -54,11 +54,11 @@ def antagonistic_map(m: int, pairs=None) -> np.ndarray:
     """
     if pairs is None:
         if m % 2:
-            raise EelromError(f"antagonistic inputs come in pairs; the ROM has {m} inputs")
+            raise InvalidArgument(f"antagonistic inputs come in pairs; the ROM has {m} inputs")
         pairs = np.arange(m).reshape(-1, 2)
     pairs = np.asarray(pairs, int).reshape(-1, 2)
     if pairs.size and (pairs.max() >= m or len(np.unique(pairs)) != pairs.size):
-        raise EelromError(f"antagonistic pairs {pairs.tolist()} must be distinct inputs of the ROM's {m}")
+        raise InvalidArgument(f"antagonistic pairs {pairs.tolist()} must be distinct inputs of the ROM's {m}")
     free = [i for i in range(m) if i not in set(pairs.ravel().tolist())]
     t = np.zeros((m, len(pairs) + len(free)))
     for j, (a, b) in enumerate(pairs):
@@ -142,24 +142,24 @@ class MPC:
     def __init__(self, rom: LinearROM, *, horizon: int, output_weights, input_weight: float, rate_weight: float,
                  u_max: float, antagonistic: bool = True, input_pairs=None, u_min=None):
         if horizon < 1:
-            raise EelromError("the MPC horizon must be at least 1")
+            raise InvalidArgument("the MPC horizon must be at least 1")
         if u_max <= 0:
-            raise EelromError("u_max must be positive")
+            raise InvalidArgument("u_max must be positive")
         self.rom, self.T, self.u_max = rom, horizon, float(u_max)
         rho = float(np.abs(np.linalg.eigvals(rom.A)).max()) if rom.r else 0.0
         if rho > 1 and horizon * np.log10(rho) > 8:  # condensed predictions would lose every digit
-            raise EelromError(self._ill_posed())
+            raise NumericalFailure(self._ill_posed())
         a, b, c, d = rom.A, rom.B, rom.C, rom.D
         p, m = rom.p, rom.m
         w_y = np.broadcast_to(np.asarray(output_weights, float), (p,)).copy()
         if (w_y < 0).any():
-            raise EelromError("output weights must be non-negative")
+            raise InvalidArgument("output weights must be non-negative")
         self.tmap = antagonistic_map(m, input_pairs) if antagonistic else np.eye(m)
         nw = self.tmap.shape[1]
         self.nw = nw
         low = np.full(m, -self.u_max) if u_min is None else np.maximum(np.asarray(u_min, float), -self.u_max)
         if (low >= self.u_max).any():
-            raise EelromError(f"an input's lower bound {low.max():.4g} is not below u_max = {self.u_max:.4g}")
+            raise InvalidArgument(f"an input's lower bound {low.max():.4g} is not below u_max = {self.u_max:.4g}")
         self.u_low = low  # (m,)
         # a w channel that is one input keeps that input's bound; an antagonistic pair's is symmetric
         single = (np.abs(self.tmap).sum(axis=0) == 1)
@@ -214,7 +214,7 @@ class MPC:
         self.stats = MPCStats()
         self._last = np.zeros((m, horizon))
         if not np.isfinite(self.H).all() or not np.isfinite(self.fx).all():
-            raise EelromError(self._ill_posed())
+            raise NumericalFailure(self._ill_posed())
         self._a, self._bt, self._c, self._dt, self._tt = np.ascontiguousarray(a), bt, np.ascontiguousarray(c), dt_, tt
         # a dense H that stays in a core's cache is faster to multiply than the model; a larger one is
         # not (benchmarks/bench_mpc.py times both)
@@ -297,7 +297,7 @@ class MPC:
         """
         yref = np.asarray(yref, float)
         if yref.shape != (self.rom.p, self.T):
-            raise EelromError(f"yref must be (p, T) = ({self.rom.p}, {self.T}), got {yref.shape}")
+            raise InvalidArgument(f"yref must be (p, T) = ({self.rom.p}, {self.T}), got {yref.shape}")
         t0 = time.perf_counter()
         f = self.gradient(np.asarray(x0, float), yref, u_prev)
         guess = None if self._active is None else np.concatenate([self._active[self.nw:], self._active[-self.nw:]])

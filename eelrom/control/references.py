@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import EelromError
+from ..errors import InvalidArgument
 
 #: amplitude profiles (deg per actuated segment) of the physical experiments
 PROFILES = {"AF": (50.0, 30.0, 10.0), "B": (30.0, 30.0, 30.0), "MF": (20.0, 50.0, 20.0), "PF": (10.0, 30.0, 50.0)}
@@ -77,7 +77,7 @@ def bio_reference(n_steps: int, dt: float, *, amplitude: float = 30.0, alpha: fl
     radians_per_mm = {"waves_per_body_length": 2 * np.pi / length, "rad_per_body_length": 1.0 / length,
                       "rad_per_mm": 1.0}.get(wavenumber_unit)
     if radians_per_mm is None:
-        raise EelromError(f"wavenumber_unit '{wavenumber_unit}' is not waves_per_body_length, "
+        raise InvalidArgument(f"wavenumber_unit '{wavenumber_unit}' is not waves_per_body_length, "
                           f"rad_per_body_length or rad_per_mm")
     phase_s = lambda s: wavenumber * radians_per_mm * s  # noqa: E731
 
@@ -143,7 +143,7 @@ def physical_bends(t: np.ndarray, wavenumber: float, profile: str, frequency: fl
     mid arc length (a wave traveling tailward with k waves per body length).
     """
     if profile not in PROFILES:
-        raise EelromError(f"amplitude profile '{profile}' is not one of {', '.join(PROFILES)}")
+        raise InvalidArgument(f"amplitude profile '{profile}' is not one of {', '.join(PROFILES)}")
     amps = np.array(PROFILES[profile])
     mids = np.array([(a + b) / 2 for a, b in body.segments])
     phase = 2 * np.pi * wavenumber * mids / body.length
@@ -225,12 +225,12 @@ def load_marker_csv(path: str | Path, n_steps: int, dt: float, body: BodyPlan = 
     """A measured physical-robot reference from a CSV: ``time, m1_x, m1_y, m2_x, m2_y, m3_x, m3_y``."""
     path = Path(path)
     if not path.is_file():
-        raise EelromError(f"marker file {path} does not exist")
+        raise InvalidArgument(f"marker file {path} does not exist")
     try:
         data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     except ValueError as exc:
-        raise EelromError(f"marker file {path} is not numeric CSV with a header row: {exc}") from None
+        raise InvalidArgument(f"marker file {path} is not numeric CSV with a header row: {exc}") from None
     if data.shape[1] != 7:
-        raise EelromError(f"marker file {path} needs 7 columns (time and x, y of three couple markers), got {data.shape[1]}")
+        raise InvalidArgument(f"marker file {path} needs 7 columns (time and x, y of three couple markers), got {data.shape[1]}")
     bends = bends_from_markers(data[:, 1:].reshape(-1, 3, 2), body)
     return reference_from_bends(data[:, 0] - data[0, 0], bends, n_steps, dt, body)

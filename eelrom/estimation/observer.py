@@ -11,7 +11,7 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 from scipy.signal import place_poles
 
-from ..errors import EelromError
+from ..errors import InvalidArgument, NumericalFailure
 from ..rom.base import LinearROM
 from ..rom.linalg import numerical_rank
 
@@ -38,11 +38,11 @@ def luenberger_gain(rom: LinearROM, poles=None, tol: float = 1e-6) -> np.ndarray
     r = a.shape[0]
     poles = default_poles(r) if poles is None else np.asarray(poles)
     if len(poles) != r:
-        raise EelromError(f"{len(poles)} poles given for a ROM of dimension {r}")
+        raise InvalidArgument(f"{len(poles)} poles given for a ROM of dimension {r}")
     u, s, vt = np.linalg.svd(c, full_matrices=False)
     k = numerical_rank(s, 1e-10)
     if k == 0:
-        raise EelromError("the observer poles cannot be placed: the ROM's C is zero")
+        raise NumericalFailure("the observer poles cannot be placed: the ROM's C is zero")
     ck = s[:k, None] * vt[:k]  # (k, r) = U_k^T C
     candidates = []
     try:
@@ -65,7 +65,7 @@ def luenberger_gain(rom: LinearROM, poles=None, tol: float = 1e-6) -> np.ndarray
         if err <= tol:
             break
     if best is None or err > tol:
-        raise EelromError(f"the observer poles cannot be placed (missed by {err:.2e}): (A, C) has "
+        raise NumericalFailure(f"the observer poles cannot be placed (missed by {err:.2e}): (A, C) has "
                           f"unobservable modes or C has rank {k} < the multiplicity of a pole")
     return best @ u[:, :k].T
 
@@ -115,5 +115,5 @@ def kalman_gain(rom: LinearROM, process_noise, measurement_noise) -> np.ndarray:
     try:
         p = solve_discrete_are(a.T, c.T, q, r_)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise EelromError(f"the Kalman gain does not exist for this ROM: {exc}") from None
+        raise NumericalFailure(f"the Kalman gain does not exist for this ROM: {exc}") from None
     return a @ p @ c.T @ np.linalg.inv(c @ p @ c.T + r_)

@@ -21,6 +21,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from ..errors import InvalidArgument
+
 
 def shape_gradients(nodes: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Gradients of the barycentric shape functions in the rest configuration.
@@ -200,7 +202,7 @@ class CorotationalModel:
     def __init__(self, nodes, tets, young, poisson, mass, fixed_nodes, rotation: str = "polar",
                  tangent: str = "projected"):
         if tangent not in ("projected", "corotational"):
-            raise ValueError(f"tangent must be 'projected' or 'corotational', got {tangent!r}")
+            raise InvalidArgument(f"tangent must be 'projected' or 'corotational', got {tangent!r}")
         self.tangent_kind = tangent
         self.nodes = np.asarray(nodes, float)
         self.tets = np.asarray(tets, np.int64)
@@ -209,7 +211,7 @@ class CorotationalModel:
         self.n_dof = 3 * self.n_nodes
         grads, self.volumes = shape_gradients(self.nodes, self.tets)
         if (self.volumes <= 0).any():
-            raise ValueError("elements must be positively oriented with nonzero volume")
+            raise InvalidArgument("elements must be positively oriented with nonzero volume")
         self.grads = grads
         self.young = np.broadcast_to(np.asarray(young, float), self.volumes.shape)
         self.poisson = poisson

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import GeometryConfig, MeshConfig
-from ..errors import EelromError
+from ..errors import InvalidArgument
 from .robot_mesh import RobotMesh, nodes_near, orient_tets, orient_tris_out_of_cavity
 
 REGIONS = ("silicone", "layer", "couple")
@@ -179,7 +179,7 @@ def build_mesh(cfg: MeshConfig, verbose: bool = False) -> RobotMesh:
                         and bb[2] >= za - eps and bb[5] <= zb + eps):
                     surf_chamber[s] = c
         if len(set(surf_chamber.values())) != 2 * len(g.segments):
-            raise EelromError(f"geometry error: could not find the {2 * len(g.segments)} chamber cavities; "
+            raise InvalidArgument(f"geometry error: could not find the {2 * len(g.segments)} chamber cavities; "
                               "check the chamber and wall sizes")
 
         set_sizes(gmsh, list(surf_chamber), cfg.size, cfg.size_chamber, cfg.refine_distance, cfg.optimize)

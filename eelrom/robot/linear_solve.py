@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import EelromError
+from ..errors import ConfigError, NumericalFailure
 
 
 def factorize(a: sp.spmatrix):
@@ -115,7 +115,7 @@ class PardisoCholesky:
                                indices, perm, one, iparm, self._zero, b.ctypes.data_as(void), x.ctypes.data_as(void),
                                ctypes.byref(err))
         if err.value != 0:
-            raise EelromError(f"PARDISO phase {phase} failed with error {err.value} (-4: the matrix is not "
+            raise NumericalFailure(f"PARDISO phase {phase} failed with error {err.value} (-4: the matrix is not "
                               "positive definite); integrator.factorization: superlu is the alternative")
         return x
 
@@ -198,7 +198,7 @@ def resolve_factorization(factorization: str) -> str:
     if factorization == "auto":
         return "pardiso" if pardiso_available() else "superlu"
     if factorization == "pardiso" and not pardiso_available():
-        raise EelromError("integrator.factorization: pardiso needs pypardiso and MKL (x86_64); use superlu or auto")
+        raise ConfigError("integrator.factorization: pardiso needs pypardiso and MKL (x86_64); use superlu or auto")
     return factorization
 
 
@@ -241,7 +241,7 @@ class LinearSolver:
                     self.factor = PardisoCholesky(a, single=self.single)
                 else:
                     self.factor.refactor(a)
-            except EelromError:
+            except NumericalFailure:
                 if not self.single:
                     raise
                 # float32 lost positive definiteness (an ill-conditioned matrix): double from here on

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import EelromError
+from ..errors import InvalidArgument
 
 AXES = "xyz"
 
@@ -169,7 +169,7 @@ def orient_tris_out_of_cavity(nodes: np.ndarray, tets: np.ndarray, tris: np.ndar
     for i, t in enumerate(np.sort(tris, axis=1).tolist()):
         o = lookup.get(tuple(t))
         if o is None:
-            raise EelromError("mesh error: a chamber triangle is not a face of any tetrahedron")
+            raise InvalidArgument("mesh error: a chamber triangle is not a face of any tetrahedron")
         a, b, c = nodes[tris[i]]
         if np.dot(np.cross(b - a, c - a), nodes[o] - a) < 0:
             tris[i, 1], tris[i, 2] = tris[i, 2], tris[i, 1]

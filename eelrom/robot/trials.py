@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 
 from ..config import MaterialConfig, SimulateConfig, TrialsConfig
-from ..errors import EelromError, SimulationDiverged
+from ..errors import InvalidArgument, NumericalFailure, SimulationDiverged
 from .fem import CorotationalModel
 from .robot_mesh import RobotMesh, node_masses, tet_volumes
 from .simulator import Simulator
@@ -30,11 +30,11 @@ def trial_parameters(trial: int, cfg: TrialsConfig) -> tuple[float, tuple]:
     schedule entry's amplitudes in units of A_H."""
     if cfg.schedule:
         if not 1 <= trial <= len(cfg.schedule):
-            raise EelromError(f"trial {trial} is not in the schedule (1..{len(cfg.schedule)})")
+            raise InvalidArgument(f"trial {trial} is not in the schedule (1..{len(cfg.schedule)})")
         entry = cfg.schedule[trial - 1]
         return (entry.frequency, tuple(entry.amplitude)) if entry.csv is None else (float("nan"), ())
     if not 1 <= trial <= len(AMPLITUDE_PATTERNS) * len(cfg.frequencies):
-        raise EelromError(f"trial {trial} is not in Table I (1..{len(AMPLITUDE_PATTERNS) * len(cfg.frequencies)})")
+        raise InvalidArgument(f"trial {trial} is not in Table I (1..{len(AMPLITUDE_PATTERNS) * len(cfg.frequencies)})")
     row, col = divmod(trial - 1, len(cfg.frequencies))
     return cfg.frequencies[col], AMPLITUDE_PATTERNS[row]
 
@@ -53,14 +53,14 @@ def trial_inputs(trial: int, a_high: float, cfg: TrialsConfig, steps: int, dt: f
         if entry.csv is not None:
             return csv_inputs(entry.csv, t, n_inputs, trial)
         if len(entry.amplitude) != n_inputs:
-            raise EelromError(f"schedule trial {trial} gives {len(entry.amplitude)} amplitudes but the robot has "
+            raise InvalidArgument(f"schedule trial {trial} gives {len(entry.amplitude)} amplitudes but the robot has "
                               f"{n_inputs} inputs")
         phases = np.radians(entry.phase_deg or [0.0] * n_inputs)
         offset = np.asarray(entry.offset or [0.0] * n_inputs)[:, None]
         wave = np.asarray(entry.amplitude)[:, None] * np.sin(2 * np.pi * f * t[None, :] + phases[:, None])
         return a_high * (offset + wave)
     if n_inputs != 6:
-        raise EelromError(f"Table I drives six chambers in three pairs; this robot has {n_inputs} inputs: "
+        raise InvalidArgument(f"Table I drives six chambers in three pairs; this robot has {n_inputs} inputs: "
                           "give simulate.trials.schedule")
     levels = {0: 0.0, "L": cfg.low_ratio * a_high, "H": a_high}
     u = np.zeros((6, steps + 1))
@@ -78,14 +78,14 @@ def csv_inputs(path: str, t: np.ndarray, n_inputs: int, trial: int) -> np.ndarra
     try:
         data = np.loadtxt(Path(path), delimiter=",", skiprows=1, ndmin=2)
     except (OSError, ValueError) as exc:
-        raise EelromError(f"schedule trial {trial}: {path} is not a CSV of time and {n_inputs} inputs: {exc}") from None
+        raise InvalidArgument(f"schedule trial {trial}: {path} is not a CSV of time and {n_inputs} inputs: {exc}") from None
     if data.shape[1] != n_inputs + 1:
-        raise EelromError(f"schedule trial {trial}: {path} has {data.shape[1] - 1} input columns, the robot "
+        raise InvalidArgument(f"schedule trial {trial}: {path} has {data.shape[1] - 1} input columns, the robot "
                           f"{n_inputs} inputs")
     if not (np.diff(data[:, 0]) > 0).all():
-        raise EelromError(f"schedule trial {trial}: the times in {path} must increase")
+        raise InvalidArgument(f"schedule trial {trial}: the times in {path} must increase")
     if data[0, 0] > t[0] + 1e-9 or data[-1, 0] < t[-1] - 1e-9:
-        raise EelromError(f"schedule trial {trial}: {path} covers {data[0, 0]:g}..{data[-1, 0]:g} s but the trial "
+        raise InvalidArgument(f"schedule trial {trial}: {path} covers {data[0, 0]:g}..{data[-1, 0]:g} s but the trial "
                           f"runs {t[0]:g}..{t[-1]:g} s; shorten simulate.steps or extend the file")
     return np.stack([np.interp(t, data[:, 0], data[:, 1 + j]) for j in range(n_inputs)])
 
@@ -139,7 +139,7 @@ def segment_bend_deg(x: np.ndarray, mesh: RobotMesh, segment: int, geometry) -> 
     clo, chi = geometry.couples[segment]
     back = (rest[:, 0] >= clo) & (rest[:, 0] <= chi)
     if front.sum() < 3 or back.sum() < 3:
-        raise EelromError(f"mesh too coarse to measure the bend of segment {segment}")
+        raise InvalidArgument(f"mesh too coarse to measure the bend of segment {segment}")
     return math.degrees(_planar_angle(rest[back], xn[back]) - _planar_angle(rest[front], xn[front]))
 
 
@@ -177,7 +177,7 @@ def calibrate_amplitude(sim: Simulator, u_of: Callable[[float], np.ndarray], mea
     x_small = sim.static_solve(u_of(1.0), tol=1e-6)
     gain = measure(x_small)  # per kPa at small load
     if not gain > 0:
-        raise EelromError(f"calibration failed: a pressure on the calibration input does not change {what}")
+        raise NumericalFailure(f"calibration failed: a pressure on the calibration input does not change {what}")
     dp = step / gain
     history = [(1.0, gain)]
     p_prev, b_prev, x_prev = 0.0, 0.0, sim.model.nodes.ravel().copy()
@@ -190,7 +190,7 @@ def calibrate_amplitude(sim: Simulator, u_of: Callable[[float], np.ndarray], mea
             if halvings < 4:  # a smaller continuation step
                 dp, halvings = dp / 2, halvings + 1
                 continue
-            raise EelromError(
+            raise NumericalFailure(
                 f"calibration failed: {what} reaches at most {b_prev:.3g} {unit} (at {p_prev:.3g} kPa) "
                 f"before the structure fails at {p:.3g} kPa; lower the calibration target") from None
         b = measure(x)
@@ -230,7 +230,7 @@ def robot_calibration(sim: Simulator, mesh: RobotMesh, cal, units_mm: float, siz
         d = np.linalg.norm(rest - np.asarray(point) * units_mm, axis=1)
         sel = np.flatnonzero(d <= radius)
         if len(sel) < 3:
-            raise EelromError(f"calibration: fewer than 3 nodes lie within {radius:.3g} mm of {list(point)}; "
+            raise InvalidArgument(f"calibration: fewer than 3 nodes lie within {radius:.3g} mm of {list(point)}; "
                               "set calibration.radius")
         return sel
 

@@ -5,8 +5,9 @@ Convention everywhere (docs/design.md): ``x_{k+1} = A x_k + B u_k``, ``y_k = C x
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Iterator
 
 import numpy as np
@@ -153,3 +154,41 @@ class LinearROM:
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {"A": self.A, "B": self.B, "C": self.C, "D": self.D}
+
+    def save(self, path) -> Path:
+        """Write the model to an NPZ file (``A``, ``B``, ``C``, ``D``, ``dt``, ``method`` and the
+        metadata as JSON); numpy adds ``.npz`` to a path without it.
+
+        Returns
+        -------
+        Path
+            The file written.
+
+        Examples
+        --------
+        >>> import pathlib, tempfile
+        >>> rom = LinearROM(A=[[0.9]], B=[[1.0]], C=[[2.0]], D=[[0.0]], dt=0.01, method="era")
+        >>> LinearROM.load(rom.save(pathlib.Path(tempfile.mkdtemp()) / "rom")).A
+        array([[0.9]])
+        """
+        import json
+
+        path = Path(path)
+        path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+        meta = json.dumps(self.metadata, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
+        np.savez(path, **self.arrays(), dt=self.dt, method=self.method, metadata=meta)
+        return path
+
+    @classmethod
+    def load(cls, path) -> "LinearROM":
+        """The model :meth:`save` wrote to ``path``.
+
+        Returns
+        -------
+        LinearROM
+        """
+        import json
+
+        with np.load(path, allow_pickle=False) as f:
+            return cls(A=f["A"], B=f["B"], C=f["C"], D=f["D"], dt=float(f["dt"]), method=str(f["method"]),
+                       metadata=json.loads(str(f["metadata"])))

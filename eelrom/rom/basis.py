@@ -19,6 +19,7 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
+from ..errors import InvalidArgument
 from .linalg import gram_eig, numerical_rank
 
 from .base import trial_arrays
@@ -39,7 +40,7 @@ class PODBasis:
 
     def truncate(self, r: int) -> np.ndarray:
         if r > self.vectors.shape[1]:
-            raise ValueError(f"the basis has {self.vectors.shape[1]} vectors, {r} requested")
+            raise InvalidArgument(f"the basis has {self.vectors.shape[1]} vectors, {r} requested")
         return self.vectors[:, :r]
 
 
@@ -69,6 +70,6 @@ def pod_basis(trials: Iterable[np.ndarray] | Sequence[Callable[[], np.ndarray]],
         del x
         us, s = _gram_svd(part if us is None else np.concatenate([us, part], axis=1), keep, rtol)
     if us is None:
-        raise ValueError("no trials to build a POD basis from")
+        raise InvalidArgument("no trials to build a POD basis from")
     us, s = us[:, :rank], s[:rank]
     return PODBasis(vectors=us / s, values=s)

@@ -13,6 +13,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..errors import InvalidArgument
+
 
 @lru_cache(maxsize=None)
 def fd_weights(offsets: tuple[int, ...], order: int) -> np.ndarray:
@@ -37,7 +39,7 @@ def derivative(q: np.ndarray, dt: float, order: int = 1, accuracy: int = 8) -> n
     half = accuracy // 2
     n_side = accuracy + order
     if k < n_side:
-        raise ValueError(f"need at least {n_side} samples for an order-{accuracy} derivative, got {k}")
+        raise InvalidArgument(f"need at least {n_side} samples for an order-{accuracy} derivative, got {k}")
     out = np.empty_like(q)
     wc = fd_weights(tuple(range(-half, half + 1)), order)
     interior = sum(w * q[..., half + j: k - half + j] for j, w in zip(range(-half, half + 1), wc))

@@ -29,6 +29,7 @@ from typing import Literal
 
 import numpy as np
 
+from ..errors import InvalidArgument
 from .base import LinearROM, as_trial_list, trial_arrays
 from .basis import PODBasis, pod_basis
 from .ddt import derivative
@@ -68,7 +69,7 @@ def fit_dmdc(states, inputs, outputs, *, r: int, dt: float, q: int | None = None
     perturbation of the states moves the ROM at each q (docs/differences.md).
     """
     if snapshots not in ("positions", "velocity", "delay"):
-        raise ValueError(f"snapshots must be positions, velocity or delay, got {snapshots!r}")
+        raise InvalidArgument(f"snapshots must be positions, velocity or delay, got {snapshots!r}")
     us, ys = (as_trial_list(a) for a in (inputs, outputs))
     if basis is None:
         states = [states] if isinstance(states, np.ndarray) else list(states)
@@ -103,7 +104,7 @@ def fit_dmdc(states, inputs, outputs, *, r: int, dt: float, q: int | None = None
     s_h, uh = _eig_desc(g_h)
     rank_h = numerical_rank(s_h, rtol)
     if r > rank_h:
-        raise ValueError(f"r = {r} exceeds the rank of the shifted snapshots ({rank_h})")
+        raise InvalidArgument(f"r = {r} exceeds the rank of the shifted snapshots ({rank_h})")
     s_h, uh = s_h[:r], uh[:, :r]  # (k, r) orthonormal
     xp_vt_sinv = uh.T @ p_ho @ (ut / s_o**2)  # Uh^T X' Vt S^-1  (r, q)
     a = xp_vt_sinv @ (ut[:k].T @ uh)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InvalidArgument
 from .base import LinearROM, as_trial_list, input_span
 from .linalg import numerical_rank
 
@@ -48,7 +49,7 @@ def okid_markov(inputs: list[np.ndarray], outputs: list[np.ndarray], n_markov: i
     for u, y in zip(inputs, outputs):
         k = u.shape[1]
         if k <= order:
-            raise ValueError(f"a trial of {k} samples is too short for observer order {order}")
+            raise InvalidArgument(f"a trial of {k} samples is too short for observer order {order}")
         v = np.vstack([u, y])  # (m+p, K)
         cols = [u[:, order:]]
         for i in range(1, order + 1):
@@ -125,7 +126,7 @@ def era(markov: np.ndarray, r: int, hankel_size: int, dt: float) -> LinearROM:
     n, p, m = markov.shape
     th = hankel_size
     if n < 2 * th + 1:
-        raise ValueError(f"Hankel size {th} needs {2 * th + 1} Markov parameters, got {n}")
+        raise InvalidArgument(f"Hankel size {th} needs {2 * th + 1} Markov parameters, got {n}")
     h = np.empty((th * p, th * m))
     h2 = np.empty((th * p, th * m))
     for i in range(th):
@@ -135,7 +136,7 @@ def era(markov: np.ndarray, r: int, hankel_size: int, dt: float) -> LinearROM:
     uu, s, vt = np.linalg.svd(h, full_matrices=False)
     rank = numerical_rank(s, HANKEL_RTOL)
     if r > rank:
-        raise ValueError(f"r = {r} exceeds the rank of the Hankel matrix ({rank})")
+        raise InvalidArgument(f"r = {r} exceeds the rank of the Hankel matrix ({rank})")
     ur, sr, vr = uu[:, :r], s[:r], vt[:r].T
     sq = np.sqrt(sr)
     a = (ur / sq).T @ h2 @ (vr / sq)
@@ -181,20 +182,20 @@ def fit_era(inputs, outputs, *, r: int, dt: float, hankel_size: int | None = Non
         return choose_markov(inputs, outputs, r=r, dt=dt, hankel_size=hankel_size, order=order, ridge=ridge,
                              rtol=rtol)
     if markov not in ("okid", "direct"):
-        raise ValueError(f"markov must be auto, okid or direct, got {markov!r}")
+        raise InvalidArgument(f"markov must be auto, okid or direct, got {markov!r}")
     us, ys = as_trial_list(inputs), as_trial_list(outputs)
     w = input_span(us, rtol)  # (m, k)
     uw = [w.T @ u for u in us]
     kmin = min(u.shape[1] for u in us)
     th = kmin // 2 - 1 if hankel_size is None else hankel_size
     if th < 1:
-        raise ValueError("the trials are too short for a Hankel matrix")
+        raise InvalidArgument("the trials are too short for a Hankel matrix")
     if r > th * min(w.shape[1], ys[0].shape[0]):
-        raise ValueError(f"r = {r} exceeds what a Hankel size of {th} can realize")
+        raise InvalidArgument(f"r = {r} exceeds what a Hankel size of {th} can realize")
     n_markov = 2 * th + 1
     if markov == "direct":
         if len(us) != 1:
-            raise ValueError("the direct Markov estimate uses one trial; use markov='okid' to pool trials")
+            raise InvalidArgument("the direct Markov estimate uses one trial; use markov='okid' to pool trials")
         mk = direct_markov(uw[0], ys[0], n_markov)
         order_used = None
     else:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InvalidArgument
 from .base import LinearROM, as_trial_list, trial_arrays, zero_order_hold
 from .basis import PODBasis, pod_basis
 from .ddt import derivative
@@ -158,13 +159,13 @@ def fit_lopinf(states, inputs, outputs, *, dt: float, r: int, basis: PODBasis | 
     """
     us, ys = (as_trial_list(a) for a in (inputs, outputs))
     if r < 2 or r % 2:
-        raise ValueError(f"LOpInf needs an even r >= 2 (state [q; q']), got r = {r}")
+        raise InvalidArgument(f"LOpInf needs an even r >= 2 (state [q; q']), got r = {r}")
     k = r // 2
     if basis is None:
         states = list(states) if not isinstance(states, np.ndarray) else states
         basis = pod_basis(trial_arrays(states), k, per_trial_rank)
     if basis.vectors.shape[1] < k:
-        raise ValueError(f"r = {r} needs {k} POD vectors but the data has rank {basis.vectors.shape[1]}")
+        raise InvalidArgument(f"r = {r} needs {k} POD vectors but the data has rank {basis.vectors.shape[1]}")
     v = basis.truncate(k)
     qs = [v.T @ x for x in trial_arrays(states)]
     q = np.hstack(qs)
