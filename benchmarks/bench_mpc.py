@@ -66,7 +66,7 @@ def run_eelrom(rom, horizon, steps, u_max, weights, amp=1.5, dense=False):
     for k in range(steps):
         fs.append(mpc.gradient(x, yref[:, k + 1:k + 1 + horizon], u_prev))
         u = mpc.solve(x, yref[:, k + 1:k + 1 + horizon], u_prev)
-        ws.append(np.linalg.lstsq(mpc.tmap, u, rcond=None)[0].T.ravel())  # the plan in the QP variables
+        ws.append(np.linalg.lstsq(mpc.input_map, u, rcond=None)[0].T.ravel())  # the plan in the QP variables
         u_prev = u[:, 0]
         x = rom.A @ x + rom.B @ u_prev
     return np.array(mpc.stats.seconds), setup, mpc.stats.failures, mpc, fs, ws

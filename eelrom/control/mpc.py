@@ -7,7 +7,7 @@ At step k, with estimate ``x_0 = x^_k`` and the previous input ``u_{-1}``, choos
         [+ |u_T|^2_Wu when D != 0]
 
 subject to ``x_{i+1} = A x_i + B u_i``, ``u_min <= u_i <= u_max`` (``u_min = -u_max``
-unless an input has its own floor) and ``u = T w`` (the
+unless an input has its own floor) and ``u = G w`` (the
 antagonistic pairs, ``u_b = -u_a``: ``w`` holds the independent channels, three for
 the eel). States are eliminated ("condensed"), leaving ``min 1/2 w'Hw + f'w``
 with box bounds. ``H`` is assembled from the Markov parameters in O(T^2 p n_w^2)
@@ -45,7 +45,7 @@ def l2_cache_bytes(default: int = 2 ** 21) -> int:
 
 
 def antagonistic_map(m: int, pairs=None) -> np.ndarray:
-    """``T`` (m, m - k) with ``u = T w``: a column ``e_a - e_b`` for each of the ``k`` antagonistic
+    """``G`` (m, m - k) with ``u = G w``: a column ``e_a - e_b`` for each of the ``k`` antagonistic
     ``pairs`` (a, b), then ``e_i`` for each unpaired input. ``pairs`` None: (0, 1), (2, 3), ...
 
     Returns
@@ -88,7 +88,7 @@ def _adjoint(at: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 @njit(cache=True)
 def _forced_outputs(a: np.ndarray, bt: np.ndarray, c: np.ndarray, w: np.ndarray, t: int) -> np.ndarray:
-    """``y_i = C x_i`` (p, t) for i = 1..t of ``x_{i+1} = A x_i + (B T) w_i`` from ``x_0 = 0``; w (>= t, nw)."""
+    """``y_i = C x_i`` (p, t) for i = 1..t of ``x_{i+1} = A x_i + (B G) w_i`` from ``x_0 = 0``; w (>= t, nw)."""
     r, nw, p = a.shape[0], bt.shape[1], c.shape[0]
     y = np.empty((p, t))
     x = np.zeros(r)
@@ -108,6 +108,112 @@ def _forced_outputs(a: np.ndarray, bt: np.ndarray, c: np.ndarray, w: np.ndarray,
                 s += c[k, j] * x[j]
             y[k, i] = s
     return y
+
+
+def input_lower_bounds(m: int, u_min, u_max: float) -> np.ndarray:
+    """Each input's lower bound (m,): ``u_min`` (scalar or (m,); None: ``-u_max``), never below ``-u_max``.
+
+    Returns
+    -------
+    (m,) float
+    """
+    low = np.full(m, -u_max) if u_min is None else np.maximum(np.broadcast_to(np.asarray(u_min, float), (m,)), -u_max)
+    if (low >= u_max).any():
+        raise InvalidArgument(f"an input's lower bound {low.max():.4g} is not below u_max = {u_max:.4g}")
+    return low
+
+
+def channel_lower_bounds(g: np.ndarray, u_low: np.ndarray, u_max: float) -> np.ndarray:
+    """The lower bound of each QP channel ``w`` (nw,) of ``u = G w`` (``g`` (m, nw)): a channel that is
+    one input keeps that input's bound ``u_low`` (m,); an antagonistic pair's is ``-u_max``.
+
+    Returns
+    -------
+    (nw,) float
+    """
+    single = np.abs(g).sum(axis=0) == 1
+    return np.where(single, (np.abs(g) * u_low[:, None]).sum(axis=0), -u_max)
+
+
+def channel_markov_parameters(a: np.ndarray, bg: np.ndarray, c: np.ndarray, dg: np.ndarray,
+                              horizon: int) -> np.ndarray:
+    """Markov parameters in the QP's channels: ``M_0 = D G``, ``M_s = C A^{s-1} B G``, s = 1..T.
+
+    Parameters
+    ----------
+    a : (r, r)
+    bg : (r, nw) ``B G``
+    c : (p, r)
+    dg : (p, nw) ``D G``
+    horizon : T
+
+    Returns
+    -------
+    (T + 1, p, nw) float
+    """
+    mk = np.empty((horizon + 1,) + dg.shape)
+    mk[0] = dg
+    ab = bg.copy()
+    for s in range(1, horizon + 1):
+        mk[s] = c @ ab
+        ab = a @ ab
+    return mk
+
+
+def output_hessian(markov: np.ndarray, w_y: np.ndarray, horizon: int, n_blocks: int) -> np.ndarray:
+    """The tracking term's Hessian ``Gamma^T W Gamma`` (n, n), n = n_blocks nw, from the Markov
+    parameters (T + 1, p, nw) without forming the prediction matrix Gamma (pT, n).
+
+    Block (j, l), j <= l, is ``P_{l-j}(T - l)`` with ``P_d(n) = sum_{s <= n} M_{s+d}^T W M_s``: a
+    cumulative sum per block diagonal d, O(T^2 p nw^2) in all. Output y_0 is not in the cost.
+
+    Returns
+    -------
+    (n, n) float, symmetric
+    """
+    nw = markov.shape[2]
+    hy = np.zeros((n_blocks, nw, n_blocks, nw))
+    wm = w_y[None, :, None] * markov  # W M_s
+    for d in range(n_blocks):
+        count = horizon - d + 1
+        if count <= 0:
+            break
+        cum = np.cumsum(np.einsum("spa,spb->sab", markov[d:d + count], wm[:count]), axis=0)
+        cols = np.arange(d, n_blocks)
+        ns = horizon - cols
+        keep = ns >= 0
+        cols, ns = cols[keep], ns[keep]
+        blocks = cum[ns]  # (len, nw, nw) = H_y[l - d, l]
+        hy[cols - d, :, cols, :] = blocks
+        if d > 0:
+            hy[cols, :, cols - d, :] = np.swapaxes(blocks, 1, 2)
+    hy[0, :, 0, :] -= markov[0].T @ (w_y[:, None] * markov[0])  # y_0 is not in the cost
+    return hy.reshape(n_blocks * nw, n_blocks * nw)
+
+
+def input_hessian(gtg: np.ndarray, n_blocks: int, input_weight: float) -> np.ndarray:
+    """The input term's Hessian ``R_u`` (n, n) on the channels (``gtg = G^T G`` (nw, nw)); with
+    D != 0 it includes the last block ``u_T``, which keeps H definite.
+
+    Returns
+    -------
+    (n, n) float
+    """
+    return np.kron(np.eye(n_blocks), input_weight * gtg)
+
+
+def rate_hessian(gtg: np.ndarray, n_blocks: int, rate_weight: float, has_d: bool) -> np.ndarray:
+    """The rate term's Hessian ``S^T R_du S`` (n, n), S the differences of consecutive input
+    blocks; with D != 0 the last block ``u_T`` has no rate term.
+
+    Returns
+    -------
+    (n, n) float
+    """
+    s = np.eye(n_blocks) - np.eye(n_blocks, k=-1)
+    if has_d:
+        s[-1, :] = 0.0
+    return np.kron(s.T @ s, rate_weight * gtg)
 
 
 @dataclass
@@ -149,73 +255,35 @@ class MPC:
         rho = float(np.abs(np.linalg.eigvals(rom.A)).max()) if rom.r else 0.0
         if rho > 1 and horizon * np.log10(rho) > 8:  # condensed predictions would lose every digit
             raise NumericalFailure(self._ill_posed())
-        a, b, c, d = rom.A, rom.B, rom.C, rom.D
-        p, m = rom.p, rom.m
-        w_y = np.broadcast_to(np.asarray(output_weights, float), (p,)).copy()
+        a, c = np.ascontiguousarray(rom.A), np.ascontiguousarray(rom.C)
+        w_y = np.broadcast_to(np.asarray(output_weights, float), (rom.p,)).copy()
         if (w_y < 0).any():
             raise InvalidArgument("output weights must be non-negative")
-        self.tmap = antagonistic_map(m, input_pairs) if antagonistic else np.eye(m)
-        nw = self.tmap.shape[1]
-        self.nw = nw
-        low = np.full(m, -self.u_max) if u_min is None else np.maximum(np.asarray(u_min, float), -self.u_max)
-        if (low >= self.u_max).any():
-            raise InvalidArgument(f"an input's lower bound {low.max():.4g} is not below u_max = {self.u_max:.4g}")
-        self.u_low = low  # (m,)
-        # a w channel that is one input keeps that input's bound; an antagonistic pair's is symmetric
-        single = (np.abs(self.tmap).sum(axis=0) == 1)
-        self.w_low = np.where(single, (np.abs(self.tmap) * low[:, None]).sum(axis=0), -self.u_max)
-        self.has_d = bool(np.abs(d).max() > 0)
-        tu = horizon + 1 if self.has_d else horizon  # number of input blocks
-        self.n_blocks = tu
-        bt, dt_ = b @ self.tmap, d @ self.tmap  # (r, nw), (p, nw)
-        # Markov parameters in w-space: M_0 = D T, M_s = C A^{s-1} B T
-        mk = np.empty((horizon + 1, p, nw))
-        mk[0] = dt_
-        ab = bt.copy()
-        for s in range(1, horizon + 1):
-            mk[s] = c @ ab
-            ab = a @ ab
-        # H_y[j, l] = P_{l-j}(T - l), P_d(n) = sum_{s<=n} M_{s+d}^T W M_s   (j <= l)
-        n = tu * nw
-        hy = np.zeros((tu, nw, tu, nw))
-        wm = w_y[None, :, None] * mk  # W M_s
-        for dd in range(tu):
-            cnt = horizon - dd + 1
-            if cnt <= 0:
-                break
-            terms = np.einsum("spa,spb->sab", mk[dd:dd + cnt], wm[:cnt])
-            cum = np.cumsum(terms, axis=0)
-            ls = np.arange(dd, tu)
-            ns = horizon - ls
-            ok = ns >= 0
-            ls, ns = ls[ok], ns[ok]
-            blocks = cum[ns]  # (len, nw, nw) = H_y[l-d, l]
-            hy[ls - dd, :, ls, :] = blocks
-            if dd > 0:
-                hy[ls, :, ls - dd, :] = np.swapaxes(blocks, 1, 2)
-        hy[0, :, 0, :] -= mk[0].T @ (w_y[:, None] * mk[0])  # y_0 is not in the cost
-        h = hy.reshape(n, n)
-        tt = self.tmap.T @ self.tmap  # 2 I for antagonistic pairs
-        ru = np.kron(np.eye(tu), input_weight * tt)  # includes u_T when D != 0 (keeps H definite)
-        s_mat = np.eye(tu) - np.eye(tu, k=-1)
-        if self.has_d:
-            s_mat[-1, :] = 0.0  # no rate term for u_T
-        rd = np.kron(s_mat.T @ s_mat, rate_weight * tt)
-        self.H = 2 * (h + ru + rd)
-        self.H = 0.5 * (self.H + self.H.T)
-        # gradient pieces
+        self.input_map = antagonistic_map(rom.m, input_pairs) if antagonistic else np.eye(rom.m)  # u = G w
+        self.nw = self.input_map.shape[1]
+        self.u_low = input_lower_bounds(rom.m, u_min, self.u_max)  # (m,)
+        self.w_low = channel_lower_bounds(self.input_map, self.u_low, self.u_max)  # (nw,)
+        self.has_d = bool(np.abs(rom.D).max() > 0)
+        self.n_blocks = horizon + 1 if self.has_d else horizon  # input blocks of the plan
+        bg, dg = rom.B @ self.input_map, rom.D @ self.input_map  # (r, nw), (p, nw)
+        gtg = self.input_map.T @ self.input_map  # 2 I for antagonistic pairs
+        markov = channel_markov_parameters(a, bg, c, dg, horizon)
+        h = 2 * (output_hessian(markov, w_y, horizon, self.n_blocks) + input_hessian(gtg, self.n_blocks, input_weight)
+                 + rate_hessian(gtg, self.n_blocks, rate_weight, self.has_d))
+        self.H = 0.5 * (h + h.T)
+        # the linear term's pieces
         self.w_y, self.c_u, self.c_du = w_y, float(input_weight), float(rate_weight)
-        self.rate_first = rate_weight * tt  # block 0 of S^T Rd e
+        self.rate_first = rate_weight * gtg  # block 0 of S^T Rd e
         self.ctw = c.T * w_y  # (r, p) = C^T W
-        self.dtw = dt_.T * w_y  # (nw, p) = (D T)^T W
+        self.dtw = dg.T * w_y  # (nw, p) = (D G)^T W
         self.at = np.ascontiguousarray(a.T)
-        self.btt = bt.T  # (nw, r)
+        self.btt = bg.T  # (nw, r)
         self.fx = self._fx(a, c)
         self.stats = MPCStats()
-        self._last = np.zeros((m, horizon))
+        self._last = np.zeros((rom.m, horizon))
         if not np.isfinite(self.H).all() or not np.isfinite(self.fx).all():
             raise NumericalFailure(self._ill_posed())
-        self._a, self._bt, self._c, self._dt, self._tt = np.ascontiguousarray(a), bt, np.ascontiguousarray(c), dt_, tt
+        self._a, self._bt, self._c, self._dt, self._tt = a, bg, c, dg, gtg
         # a dense H that stays in a core's cache is faster to multiply than the model; a larger one is
         # not (benchmarks/bench_mpc.py times both)
         self.qp = BoxQP(self.H, np.tile(self.w_low, self.n_blocks), self.u_max,
@@ -242,8 +310,8 @@ class MPC:
         """``Gamma^T Q y`` (n,) for an output sequence y (p, T), column i-1 holding y_i."""
         lam = _adjoint(self.at, np.ascontiguousarray(self.ctw @ y))  # lam[:, n-1] = sum_{l>=n} (A^T)^(l-n) C^T W y_l
         g = np.zeros((self.n_blocks, self.nw))
-        g[: self.T] = (self.btt @ lam).T  # input j: (B T)^T lam_{j+1}
-        g[1:] += (self.dtw @ y).T[: self.n_blocks - 1]  # input j >= 1: (D T)^T W y_j
+        g[: self.T] = (self.btt @ lam).T  # input j: (B G)^T lam_{j+1}
+        g[1:] += (self.dtw @ y).T[: self.n_blocks - 1]  # input j >= 1: (D G)^T W y_j
         return g.ravel()
 
     def hessian_product(self, v: np.ndarray) -> np.ndarray:
@@ -266,7 +334,7 @@ class MPC:
 
     def gradient(self, x0: np.ndarray, yref: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
         """Linear term f (n,) of the QP for this step."""
-        w_prev = np.linalg.lstsq(self.tmap, np.asarray(u_prev, float), rcond=None)[0]
+        w_prev = np.linalg.lstsq(self.input_map, np.asarray(u_prev, float), rcond=None)[0]
         f = self.fx @ x0 - self._gamma_t_q(yref)
         f[: self.nw] -= self.rate_first @ w_prev
         return 2 * f
@@ -314,6 +382,6 @@ class MPC:
             self._last = shifted
             return shifted
         wb = w.reshape(self.n_blocks, self.nw)
-        self.last_full = np.clip(self.tmap @ wb.T, self.u_low[:, None], self.u_max)  # includes u_T when D != 0
+        self.last_full = np.clip(self.input_map @ wb.T, self.u_low[:, None], self.u_max)  # includes u_T when D != 0
         self._last = self.last_full[:, : self.T]
         return self._last
