@@ -277,9 +277,10 @@ class LopinfSweep(_MethodSweep):
     @field_validator("r")
     @classmethod
     def _even(cls, v: list[int]) -> list[int]:
-        odd = [x for x in v if x % 2]
-        if odd:
-            raise ValueError(f"LOpInf needs even r (state [q; q']); odd values {odd}")
+        from .rom.lopinf import check_dimension
+
+        for r in v:
+            check_dimension(r)
         return v
 
 

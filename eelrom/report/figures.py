@@ -11,7 +11,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-COLORS = {"era": "tab:red", "dmdc": "tab:blue", "lopinf": "tab:green"}
+from ..stages.methods import METHODS  # noqa: E402
+
+COLORS = {name: m.color for name, m in METHODS.items()}
 REGION_COLORS = ("0.75", "tab:orange", "0.3", "tab:green", "tab:purple", "tab:brown")
 
 

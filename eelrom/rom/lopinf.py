@@ -142,6 +142,18 @@ def second_order_rom(fit: SPDFit, c_hat: np.ndarray, dt: float, metadata: dict |
     return LinearROM(ad, bd, c, np.zeros((c.shape[0], m)), dt, "lopinf", metadata or {})
 
 
+def check_dimension(r: int) -> None:
+    """LOpInf's state is ``[q; q']`` on r/2 POD coordinates: r must be even and at least 2.
+
+    Raises
+    ------
+    InvalidArgument
+        For any other r.
+    """
+    if r < 2 or r % 2:
+        raise InvalidArgument(f"LOpInf needs an even r >= 2 (state [q; q']), got r = {r}")
+
+
 def fit_lopinf(states, inputs, outputs, *, dt: float, r: int, basis: PODBasis | None = None,
                eps: float = 1e-8, tol: float = 1e-10, max_iterations: int = 20_000,
                per_trial_rank: int = 200) -> LinearROM:
@@ -158,8 +170,7 @@ def fit_lopinf(states, inputs, outputs, *, dt: float, r: int, basis: PODBasis | 
     basis : a precomputed POD basis of the same states (shared across a sweep)
     """
     us, ys = (as_trial_list(a) for a in (inputs, outputs))
-    if r < 2 or r % 2:
-        raise InvalidArgument(f"LOpInf needs an even r >= 2 (state [q; q']), got r = {r}")
+    check_dimension(r)
     k = r // 2
     if basis is None:
         states = list(states) if not isinstance(states, np.ndarray) else states

@@ -13,12 +13,12 @@ from dataclasses import dataclass, field
 from ..config import ControlConfig, Plan, artifact_key, canonical_json
 from ..errors import EelromError
 from ..store import ArtifactRef
+from .methods import METHODS
 
 # A stage's number goes up when its results change for the same config, so older artifacts are not reused.
 # mesh 2: the general robot (fixed set, output axes, chamber inputs). control 2: u_T (ROMs with D != 0) is penalized like every input. estimate 2: records input_outside.
 SCHEMA = {"mesh": 2, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 2, "estimate_table": 1,
           "control": 2}
-METHODS = ("lopinf", "dmdc", "era")
 STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
 
 
@@ -117,11 +117,11 @@ def rom_job(plan: Plan, method: str, r: int, trials: list[int], pods: dict) -> J
     """The artifact of one ROM (sweep point or controller); adds its POD job to ``pods``."""
     sweep = getattr(plan.train, method)
     _check_trials(plan, trials, f"a {method} ROM")
-    if method == "lopinf" and r % 2:
-        raise EelromError(f"LOpInf needs an even r (state [q; q']), got r = {r}")
-    _check_r(method, r, trials, plan.simulate.steps + 1, sweep, independent_inputs(plan))
+    if method not in METHODS:
+        raise EelromError(f"ROM method '{method}' is not one of {', '.join(METHODS)}")
+    METHODS[method].refuse(r, trials, plan.simulate.steps + 1, sweep, independent_inputs(plan))
     upstream = {f"trial{t}": trial_job(plan, t).ref for t in trials}
-    if method == "lopinf" or (method == "dmdc" and sweep.projection_rank):
+    if METHODS[method].uses_basis(sweep):
         key = tuple(trials)
         pods.setdefault(key, pod_job(plan, trials))
         upstream["pod"] = pods[key].ref
@@ -149,23 +149,6 @@ def independent_inputs(plan: Plan) -> int:
 
     return load_robot_file(plan.mesh.robot).n_independent_inputs
 
-
-def _check_r(method: str, r: int, trials: list[int], steps: int, sweep, n_inputs: int) -> None:
-    """Bounds that need no data: refuse before any work starts."""
-    if method == "lopinf" and r // 2 > len(trials) * steps:
-        raise EelromError(f"lopinf r = {r} needs {r // 2} POD vectors but {len(trials)} trial(s) of {steps} "
-                          f"samples have at most {len(trials) * steps}")
-    if method == "dmdc" and r > len(trials) * (steps - 1):
-        raise EelromError(f"dmdc r = {r} exceeds the {len(trials) * (steps - 1)} snapshot pairs of trials {trials}")
-    if method == "era":
-        th = sweep.hankel_size or steps // 2 - 1
-        if 2 * th + 1 > steps:
-            raise EelromError(f"era hankel_size = {th} needs {2 * th + 1} samples per trial, trials have {steps}")
-        if r > th * n_inputs:
-            raise EelromError(f"era r = {r} exceeds what a Hankel size of {th} with {n_inputs} independent inputs "
-                              "can realize")
-        if sweep.markov == "direct" and len(trials) > 1:
-            raise EelromError(f"era markov = 'direct' uses one trial; trial set {trials} has {len(trials)}")
 
 
 def estimate_jobs(plan: Plan, roms: list[Job]) -> list[Job]:

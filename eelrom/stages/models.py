@@ -11,6 +11,7 @@ from ..config import Plan
 from ..errors import EelromError
 from ..store import Artifact, ArtifactRef, ArtifactStore
 from .jobs import Job, stage_jobs
+from .methods import METHODS
 from .testbench import centered_trial
 
 
@@ -28,7 +29,6 @@ def make_pod(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], N
 
 def make_rom(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     from ..estimation import input_span
-    from ..rom import fit_dmdc, fit_era, fit_lopinf
     from ..rom.basis import PODBasis
 
     cfg = job.config
@@ -45,14 +45,7 @@ def make_rom(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], N
         basis = PODBasis(pod.load("vectors"), pod.load("values"))
     t0 = time.perf_counter()
     try:
-        if method == "lopinf":
-            rom = fit_lopinf(states, us, ys, dt=dt, r=r, basis=basis, eps=opts["eps"],
-                             tol=opts["tol"], max_iterations=opts["max_iterations"])
-        elif method == "dmdc":
-            rom = fit_dmdc(states, us, ys, r=r, q=opts["q"], dt=dt, basis=basis, snapshots=opts["snapshots"])
-        else:
-            rom = fit_era(us, ys, r=r, dt=dt, hankel_size=opts["hankel_size"], order=opts["order"],
-                          markov=opts["markov"], ridge=opts["ridge"])
+        rom = METHODS[method].fit(states, us, ys, dt, r, basis, opts)
     except ValueError as exc:
         raise EelromError(f"{method} r = {r} on trials {cfg['trials']}: {exc}") from None
     seconds = time.perf_counter() - t0
