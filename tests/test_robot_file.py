@@ -317,6 +317,7 @@ def test_the_eel_example_plans_run_on_the_tiny_mesh(example, tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     plan = yaml.safe_load((ROOT / "examples" / folder / "plan.yaml").read_text())
     plan["simulate"]["steps"] = 150
+    plan["simulate"]["trials"]["amplitude_high"] = 20.0  # the tiny mesh's smooth chambers: 3 deg at 25 kPa
     plan["train"] = {"lopinf": {"r": [6], "trial_sets": [[40, 17]]}, "dmdc": {"r": [6], "trial_sets": [[40, 17]]},
                      "era": {"r": [6], "trial_sets": [[40]]}}
     plan["control"].update(horizon=20, controllers=[{"method": "lopinf", "r": 6, "trials": [40, 17]}])
@@ -331,7 +332,7 @@ def test_the_eel_example_plans_run_on_the_tiny_mesh(example, tmp_path):
     trial = st.open(stages.trial_job(p, 40).ref)
     assert trial.load("inputs").shape == (6, 151) and trial.load("outputs").shape == (40, 151)
     u = trial.load("inputs")
-    assert np.allclose(u[1], -u[0]) and 0 < np.abs(u).max() <= 83.45 * (1 + 1e-9)
+    assert np.allclose(u[1], -u[0]) and 0 < np.abs(u).max() <= 20.0 * (1 + 1e-9)
     (run,) = [st.open(j.ref) for j in stages.control_jobs(p)[2]]
     assert run.attrs["e_r"] < 0.5
     assert (tmp_path / "report" / "index.html").is_file()
