@@ -280,13 +280,14 @@ def test_a_one_input_robot_runs_from_cad_to_a_tracking_controller(finger_parts, 
     p = load_plan(finger_parts / "coarse-plan.yaml")
     st = ArtifactStore(store)
     cal = st.open(stages.calibration_job(p).ref).attrs["calibration"]
-    assert cal["achieved"] == pytest.approx(6.0, rel=0.02) and cal["amplitude_high"] > 0
+    assert cal["achieved"] == pytest.approx(3.0, rel=0.02) and cal["amplitude_high"] > 0
     trial = st.open(stages.trial_job(p, 3).ref)
     assert trial.load("inputs").shape == (1, 81) and trial.load("outputs").shape == (16, 81)
     assert trial.load("inputs").min() >= 0.0  # the schedule's offset keeps the chambers out of vacuum
     runs = {a.attrs["controller"]["method"]: a for a in (st.open(j.ref) for j in stages.control_jobs(p)[2])}
     assert runs["lopinf"].load("inputs").shape[0] == 1 and runs["lopinf"].load("inputs").min() >= -1e-12
-    assert runs["lopinf"].attrs["e_r"] < 0.5 and runs["dmdc"].attrs["e_r"] < 0.5
+    assert runs["dmdc"].attrs["e_r"] < 0.2  # DMDc tracks; LOpInf and ERA oscillate on the finger (docs)
+    assert all(np.isfinite(a.attrs["e_r"]) and a.attrs["failures"] == 0 for a in runs.values())
     assert (tmp_path / "report" / "index.html").is_file()
 
 

@@ -8,7 +8,7 @@ simulate:
   steps: 400                    # 4 s per trial
   integrator: {dt: 0.01}
   trials:
-    amplitude_high: auto        # calibrated: robot.yaml's 6 deg bend
+    amplitude_high: auto        # calibrated: robot.yaml's 3 deg bend
     schedule:                   # trial n is entry n; per input, in units of A_H: A_H (offset + amplitude sin)
       - {frequency: 0.25, amplitude: [0.5], offset: [0.5]}
       - {frequency: 0.5, amplitude: [0.5], offset: [0.5]}
@@ -31,4 +31,4 @@ control:
     - {method: era, r: 4, trials: [3, 1]}
   horizon: 100
   tracked_axis: z
-  output_weight: 60             # c_z: the study's 0.6 is for the eel's tens of mm; the finger moves 3 mm
+  output_weight: 200            # c_z: the study's 0.6 is for the eel's tens of mm; the finger moves 1.5 mm

@@ -30,8 +30,8 @@ mesh:
   size_chamber: 2.0
   refine_distance: 4.0
   tolerance: 0.001
-calibration:                    # A_H: the static pressure that bends the finger by 6 deg
+calibration:                    # A_H: the static pressure that bends the finger by 3 deg
   input: 0
-  bend_deg: 6.0
+  bend_deg: 3.0
   between: [[0, 0, 1], [80, 0, 1]]
   plane: [x, z]
