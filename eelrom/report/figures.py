@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..stages.methods import METHODS  # noqa: E402
+from ..rom.methods import METHODS  # noqa: E402
 
 COLORS = {name: m.color for name, m in METHODS.items()}
 REGION_COLORS = ("0.75", "tab:orange", "0.3", "tab:green", "tab:purple", "tab:brown")

@@ -13,7 +13,7 @@ from .execute import (RUNNERS, RunSummary, execute_job, job_seconds, plan_status
 from .jobs import (SCHEMA, STAGE_ORDER, Job, available_stages, calibration_job, control_experiments,
                    control_jobs, estimate_jobs, mesh_jobs, plan_jobs, pod_job, reference_specs, rom_job,
                    simulate_jobs, stage_jobs, train_jobs, trial_job)
-from .methods import METHODS
+from ..rom.methods import METHODS
 from .models import estimation_rows, estimation_summary, load_rom, training_trials, write_rom
 from .testbench import amplitude_high, centered_trial, load_mesh, mesh_summary, write_mesh
 

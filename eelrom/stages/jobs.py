@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from ..config import ControlConfig, Plan, artifact_key, canonical_json
 from ..errors import EelromError
 from ..store import ArtifactRef
-from .methods import METHODS
+from ..rom.methods import METHODS
 
 # A stage's number goes up when its results change for the same config, so older artifacts are not reused.
 # mesh 2: the general robot (fixed set, output axes, chamber inputs). control 2: u_T (ROMs with D != 0) is penalized like every input. estimate 2: records input_outside.

@@ -11,7 +11,7 @@ from ..config import Plan
 from ..errors import EelromError
 from ..store import Artifact, ArtifactRef, ArtifactStore
 from .jobs import Job, stage_jobs
-from .methods import METHODS
+from ..rom.methods import METHODS
 from .testbench import centered_trial
 
 

@@ -1,8 +1,9 @@
-"""The ROM methods, registered in one place: how each is fitted from a plan's options, whether it
-needs the shared POD basis, which requests it refuses before any work starts, and its colour.
+"""The ROM methods, registered in one place: how each is fitted from its named options, whether
+it needs the shared POD basis, which requests it refuses before any work starts, and its colour.
 
-Adding a method is a module in ``eelrom/rom`` with its ``fit_*`` function, a sweep section in
-``config.TrainConfig`` named like the method, and an entry in :data:`METHODS`.
+Adding a method is a module in this package with its ``fit_*`` function, a sweep section in
+``config.TrainConfig`` named like the method, and an entry in :data:`METHODS`. The entries take
+plain values and an options object with the sweep's attributes; nothing here reads a plan.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from ..errors import EelromError
+from ..errors import InvalidArgument
 
 
 @dataclass(frozen=True)
@@ -36,51 +37,48 @@ class Method:
 
 
 def _fit_lopinf(states, us, ys, dt, r, basis, o):
-    from ..rom import fit_lopinf
+    from .lopinf import fit_lopinf
 
     return fit_lopinf(states, us, ys, dt=dt, r=r, basis=basis, eps=o["eps"], tol=o["tol"],
                       max_iterations=o["max_iterations"])
 
 
 def _fit_dmdc(states, us, ys, dt, r, basis, o):
-    from ..rom import fit_dmdc
+    from .dmdc import fit_dmdc
 
     return fit_dmdc(states, us, ys, r=r, q=o["q"], dt=dt, basis=basis, snapshots=o["snapshots"])
 
 
 def _fit_era(states, us, ys, dt, r, basis, o):
-    from ..rom import fit_era
+    from .era import fit_era
 
     return fit_era(us, ys, r=r, dt=dt, hankel_size=o["hankel_size"], order=o["order"], markov=o["markov"],
                    ridge=o["ridge"])
 
 
 def _refuse_lopinf(r, trials, steps, sweep, n_inputs):
-    from ..rom.lopinf import check_dimension
+    from .lopinf import check_dimension
 
-    try:
-        check_dimension(r)
-    except ValueError as exc:
-        raise EelromError(str(exc)) from None
+    check_dimension(r)
     if r // 2 > len(trials) * steps:
-        raise EelromError(f"lopinf r = {r} needs {r // 2} POD vectors but {len(trials)} trial(s) of {steps} "
+        raise InvalidArgument(f"lopinf r = {r} needs {r // 2} POD vectors but {len(trials)} trial(s) of {steps} "
                           f"samples have at most {len(trials) * steps}")
 
 
 def _refuse_dmdc(r, trials, steps, sweep, n_inputs):
     if r > len(trials) * (steps - 1):
-        raise EelromError(f"dmdc r = {r} exceeds the {len(trials) * (steps - 1)} snapshot pairs of trials {trials}")
+        raise InvalidArgument(f"dmdc r = {r} exceeds the {len(trials) * (steps - 1)} snapshot pairs of trials {trials}")
 
 
 def _refuse_era(r, trials, steps, sweep, n_inputs):
     th = sweep.hankel_size or steps // 2 - 1
     if 2 * th + 1 > steps:
-        raise EelromError(f"era hankel_size = {th} needs {2 * th + 1} samples per trial, trials have {steps}")
+        raise InvalidArgument(f"era hankel_size = {th} needs {2 * th + 1} samples per trial, trials have {steps}")
     if r > th * n_inputs:
-        raise EelromError(f"era r = {r} exceeds what a Hankel size of {th} with {n_inputs} independent inputs "
+        raise InvalidArgument(f"era r = {r} exceeds what a Hankel size of {th} with {n_inputs} independent inputs "
                           "can realize")
     if sweep.markov == "direct" and len(trials) > 1:
-        raise EelromError(f"era markov = 'direct' uses one trial; trial set {trials} has {len(trials)}")
+        raise InvalidArgument(f"era markov = 'direct' uses one trial; trial set {trials} has {len(trials)}")
 
 
 METHODS: dict[str, Method] = {m.name: m for m in (
