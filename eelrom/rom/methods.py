@@ -3,7 +3,7 @@ it needs the shared POD basis, which requests it refuses before any work starts,
 
 Adding a method is a module in this package with its ``fit_*`` function, a sweep section in
 ``config.TrainConfig`` named like the method, and an entry in :data:`METHODS`. The entries take
-plain values and an options object with the sweep's attributes; nothing here reads a plan.
+plain values and an options object with the sweep's attributes; nothing in this module reads a plan.
 """
 
 from __future__ import annotations
