@@ -32,11 +32,10 @@ class Plane:
         """Positions along the body (P, ...) (neutral plus displacement) and displacements across
         (P, ...) of the centered outputs ``y`` (p, ...); ``neutral`` (p,)."""
         across = y[self.across::self.n]
+        column = (-1,) + (1,) * (y.ndim - 1)  # a point's value against every instant
         if self.along is None:
-            index = np.arange(len(neutral) // self.n, dtype=float)
-            return index.reshape((-1,) + (1,) * (y.ndim - 1)) + 0 * across, across
-        x0 = neutral[self.along::self.n]
-        return x0.reshape((-1,) + (1,) * (y.ndim - 1)) + y[self.along::self.n], across
+            return np.broadcast_to(np.arange(len(across), dtype=float).reshape(column), across.shape), across
+        return neutral[self.along::self.n].reshape(column) + y[self.along::self.n], across
 
     def length(self, neutral: np.ndarray) -> float:
         """The body's extent along the centerline (in points when ``along`` is None)."""

@@ -166,7 +166,7 @@ class Simulator:
         line) without moving the equilibrium. It omits both the rotation (stress) derivative
         of the internal force and the follower-load derivative of the pressure. These two
         nearly cancel on pressurized walls; adding only the second makes the matrix
-        indefinite on a clamped thin-walled body (a finger stalls at a tenth of the
+        indefinite on a clamped thin-walled body (a finger stalls far below the
         pressure it carries), while ``K`` alone is positive definite, so the iteration
         converges linearly and backtracking keeps it monotone. Iteration stops when the
         residual or the increment falls below ``tol``.
