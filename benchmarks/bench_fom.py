@@ -26,15 +26,17 @@ import os
 import platform
 import resource
 import time
+from dataclasses import replace
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from eelrom.config import MeshConfig, SimulateConfig, load_yaml, package_data_dir
+from eelrom.config import MeshConfig, load_yaml, package_data_dir
 from eelrom.robot.fem import reference_force
 from eelrom.robot.geometry import build_mesh
 from eelrom.robot.linear_solve import pardiso_available, resolve_factorization
+from eelrom.robot.params import Dataset, Integrator, Material
 from eelrom.robot.trials import build_simulator, trial_inputs
 
 
@@ -81,37 +83,33 @@ def load_or_build(name: str, mesh_store: str | None):
     return load_mesh(store.open(job.ref)), time.perf_counter() - t0
 
 
-def with_integrator(cfg: SimulateConfig, **update) -> SimulateConfig:
-    return cfg.model_copy(update={"integrator": cfg.integrator.model_copy(update=update)})
-
-
 def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store: str | None) -> dict:
     mesh, t_mesh = load_or_build(name, mesh_store)
-    cfg = SimulateConfig()
-    u = trial_inputs(40, a_high, cfg.trials, max(n_eelrom, n_base) + 1, cfg.integrator.dt)
+    integ = Integrator()
+    u = trial_inputs(40, a_high, Dataset(), max(n_eelrom, n_base) + 1, integ.dt)
     runs = {}
     backends = {"superlu": ("superlu", "double")}
     if pardiso_available():
         backends = {"pardiso": ("pardiso", "double"), "pardiso-f32": ("pardiso", "single"), **backends}
     for label, (factorization, precision) in backends.items():
-        sim = build_simulator(mesh, with_integrator(cfg, factorization=factorization, factor_precision=precision))
+        sim = build_simulator(mesh, Material(), replace(integ, factorization=factorization, factor_precision=precision))
         sim.step(u[:, 0])  # compile the kernels, first factorization
         ts = time_steps(lambda k: sim.step(u[:, k + 1]), n_eelrom)
         runs[label] = (sim, ts)
     # CG's start: the default Galerkin guess over 12 recent velocities against 2 (which contains
     # linear extrapolation), same backend as the default
-    short = build_simulator(mesh, with_integrator(cfg, guess_history=2))
+    short = build_simulator(mesh, Material(), replace(integ, guess_history=2))
     short.step(u[:, 0])
     t_short = time_steps(lambda k: short.step(u[:, k + 1]), n_eelrom)
-    chosen = resolve_factorization(cfg.integrator.factorization)
-    if chosen == "pardiso" and cfg.integrator.factor_precision == "single":
+    chosen = resolve_factorization(integ.factorization)
+    if chosen == "pardiso" and integ.factor_precision == "single":
         chosen = "pardiso-f32"
     sim, ts = runs[chosen]
-    base = build_simulator(mesh, cfg)
+    base = build_simulator(mesh)
     base.step(u[:, 0])
     tb = time_steps(lambda k: baseline_step(base, u[:, k + 1]), n_base)
     # same steps -> same state (up to the linear tolerance) where both ran equally far
-    check = build_simulator(mesh, cfg)
+    check = build_simulator(mesh)
     check.step(u[:, 0])
     for k in range(n_base):
         check.step(u[:, k + 1])
@@ -132,7 +130,7 @@ def main() -> None:
     ap.add_argument("--meshes", default="tiny,quick,desktop")
     ap.add_argument("--mesh-store", default=None, help="eelrom store to keep the meshes in between runs")
     ap.add_argument("--paper-steps", type=int, default=20, help="steps timed at paper scale after the first")
-    ap.add_argument("--paper-precision", default=SimulateConfig().integrator.factor_precision,
+    ap.add_argument("--paper-precision", default=Integrator().factor_precision,
                     choices=["double", "single"], help="factor precision at paper scale")
     ap.add_argument("--a-high", type=float, default=None,
                     help="A_H (kPa) of the trial-40 inputs (default: 10 on tiny's smooth chambers, else 80)")
@@ -162,10 +160,9 @@ def main() -> None:
     if args.paper:
         mesh, t_mesh = load_or_build("paper", args.mesh_store)
         print(f"paper mesh: {mesh.n_dof} DOF, {len(mesh.tets)} tets, meshed or loaded in {t_mesh:.0f} s", flush=True)
-        cfg = SimulateConfig()
-        sim = build_simulator(mesh, with_integrator(cfg, factor_precision=args.paper_precision))
+        sim = build_simulator(mesh, Material(), Integrator(factor_precision=args.paper_precision))
         n = args.paper_steps
-        u = trial_inputs(40, args.a_high or 80.0, cfg.trials, n + 1, cfg.integrator.dt)
+        u = trial_inputs(40, args.a_high or 80.0, Dataset(), n + 1, Integrator().dt)
         t0 = time.perf_counter()
         sim.step(u[:, 0])
         first = time.perf_counter() - t0

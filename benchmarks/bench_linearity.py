@@ -19,16 +19,16 @@ import platform
 
 import numpy as np
 
-from eelrom.config import GeometryConfig, MeshConfig, SimulateConfig
 from eelrom.errors import EelromError
 from eelrom.robot.geometry import build_mesh
 from eelrom.robot.robot_mesh import output_matrix
+from eelrom.robot.params import Dataset, EelGeometry, MeshSizes
 from eelrom.robot.trials import build_simulator, calibrate_high_amplitude, trial_inputs
 
 
-def run(mesh, cfg, u: np.ndarray, scale: float):
+def run(mesh, u: np.ndarray, scale: float):
     """Centered outputs (p, K) divided by ``scale`` and the largest nodal displacement (mm)."""
-    sim = build_simulator(mesh, cfg)
+    sim = build_simulator(mesh)
     c_out = output_matrix(mesh)
     y0 = c_out @ sim.state.x
     ys, moved = [np.zeros(len(y0))], 0.0
@@ -48,23 +48,22 @@ def main() -> None:
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores; trial {args.trial}, "
           f"{args.steps} steps, linear reference at {args.small:g} x the inputs")
-    cfg = SimulateConfig()
-    designs = {"smooth": GeometryConfig(chamber_ribs=0), "ribbed": GeometryConfig()}
+    designs = {"smooth": EelGeometry(chamber_ribs=0), "ribbed": EelGeometry()}
     for name, geometry in designs.items():
-        mesh = build_mesh(MeshConfig(geometry=geometry, size=75.0, size_chamber=30.0 if name == "ribbed" else 38.0))
+        mesh = build_mesh(geometry, MeshSizes(size=75.0, size_chamber=30.0 if name == "ribbed" else 38.0))
         for target in (float(t) for t in args.target.split(",")):
             try:
-                cal = calibrate_high_amplitude(build_simulator(mesh, cfg), mesh, geometry, target)
+                cal = calibrate_high_amplitude(build_simulator(mesh), mesh, geometry, target)
             except EelromError as exc:
                 print(f"{name:6s} {mesh.n_dof:6d} DOF, target {target:4.1f} deg: {exc}")
                 continue
-            u = trial_inputs(args.trial, cal["amplitude_high"], cfg.trials, args.steps, cfg.integrator.dt)
+            u = trial_inputs(args.trial, cal["amplitude_high"], Dataset(), args.steps, 0.01)
             try:
-                y_full, moved = run(mesh, cfg, u, 1.0)
+                y_full, moved = run(mesh, u, 1.0)
             except EelromError as exc:
                 print(f"{name:6s} target {target:4.1f} deg, A_H {cal['amplitude_high']:.1f} kPa: trial fails ({exc})")
                 continue
-            y_lin, _ = run(mesh, cfg, u, args.small)
+            y_lin, _ = run(mesh, u, args.small)
             z = slice(1, None, 2)
             dev = np.linalg.norm(y_full[z] - y_lin[z]) / np.linalg.norm(y_lin[z])
             print(f"{name:6s} {mesh.n_dof:6d} DOF, target {target:4.1f} deg: A_H {cal['amplitude_high']:6.1f} kPa, "

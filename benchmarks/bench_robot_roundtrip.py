@@ -18,6 +18,7 @@ import platform
 import tempfile
 from pathlib import Path
 
+from eelrom.config import load_plan
 from eelrom.robot.examples import eel_round_trip
 
 
@@ -30,7 +31,7 @@ def main() -> None:
     target = args.target or (3.0 if args.mesh == "tiny" else 15.0)
     print(f"machine: {platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}")
     with tempfile.TemporaryDirectory() as d:
-        r = eel_round_trip(args.mesh, Path(d), target)
+        r = eel_round_trip(load_plan(None, [f"mesh.base=mesh/{args.mesh}"]).mesh.params(), Path(d), target)
     print(f"mesh {args.mesh}: parametric {r['param_nodes']} nodes in {r['param_s']:.1f} s, "
           f"CAD parts {r['cad_nodes']} nodes in {r['cad_s']:.1f} s")
     print("region volume, CAD / parametric - 1: " + ", ".join(f"{v:.2e}" for v in r["region_rel"]))

@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from bench_fom import baseline_step, load_or_build, time_steps
-from eelrom.config import SimulateConfig
+from eelrom.robot.params import Dataset, Integrator
 from eelrom.robot.trials import build_simulator, trial_inputs
 
 ONE_THREAD = {"MKL_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
@@ -39,15 +39,14 @@ def main() -> None:
     if any(os.environ.get(k) != v for k, v in ONE_THREAD.items()):
         sys.exit(subprocess.call([sys.executable, *sys.argv], env={**os.environ, **ONE_THREAD}))
     mesh, _ = load_or_build(args.mesh, args.mesh_store)
-    cfg = SimulateConfig()
     a_high = args.a_high or (10.0 if args.mesh == "tiny" else 80.0)
-    u = trial_inputs(40, a_high, cfg.trials, args.steps + 1, cfg.integrator.dt)
-    sim = build_simulator(mesh, cfg)
+    u = trial_inputs(40, a_high, Dataset(), args.steps + 1, Integrator().dt)
+    sim = build_simulator(mesh)
     t0 = time.perf_counter()
     for k in range(args.steps):
         sim.step(u[:, k])
     trial = time.perf_counter() - t0
-    base = build_simulator(mesh, cfg)
+    base = build_simulator(mesh)
     base.step(u[:, 0])
     tb = time_steps(lambda k: baseline_step(base, u[:, k + 1]), args.baseline_steps)
     st = sim.solver.stats

@@ -391,7 +391,7 @@ def example(name: Annotated[str, typer.Argument(help="finger | eel | eel-sofa")]
             written = write_finger(out_dir)
         else:
             plan = load_plan(None, [f"mesh.base=mesh/{preset}"])
-            robot = write_eel(plan.mesh, out_dir / "cad" if name == "eel-sofa" else out_dir)
+            robot = write_eel(plan.mesh.geometry.params(), plan.mesh.params(), out_dir / "cad" if name == "eel-sofa" else out_dir)
             written = [write_sofa(robot, out_dir) if name == "eel-sofa" else robot]
     except EelromError as exc:
         _fail(exc)

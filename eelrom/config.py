@@ -21,12 +21,23 @@ import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError
+from .robot import params
+from .robot.params import Dataset, EelGeometry, Integrator, Material, MeshSizes
 
 
 class Strict(BaseModel):
     """Base model: unknown keys are errors, values are validated on assignment."""
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, validate_default=True)
+
+    def to(self, cls: type) -> Any:
+        """This section's values as the plain dataclass ``cls`` of the numerical code (its fields only).
+
+        Returns
+        -------
+        An instance of ``cls``, lists turned into tuples.
+        """
+        return cls(**params.frozen({k: v for k, v in self.model_dump().items() if k in cls.__dataclass_fields__}))
 
 
 # --------------------------------------------------------------------------- mesh
@@ -35,29 +46,40 @@ class Strict(BaseModel):
 class GeometryConfig(Strict):
     """Parametric eel geometry (mm). Head tip at x = 0, body toward -x, y dorsal, z lateral."""
 
-    length: float = Field(1117.0, gt=0, description="head tip to tail tip along -x")
-    height: float = Field(166.6, gt=0, description="section extent in y (dorsal-ventral)")
-    width: float = Field(100.0, gt=0, description="section extent in z (lateral)")
-    corner_radius: float = Field(40.0, ge=0, description="rounding of the rectangular section")
-    tail_tip_scale: float = Field(0.4, gt=0, le=1, description="tail tip section / body section")
-    tail_taper_start: float = Field(-792.0, description="x where the tail starts to taper")
-    segments: list[tuple[float, float]] = Field(
-        default=[(-335.0, -135.0), (-549.0, -349.0), (-763.0, -563.0)],
+    def params(self) -> EelGeometry:
+        """The geometry as the robot code takes it.
+
+        Returns
+        -------
+        EelGeometry
+        """
+        return self.to(EelGeometry)
+
+    length: float = Field(EelGeometry.length, gt=0, description="head tip to tail tip along -x")
+    height: float = Field(EelGeometry.height, gt=0, description="section extent in y (dorsal-ventral)")
+    width: float = Field(EelGeometry.width, gt=0, description="section extent in z (lateral)")
+    corner_radius: float = Field(EelGeometry.corner_radius, ge=0, description="rounding of the rectangular section")
+    tail_tip_scale: float = Field(EelGeometry.tail_tip_scale, gt=0, le=1, description="tail tip section / body section")
+    tail_taper_start: float = Field(EelGeometry.tail_taper_start, description="x where the tail starts to taper")
+    segments: list[tuple[float, float]] = Field(EelGeometry.segments,
         description="actuated body segments as (x_min, x_max)",
     )
-    couples: list[tuple[float, float]] = Field(
-        default=[(-364.0, -320.0), (-578.0, -534.0), (-792.0, -748.0)],
+    couples: list[tuple[float, float]] = Field(EelGeometry.couples,
         description="rigid couples as (x_min, x_max)",
     )
-    chamber_length: float = Field(150.0, gt=0, description="chamber extent in x, centred in its segment")
-    chamber_z_min: float = Field(3.0, gt=0, description="chambers span |z| >= this (the layer side)")
-    wall: float = Field(4.0, gt=0, description="skin thickness: the chamber section is the body section "
+    chamber_length: float = Field(
+        EelGeometry.chamber_length, gt=0, description="chamber extent in x, centred in its segment")
+    chamber_z_min: float = Field(
+        EelGeometry.chamber_z_min, gt=0, description="chambers span |z| >= this (the layer side)")
+    wall: float = Field(EelGeometry.wall, gt=0, description="skin thickness: the chamber section is the body section "
                         "inset by this (so a chamber spans |z| up to width/2 - wall, height - 2*wall in y)")
-    layer_half_thickness: float = Field(3.0, gt=0, description="strain-limiting layer is |z| < this")
-    chamber_ribs: int = Field(3, ge=0, description="solid ribs across each chamber, splitting it into "
-                              "chamber_ribs + 1 slots (PneuNet-like); 0 = one smooth cavity")
-    rib_thickness: float = Field(15.0, gt=0, description="rib extent in x")
-    pivot_x: float = Field(-142.0, description="x of the head base where the two pivot nodes sit")
+    layer_half_thickness: float = Field(
+        EelGeometry.layer_half_thickness, gt=0, description="strain-limiting layer is |z| < this")
+    chamber_ribs: int = Field(
+        EelGeometry.chamber_ribs, ge=0, description="solid ribs across each chamber, splitting it into "
+        "chamber_ribs + 1 slots (PneuNet-like); 0 = one smooth cavity")
+    rib_thickness: float = Field(EelGeometry.rib_thickness, gt=0, description="rib extent in x")
+    pivot_x: float = Field(EelGeometry.pivot_x, description="x of the head base where the two pivot nodes sit")
 
     @model_validator(mode="after")
     def _consistent(self) -> "GeometryConfig":
@@ -79,16 +101,26 @@ class GeometryConfig(Strict):
 class MeshConfig(Strict):
     """The robot to mesh: a robot file, or the parametric eel with its mesh sizes (mm) and output map."""
 
+    def params(self) -> MeshSizes:
+        """The mesh sizes and output map as the robot code takes them.
+
+        Returns
+        -------
+        MeshSizes
+        """
+        return self.to(MeshSizes)
+
     name: str = Field("custom", description="preset name, for display only")
     robot: str | None = Field(None, description="robot file (docs/robot-file.md), relative to the plan; "
                               "when given, the robot file alone describes the robot and its mesh")
     geometry: GeometryConfig = GeometryConfig()
-    size: float = Field(40.0, gt=0, description="target element size away from the chambers")
-    size_chamber: float = Field(20.0, gt=0, description="target element size on the chamber walls")
-    refine_distance: float = Field(30.0, ge=0, description="distance over which size grows back")
-    n_control_points: int = Field(20, ge=2)
-    nodes_per_point: int = Field(20, ge=1, description="nearest nodes averaged per control point")
-    optimize: bool = Field(True, description="run gmsh's tetrahedral optimizer")
+    size: float = Field(MeshSizes.size, gt=0, description="target element size away from the chambers")
+    size_chamber: float = Field(MeshSizes.size_chamber, gt=0, description="target element size on the chamber walls")
+    refine_distance: float = Field(MeshSizes.refine_distance, ge=0, description="distance over which size grows back")
+    n_control_points: int = Field(MeshSizes.n_control_points, ge=2)
+    nodes_per_point: int = Field(
+        MeshSizes.nodes_per_point, ge=1, description="nearest nodes averaged per control point")
+    optimize: bool = Field(MeshSizes.optimize, description="run gmsh's tetrahedral optimizer")
 
 
 # --------------------------------------------------------------------------- simulate
@@ -97,12 +129,21 @@ class MeshConfig(Strict):
 class MaterialConfig(Strict):
     """Linear elastic material per region (kPa) and mass (kg)."""
 
-    young_silicone: float = Field(2.0e3, gt=0)
-    young_layer: float = Field(25.0e3, gt=0)
-    young_couple: float = Field(400.0e3, gt=0)
-    poisson: float = Field(0.35, gt=-1.0, lt=0.5)
-    total_mass: float | None = Field(9.685, gt=0, description="lumped uniformly over the nodes")
-    density: float | None = Field(None, gt=0, description="kg/mm^3; used when total_mass is null")
+    def params(self) -> Material:
+        """The material as the robot code takes it.
+
+        Returns
+        -------
+        Material
+        """
+        return self.to(Material)
+
+    young_silicone: float = Field(Material.young_silicone, gt=0)
+    young_layer: float = Field(Material.young_layer, gt=0)
+    young_couple: float = Field(Material.young_couple, gt=0)
+    poisson: float = Field(Material.poisson, gt=-1.0, lt=0.5)
+    total_mass: float | None = Field(Material.total_mass, gt=0, description="lumped uniformly over the nodes")
+    density: float | None = Field(Material.density, gt=0, description="kg/mm^3; used when total_mass is null")
 
     @model_validator(mode="after")
     def _mass(self) -> "MaterialConfig":
@@ -114,38 +155,55 @@ class MaterialConfig(Strict):
 class IntegratorConfig(Strict):
     """Backward Euler with one linearized solve per step (SOFA's EulerImplicitSolver)."""
 
-    dt: float = Field(0.01, gt=0, le=0.1)
-    rayleigh_mass: float = Field(0.0, ge=0, description="Rayleigh damping alpha (1/s) of C = alpha M + beta K; "
-                                 "0 as the study's scene, whose only damping is backward Euler's own")
-    rayleigh_stiffness: float = Field(0.0, ge=0, description="Rayleigh damping beta (s); 0 as the study's scene")
-    rotation: Literal["large", "polar"] = Field("polar", description="polar: rotation-invariant, moment-free (default); large: SOFA's edge frame")
+    def params(self) -> Integrator:
+        """The integrator settings as the robot code takes them.
+
+        Returns
+        -------
+        Integrator
+        """
+        return self.to(Integrator)
+
+    dt: float = Field(Integrator.dt, gt=0, le=0.1)
+    rayleigh_mass: float = Field(
+        Integrator.rayleigh_mass, ge=0, description="Rayleigh damping alpha (1/s) of C = alpha M + beta K; "
+        "0 as the study's scene, whose only damping is backward Euler's own")
+    rayleigh_stiffness: float = Field(
+        Integrator.rayleigh_stiffness, ge=0, description="Rayleigh damping beta (s); 0 as the study's scene")
+    rotation: Literal["large", "polar"] = Field(
+        Integrator.rotation, description="polar: rotation-invariant, moment-free (default); large: SOFA's edge frame")
     tangent: Literal["projected", "corotational"] = Field(
-        "projected", description="projected: R K0 R^T with the element's rigid motions projected out, so the "
+        Integrator.tangent, description="projected: R K0 R^T with the element's rigid motions projected out, so the "
         "step and the stiffness damping conserve angular momentum about the pivot line (default); "
         "corotational: R K0 R^T as SOFA, whose damping forces spin the body about the pivots")
-    newton_iterations: int = Field(1, ge=1, le=50, description="1 = one linearized solve per step")
-    newton_tol: float = Field(1e-6, gt=0)
+    newton_iterations: int = Field(
+        Integrator.newton_iterations, ge=1, le=50, description="1 = one linearized solve per step")
+    newton_tol: float = Field(Integrator.newton_tol, gt=0)
     linear_solver: Literal["direct", "pcg", "sofa_cg"] = Field(
-        "pcg", description="direct: factor every step; pcg: CG preconditioned by a reused factor; "
+        Integrator.linear_solver, description="direct: factor every step; pcg: CG preconditioned by a reused factor; "
         "sofa_cg: unpreconditioned CG truncated at cg_max_iterations (SOFA-like)"
     )
-    tol: float = Field(1e-8, gt=0, lt=1, description="relative residual of each linear solve")
+    tol: float = Field(Integrator.tol, gt=0, lt=1, description="relative residual of each linear solve")
     factorization: Literal["auto", "pardiso", "superlu"] = Field(
-        "auto", description="sparse factorization of direct and pcg: MKL PARDISO (multithreaded Cholesky, "
-        "symbolic analysis reused) where pypardiso is installed, else SciPy's SuperLU")
+        Integrator.factorization, description="sparse factorization of direct and pcg: MKL PARDISO "
+        "(multithreaded Cholesky, symbolic analysis reused) where pypardiso is installed, else SciPy's SuperLU")
     factor_precision: Literal["double", "single"] = Field(
-        "single", description="pcg with PARDISO: precision of the factor that preconditions CG (single: half "
-        "the memory traffic per solve, CG still converges to tol in double; falls back to double if the "
-        "float32 factorization breaks down)")
-    guess_history: int = Field(12, ge=1, le=64, description="CG starts from the Galerkin solution over this "
-                               "many recent velocities (2 contains linear extrapolation)")
-    refactor_iterations: int = Field(25, ge=1, description="pcg: refactor when CG needs more")
-    refactor_cost: float | None = Field(None, gt=0, description="pcg: a factorization's cost in CG iterations; "
-                                        "refactor once a solve costs more than the average since the last "
-                                        "factorization (null: the backend's default)")
-    warp_preconditioner: bool = Field(True, description="pcg: rotate the stored factor to the current "
-                                      "nodal frames (fewer refactorizations under large motion)")
-    cg_max_iterations: int = Field(25, ge=1, description="sofa_cg: iteration cap")
+        Integrator.factor_precision, description="pcg with PARDISO: precision of the factor that preconditions "
+        "CG (single: half the memory traffic per solve, CG still converges to tol in double; falls back to "
+        "double if the float32 factorization breaks down)")
+    guess_history: int = Field(
+        Integrator.guess_history, ge=1, le=64, description="CG starts from the Galerkin solution over this "
+        "many recent velocities (2 contains linear extrapolation)")
+    refactor_iterations: int = Field(
+        Integrator.refactor_iterations, ge=1, description="pcg: refactor when CG needs more")
+    refactor_cost: float | None = Field(
+        Integrator.refactor_cost, gt=0, description="pcg: a factorization's cost in CG iterations; "
+        "refactor once a solve costs more than the average since the last "
+        "factorization (null: the backend's default)")
+    warp_preconditioner: bool = Field(
+        Integrator.warp_preconditioner, description="pcg: rotate the stored factor to the current "
+        "nodal frames (fewer refactorizations under large motion)")
+    cg_max_iterations: int = Field(Integrator.cg_max_iterations, ge=1, description="sofa_cg: iteration cap")
     gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
@@ -182,17 +240,28 @@ class TrialsConfig(Strict):
     three antagonistic pairs), or a ``schedule`` of sinusoids, one trial per entry."""
 
     schedule: list[ScheduledTrial] | None = Field(None, description="trial n is entry n (1-based); null: Table I")
-    frequencies: list[float] = Field(default=[0.1, 0.3, 0.5, 1.0, 1.5])
+    frequencies: list[float] = Field(Dataset.frequencies)
     phases_deg: tuple[float, float, float] = Field(
-        (0.0, -120.0, -240.0), description="input phase of each segment (deg); the study's dataset (a wave "
+        Dataset.phases_deg, description="input phase of each segment (deg); the study's dataset (a wave "
         "running head to tail); the paper's text prints 0, 120, 240 (profile 'paper')")
     amplitude_high: float | Literal["auto"] = Field(
         "auto", description="A_H in kPa, or 'auto' to calibrate it to target_bend_deg"
     )
     target_bend_deg: float = Field(15.0, gt=0, lt=120, description="static bend of one segment at A_H (deg)")
-    low_ratio: float = Field(0.25, gt=0, le=1, description="A_L / A_H")
+    low_ratio: float = Field(Dataset.low_ratio, gt=0, le=1, description="A_L / A_H")
     umax_ratio: float = Field(1.25, gt=0, description="u_max / A_H")
     pressure_limit: float = Field(1000.0, gt=0, description="largest u_max (kPa) a run may use")
+
+    def params(self) -> Dataset:
+        """The dataset's inputs as the robot code takes them.
+
+        Returns
+        -------
+        Dataset
+        """
+        schedule = None if self.schedule is None else tuple(e.to(params.ScheduledTrial) for e in self.schedule)
+        return Dataset(schedule=schedule, frequencies=tuple(self.frequencies), phases_deg=tuple(self.phases_deg),
+                       low_ratio=self.low_ratio)
 
     @field_validator("amplitude_high")
     @classmethod

@@ -133,3 +133,19 @@ def test_plan_names_and_control_ref_resolve_on_the_command_line(tmp_path):
     assert r.returncode == 1
     assert "does not exist" in r.stderr and "make it with `eelrom" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_plan_sections_give_the_robot_code_its_plain_settings():
+    """The pydantic sections take their defaults from the robot code's dataclasses and convert to them;
+    a plan's values arrive unchanged (lists as tuples), and the schedule's entries convert too."""
+    from eelrom.config import GeometryConfig, IntegratorConfig, MaterialConfig, MeshConfig, TrialsConfig
+    from eelrom.robot.params import Dataset, EelGeometry, Integrator, Material, MeshSizes, ScheduledTrial
+
+    assert GeometryConfig().params() == EelGeometry() and MeshConfig().params() == MeshSizes()
+    assert MaterialConfig().params() == Material() and IntegratorConfig().params() == Integrator()
+    assert TrialsConfig().params() == Dataset()
+    g = GeometryConfig(segments=[(-300.0, -120.0)], couples=[(-330.0, -300.0)]).params()
+    assert g.segments == ((-300.0, -120.0),) and g.length == 1117.0
+    assert IntegratorConfig(dt=0.005, linear_solver="direct").params() == Integrator(dt=0.005, linear_solver="direct")
+    d = TrialsConfig(schedule=[{"frequency": 0.5, "amplitude": [1.0, -1.0], "phase_deg": [0.0, 90.0]}]).params()
+    assert d.schedule == (ScheduledTrial(frequency=0.5, amplitude=(1.0, -1.0), phase_deg=(0.0, 90.0)),)

@@ -90,7 +90,7 @@ def test_the_study_training_inputs_miss_the_common_mode_direction():
     from eelrom.estimation import input_span, outside_fraction
     from eelrom.robot.trials import trial_inputs
 
-    cfg = TrialsConfig()
+    cfg = TrialsConfig().params()
     u = {t: trial_inputs(t, 50.0, cfg, 1000, 0.01) for t in (40, 17, 36, 1, 22, 33, 19, 39)}
     span = input_span(u[t] for t in (40, 17, 36))
     assert span.shape == (6, 2)

@@ -8,7 +8,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial.transform import Rotation
 
-from eelrom.config import IntegratorConfig
+from eelrom.robot.params import Integrator
 from eelrom.robot.fem import CorotationalModel, reference_force
 from eelrom.robot.pressure import cavity_volumes, pressure_force
 from eelrom.robot.simulator import Simulator
@@ -257,7 +257,7 @@ def test_pinned_beam_conserves_angular_momentum_about_the_pivot_line():
     for tangent in ("projected", "corotational"):
         model = CorotationalModel(nodes, tets, np.full(len(tets), E), NU, mass, pivots, tangent=tangent)
         sim = Simulator(model, np.zeros((0, 3), int), np.zeros(0, int),
-                        IntegratorConfig(dt=0.01, rayleigh_mass=0.1, rayleigh_stiffness=0.1, linear_solver="direct"))
+                        Integrator(dt=0.01, rayleigh_mass=0.1, rayleigh_stiffness=0.1, linear_solver="direct"))
         sim.state.x[:] = x0.ravel()
         h_max, scale = 0.0, 0.0
         for _ in range(20):

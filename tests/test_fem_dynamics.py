@@ -7,7 +7,7 @@ import pytest
 import scipy.linalg as sla
 import scipy.sparse.linalg as spla
 
-from eelrom.config import IntegratorConfig
+from eelrom.robot.params import Integrator
 from eelrom.robot.fem import CorotationalModel
 from eelrom.robot.simulator import Simulator
 from test_fem import cantilever, closed_cavity_block
@@ -27,7 +27,7 @@ def first_mode(model):
 
 def simulator(model, **integrator):
     cfg = {"dt": 0.01, "linear_solver": "direct", **integrator}
-    return Simulator(model, np.zeros((0, 3), int), np.zeros(0, int), IntegratorConfig(**cfg))
+    return Simulator(model, np.zeros((0, 3), int), np.zeros(0, int), Integrator(**cfg))
 
 
 def modal_history(sim, phi, steps):
@@ -85,8 +85,8 @@ def test_a_constant_pressure_settles_to_the_static_solution():
     """Heavily damped steps under a constant chamber pressure end at static_solve's equilibrium."""
     model, tris = cavity_model()
     sim = Simulator(model, tris, np.zeros(len(tris), int),
-                    IntegratorConfig(dt=0.01, rayleigh_mass=20.0, rayleigh_stiffness=0.01, linear_solver="direct",
-                                     newton_iterations=5, newton_tol=1e-12))
+                    Integrator(dt=0.01, rayleigh_mass=20.0, rayleigh_stiffness=0.01, linear_solver="direct",
+                               newton_iterations=5, newton_tol=1e-12))
     u = np.array([30.0])
     x_static = sim.static_solve(u, tol=1e-12)
     for _ in range(400):

@@ -165,7 +165,7 @@ def test_centerline_snapshots_span_the_reference_cycle(tiny_run):
     feasible = [a for a in runs if a.attrs["reference_spec"]["kind"] == "feasible"]
     assert feasible
     for a in feasible:
-        expected, _ = trial_parameters(a.attrs["reference_spec"]["trial"], plan.simulate.trials)
+        expected, _ = trial_parameters(a.attrs["reference_spec"]["trial"], plan.simulate.trials.params())
         assert _reference_frequency(store, a) == pytest.approx(expected)
     assert _reference_frequency(store, _Fake({"kind": "bio", "frequency": 0.5})) == 0.5
     assert _reference_frequency(store, _Fake({"kind": "markers", "path": "x.csv"})) is None

@@ -44,34 +44,34 @@ def test_mesh_artifact_has_regions_chambers_fixed_nodes_and_output_map(tiny):
 
 def test_antagonistic_pressure_bends_toward_the_depressurized_side(tiny):
     mesh, plan = tiny
-    sim = build_simulator(mesh, plan.simulate)
+    sim = build_simulator(mesh, plan.simulate.material.params(), plan.simulate.integrator.params())
     for seg in (0, 2):
         u = np.zeros(6)
         u[2 * seg], u[2 * seg + 1] = 5.0, -5.0  # chamber 2i is on +z: +z side pushed, -z side pulled
         x = sim.static_solve(u, tol=1e-6)
-        bend = segment_bend_deg(x, mesh, seg, plan.mesh.geometry)
+        bend = segment_bend_deg(x, mesh, seg, plan.mesh.geometry.params())
         assert bend > 0.1, (seg, bend)  # positive: the posterior end turns toward -z, the depressurized side
         vols = cavity_volumes(x, mesh.tris, mesh.tri_chamber.astype(int), 6)
         vols0 = cavity_volumes(mesh.nodes.ravel(), mesh.tris, mesh.tri_chamber.astype(int), 6)
         assert vols[2 * seg] > vols0[2 * seg] and vols[2 * seg + 1] < vols0[2 * seg + 1]
         if seg == 0:  # the opposite sign bends the other way by about as much (small load)
             x_m = sim.static_solve(-u, tol=1e-6)
-            assert segment_bend_deg(x_m, mesh, seg, plan.mesh.geometry) == pytest.approx(-bend, rel=0.15)
+            assert segment_bend_deg(x_m, mesh, seg, plan.mesh.geometry.params()) == pytest.approx(-bend, rel=0.15)
 
 
 def test_calibration_reaches_the_target_bend(tiny):
     mesh, plan = tiny
-    sim = build_simulator(mesh, plan.simulate)
-    out = calibrate_high_amplitude(sim, mesh, plan.mesh.geometry, 3.0, step_deg=1.5)
+    sim = build_simulator(mesh, plan.simulate.material.params(), plan.simulate.integrator.params())
+    out = calibrate_high_amplitude(sim, mesh, plan.mesh.geometry.params(), 3.0, step_deg=1.5)
     assert out["bend_deg"] == pytest.approx(3.0, abs=0.15)
     u = np.zeros(6)
     u[0], u[1] = out["amplitude_high"], -out["amplitude_high"]
     x = sim.static_solve(u, tol=1e-6)
-    assert abs(segment_bend_deg(x, mesh, 0, plan.mesh.geometry)) == pytest.approx(out["bend_deg"], abs=0.05)
+    assert abs(segment_bend_deg(x, mesh, 0, plan.mesh.geometry.params())) == pytest.approx(out["bend_deg"], abs=0.05)
 
 
 def test_table_one_inputs():
-    cfg = TrialsConfig(amplitude_high=40.0)
+    cfg = TrialsConfig(amplitude_high=40.0).params()
     assert trial_parameters(1, cfg) == (0.1, ("L", 0, 0))
     assert trial_parameters(40, cfg) == (1.5, ("H", "H", "H"))
     assert trial_parameters(17, cfg) == (0.3, ("L", "L", "L"))
@@ -83,7 +83,7 @@ def test_table_one_inputs():
     # the study's dataset: segment i lags segment i-1 by 120 deg, a wave running head to tail
     assert np.allclose(u[2], 40.0 * np.sin(2 * np.pi * 1.0 * t - 2 * np.pi / 3))
     assert np.allclose(u[4], 40.0 * np.sin(2 * np.pi * 1.0 * t - 4 * np.pi / 3))
-    paper = trial_inputs(39, 40.0, TrialsConfig(amplitude_high=40.0, phases_deg=(0, 120, 240)), 1000, 0.01)
+    paper = trial_inputs(39, 40.0, TrialsConfig(amplitude_high=40.0, phases_deg=(0, 120, 240)).params(), 1000, 0.01)
     assert np.allclose(paper[2], 40.0 * np.sin(2 * np.pi * 1.0 * t + 2 * np.pi / 3))
     assert np.abs(u).max() <= 40.0 + 1e-12
     low = trial_inputs(4, 40.0, cfg, 100, 0.01)
@@ -140,7 +140,7 @@ def test_ribbed_chambers_are_slots_with_the_slot_fraction_of_the_smooth_volume(t
 
     smooth, _ = tiny
     g = GeometryConfig(chamber_ribs=3, rib_thickness=15.0)
-    mesh = build_mesh(MeshConfig(geometry=g, size=90.0, size_chamber=30.0))
+    mesh = build_mesh(g.params(), MeshConfig(size=90.0, size_chamber=30.0).params())
     vols = cavity_volumes(mesh.nodes.ravel(), mesh.tris, mesh.tri_chamber.astype(int), 6)
     vols0 = cavity_volumes(smooth.nodes.ravel(), smooth.tris, smooth.tri_chamber.astype(int), 6)
     slot_fraction = (g.chamber_length - 3 * 15.0) / g.chamber_length
@@ -199,9 +199,9 @@ def test_amplitude_high_auto_calibrates_through_the_simulate_stage(tmp_path, tin
     assert trial.attrs["u_max"] == pytest.approx(plan.simulate.trials.umax_ratio * a_h)
     assert np.abs(trial.load("inputs")).max() <= a_h * (1 + 1e-12)  # trial 39: H on all segments
     mesh = load_mesh(store.open(stages.mesh_jobs(plan)[0].ref))
-    sim = build_simulator(mesh, plan.simulate)
+    sim = build_simulator(mesh, plan.simulate.material.params(), plan.simulate.integrator.params())
     x = sim.static_solve(np.array([a_h, -a_h, 0, 0, 0, 0]), tol=1e-6)
-    assert abs(segment_bend_deg(x, mesh, 0, plan.mesh.geometry)) == pytest.approx(3.0, abs=0.1)
+    assert abs(segment_bend_deg(x, mesh, 0, plan.mesh.geometry.params())) == pytest.approx(3.0, abs=0.1)
 
 
 def test_mesh_preset_and_export_write_a_mesh_meshio_reads(tmp_path):

@@ -11,6 +11,7 @@ import trimesh
 import yaml
 
 from conftest import ROOT, run_cli
+from eelrom.config import load_plan
 from eelrom.errors import ConfigError, RobotFileError
 from eelrom.robot.from_file import build_robot
 from eelrom.robot.pressure import cavity_volumes
@@ -297,7 +298,7 @@ def test_the_eel_as_step_parts_and_as_sofa_files_matches_the_parametric_mesh(tmp
     files (volume mesh + separately tessellated chamber STLs) the CAD path's cavities and loads (1%)."""
     from eelrom.robot.examples import eel_round_trip
 
-    r = eel_round_trip("tiny", tmp_path, target_deg=3.0)
+    r = eel_round_trip(load_plan(None, ["mesh.base=mesh/tiny"]).mesh.params(), tmp_path, target_deg=3.0)
     assert max(r["region_rel"]) < 5e-3 and r["cavity_cad_rel"] < 1e-2
     assert r["bend_param"] == pytest.approx(3.0, abs=0.05) and r["bend_rel"] < 2e-2
     assert r["cavity_sofa_rel"] < 1e-2 and r["load_sofa_rel"] < 1e-2

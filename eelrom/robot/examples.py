@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Callable
 
 from .gmsh_mesh import gmsh_model, quiet_stdout
+from .params import EelGeometry, Material, MeshSizes
 
 FINGER_BODY = (0.0, -8.0, -8.0, 80.0, 16.0, 18.0)
 FINGER_POCKET = (2.0, -6.0, -6.0, 76.0, 12.0, 2.5)
@@ -57,8 +58,8 @@ def write_finger(out: Path) -> list[Path]:
     return write_parts(FINGER_PARTS, Path(out))
 
 
-def write_eel(cfg, out: Path) -> Path:
-    """The parametric eel of mesh config ``cfg`` as a CAD user would export it: one STEP file per
+def write_eel(g: EelGeometry, sizes: MeshSizes, out: Path) -> Path:
+    """The parametric eel ``g``, meshed at ``sizes``, as a CAD user would export it: one STEP file per
     body piece (silicone between the couples and layer slabs, the layer slabs, the couples; the
     silicone pieces have their cavities cut), one per chamber (its slots), and the robot file that
     imports them with the eel's materials, pivots, inputs and dorsal output points.
@@ -70,10 +71,9 @@ def write_eel(cfg, out: Path) -> Path:
     """
     import yaml
 
-    from ..config import MaterialConfig
     from .geometry import REGIONS, body_pieces, chamber_solids
 
-    g, out = cfg.geometry, Path(out)
+    out = Path(out)
     (out / "parts").mkdir(parents=True, exist_ok=True)
     with gmsh_model("eel-pieces") as gmsh:
         pieces = body_pieces(gmsh.model.occ, g)
@@ -97,7 +97,7 @@ def write_eel(cfg, out: Path) -> Path:
     names = [f"{REGIONS[r]}_{k:02d}" for k, r in enumerate(regions)]
     write_parts({n: piece(k) for k, n in enumerate(names)}, out / "parts")
     write_parts({f"chamber_{c}": chamber(c) for c in range(n_chambers)}, out / "parts")
-    mat = MaterialConfig()
+    mat = Material()
     young = {"silicone": mat.young_silicone, "layer": mat.young_layer, "couple": mat.young_couple}
     with gmsh_model("eel-volume") as gmsh:
         occ = gmsh.model.occ
@@ -112,11 +112,11 @@ def write_eel(cfg, out: Path) -> Path:
         "inputs": [{"chambers": [f"chamber{c}"]} for c in range(n_chambers)],
         "antagonistic": [[2 * i, 2 * i + 1] for i in range(n_chambers // 2)],
         "fixed": {"points": [[g.pivot_x, g.height / 2, 0.0], [g.pivot_x, -g.height / 2, 0.0]]},
-        "outputs": {"centerline": {"n": cfg.n_control_points, "axis": "x", "start": "max",
+        "outputs": {"centerline": {"n": sizes.n_control_points, "axis": "x", "start": "max",
                                    "snap": {"axis": "y", "side": "max"}},
-                    "coordinates": ["x", "z"], "nodes_per_point": cfg.nodes_per_point},
-        "mesh": {"size": cfg.size, "size_chamber": cfg.size_chamber, "refine_distance": cfg.refine_distance,
-                 "tolerance": 1e-3, "optimize": cfg.optimize},
+                    "coordinates": ["x", "z"], "nodes_per_point": sizes.nodes_per_point},
+        "mesh": {"size": sizes.size, "size_chamber": sizes.size_chamber, "refine_distance": sizes.refine_distance,
+                 "tolerance": 1e-3, "optimize": sizes.optimize},
     }
     path = out / "robot.yaml"
     path.write_text("# the parametric eel as STEP parts, written by `eelrom example eel DIR`\n"
@@ -172,8 +172,8 @@ def write_sofa(robot_yaml: Path, out: Path, mesh=None, stl_size: float | None = 
     return path
 
 
-def eel_round_trip(preset: str, work: Path, target_deg: float = 15.0) -> dict:
-    """The parametric eel (mesh preset ``preset``) against itself through the CAD and SOFA paths.
+def eel_round_trip(sizes: MeshSizes, work: Path, target_deg: float = 15.0) -> dict:
+    """The parametric eel meshed at ``sizes`` against itself through the CAD and SOFA paths.
 
     Writes the eel's STEP parts and robot file (:func:`write_eel`) and its SOFA files
     (:func:`write_sofa`) under ``work`` and meshes all three at the same sizes.
@@ -189,20 +189,19 @@ def eel_round_trip(preset: str, work: Path, target_deg: float = 15.0) -> dict:
     """
     import numpy as np
 
-    from ..config import SimulateConfig, load_plan
     from .from_file import build_robot
     from .geometry import build_mesh
     from .pressure import cavity_volumes, pressure_force
     from .robot_mesh import tet_volumes
     from .trials import build_simulator, calibrate_high_amplitude, segment_bend_deg
 
-    plan = load_plan(None, [f"mesh.base=mesh/{preset}"])
     import time
 
+    g = EelGeometry()
     t0 = time.perf_counter()
-    param = build_mesh(plan.mesh)
+    param = build_mesh(g, sizes)
     t_param = time.perf_counter() - t0
-    cad_yaml = write_eel(plan.mesh, work / "cad")
+    cad_yaml = write_eel(g, sizes, work / "cad")
     t0 = time.perf_counter()
     cad = build_robot(cad_yaml)
     t_cad = time.perf_counter() - t0
@@ -220,13 +219,12 @@ def eel_round_trip(preset: str, work: Path, target_deg: float = 15.0) -> dict:
                                       m.n_dof)).sum() for c in range(n)]
 
     out["load_sofa_rel"] = float(np.max(np.abs(np.array(loads(sofa)) / np.array(loads(cad)) - 1)))
-    sim_cfg = SimulateConfig()
-    cal = calibrate_high_amplitude(build_simulator(param, sim_cfg), param, plan.mesh.geometry, target_deg)
+    cal = calibrate_high_amplitude(build_simulator(param), param, g, target_deg)
     u = np.zeros(6)
     u[0], u[1] = cal["amplitude_high"], -cal["amplitude_high"]
     bends = []
     for m in (param, cad):
-        sim = build_simulator(m, sim_cfg)
-        bends.append(abs(segment_bend_deg(sim.static_solve(u, tol=1e-6), m, 0, plan.mesh.geometry)))
+        sim = build_simulator(m)
+        bends.append(abs(segment_bend_deg(sim.static_solve(u, tol=1e-6), m, 0, g)))
     out.update(a_high=cal["amplitude_high"], bend_param=bends[0], bend_cad=bends[1], bend_rel=abs(bends[1] / bends[0] - 1))
     return out

@@ -15,21 +15,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import GeometryConfig, MeshConfig
 from ..errors import InvalidArgument
+from .params import EelGeometry, MeshSizes
 from .robot_mesh import RobotMesh, nodes_near, orient_tets, orient_tris_out_of_cavity
 
 REGIONS = ("silicone", "layer", "couple")
 SILICONE, LAYER, COUPLE = 0, 1, 2
 
 
-def section_scale(x: np.ndarray | float, g: GeometryConfig) -> np.ndarray | float:
+def section_scale(x: np.ndarray | float, g: EelGeometry) -> np.ndarray | float:
     """Section scale factor at x: 1 on the body, linear taper on the tail."""
     t = np.clip((np.asarray(x, float) - g.tail_taper_start) / (-g.length - g.tail_taper_start), 0.0, 1.0)
     return 1.0 - (1.0 - g.tail_tip_scale) * t
 
 
-def chamber_boxes(g: GeometryConfig) -> list[tuple[float, float, float, float, float, float]]:
+def chamber_boxes(g: EelGeometry) -> list[tuple[float, float, float, float, float, float]]:
     """(x0, x1, y0, y1, z0, z1) of each chamber, in input order 0..5."""
     boxes = []
     z0, z1 = g.chamber_z_min, g.width / 2 - g.wall
@@ -42,7 +42,7 @@ def chamber_boxes(g: GeometryConfig) -> list[tuple[float, float, float, float, f
     return boxes
 
 
-def layer_spans(g: GeometryConfig) -> list[tuple[float, float]]:
+def layer_spans(g: EelGeometry) -> list[tuple[float, float]]:
     """x-ranges of the strain-limiting layer: the segments minus the couples."""
     spans = []
     for lo, hi in g.segments:
@@ -93,14 +93,14 @@ def _prism(occ, x0: float, x1: float, h: float, w: float, rc: float, scale0: flo
     return [t for d, t in out if d == 3][0]
 
 
-def rib_spans(xa: float, xb: float, g: GeometryConfig) -> list[tuple[float, float]]:
+def rib_spans(xa: float, xb: float, g: EelGeometry) -> list[tuple[float, float]]:
     """x-ranges of the ribs of a chamber spanning [xa, xb]: equal slots between equal ribs."""
     n, t = g.chamber_ribs, g.rib_thickness
     slot = (xb - xa - n * t) / (n + 1)
     return [(xa + (i + 1) * slot + i * t, xa + (i + 1) * (slot + t)) for i in range(n)]
 
 
-def _cut_ribs(occ, cavity: list, xa: float, xb: float, g: GeometryConfig) -> list:
+def _cut_ribs(occ, cavity: list, xa: float, xb: float, g: EelGeometry) -> list:
     """The cavity with the ribs removed (``chamber_ribs + 1`` slot solids)."""
     if not g.chamber_ribs:
         return cavity
@@ -110,7 +110,7 @@ def _cut_ribs(occ, cavity: list, xa: float, xb: float, g: GeometryConfig) -> lis
     return slots
 
 
-def chamber_solids(occ, g: GeometryConfig) -> list[list[tuple[int, int]]]:
+def chamber_solids(occ, g: EelGeometry) -> list[list[tuple[int, int]]]:
     """The cavity of each chamber (in input order) as OpenCASCADE solids: its slots between the ribs."""
     out = []
     hi_in, w_in, rc_in = g.height - 2 * g.wall, g.width - 2 * g.wall, max(g.corner_radius - g.wall, 0.0)
@@ -125,7 +125,7 @@ def chamber_solids(occ, g: GeometryConfig) -> list[list[tuple[int, int]]]:
     return out
 
 
-def body_pieces(occ, g: GeometryConfig) -> dict[int, int]:
+def body_pieces(occ, g: EelGeometry) -> dict[int, int]:
     """Build the eel's body with its cavities cut, split into couples, layer slabs and silicone.
 
     Returns
@@ -160,11 +160,24 @@ def body_pieces(occ, g: GeometryConfig) -> dict[int, int]:
     return vol_region
 
 
-def build_mesh(cfg: MeshConfig, verbose: bool = False) -> RobotMesh:
-    """Build the eel in gmsh and mesh it with linear tetrahedra."""
+def build_mesh(g: EelGeometry = EelGeometry(), sizes: MeshSizes = MeshSizes(), verbose: bool = False) -> RobotMesh:
+    """Build the eel in gmsh and mesh it with linear tetrahedra.
+
+    Returns
+    -------
+    RobotMesh
+        The eel: regions silicone / layer / couple, six chambers in three antagonistic
+        pairs, two pivot nodes, ``sizes.n_control_points`` dorsal output points (x, z).
+
+    Examples
+    --------
+    >>> from eelrom.robot.params import MeshSizes
+    >>> mesh = build_mesh(sizes=MeshSizes(size=120.0, size_chamber=60.0))  # doctest: +SKIP
+    >>> mesh.n_inputs  # doctest: +SKIP
+    6
+    """
     from .gmsh_mesh import gmsh_model, read_mesh, set_sizes
 
-    g = cfg.geometry
     with gmsh_model("eel", verbose) as gmsh:
         occ = gmsh.model.occ
         vol_region = body_pieces(occ, g)
@@ -182,25 +195,30 @@ def build_mesh(cfg: MeshConfig, verbose: bool = False) -> RobotMesh:
             raise InvalidArgument(f"geometry error: could not find the {2 * len(g.segments)} chamber cavities; "
                               "check the chamber and wall sizes")
 
-        set_sizes(gmsh, list(surf_chamber), cfg.size, cfg.size_chamber, cfg.refine_distance, cfg.optimize)
+        set_sizes(gmsh, list(surf_chamber), sizes.size, sizes.size_chamber, sizes.refine_distance, sizes.optimize)
         gmsh.model.mesh.generate(3)
         nodes, tets, region, tris, tri_ch, quality = read_mesh(gmsh, vol_region, surf_chamber)
-    return finish_mesh(nodes, tets, region, tris, tri_ch, cfg, quality)
+    return finish_mesh(nodes, tets, region, tris, tri_ch, g, sizes, quality)
 
 
 def finish_mesh(nodes: np.ndarray, tets: np.ndarray, region: np.ndarray, tris: np.ndarray,
-                tri_chamber: np.ndarray, cfg: MeshConfig, quality: np.ndarray | None = None) -> RobotMesh:
-    """The eel's robot: oriented elements and walls, two pivots, dorsal output points, chamber inputs in pairs."""
-    g = cfg.geometry
+                tri_chamber: np.ndarray, g: EelGeometry, sizes: MeshSizes,
+                quality: np.ndarray | None = None) -> RobotMesh:
+    """The eel's robot: oriented elements and walls, two pivots, dorsal output points, chamber inputs in pairs.
+
+    Returns
+    -------
+    RobotMesh
+    """
     tets = orient_tets(nodes, tets)
     tris = orient_tris_out_of_cavity(nodes, tets, tris)
     piv = nodes_near(nodes, [[g.pivot_x, g.height / 2, 0.0], [g.pivot_x, -g.height / 2, 0.0]], 1)[:, 0]
-    xs = np.linspace(0.0, -g.length, cfg.n_control_points)
+    xs = np.linspace(0.0, -g.length, sizes.n_control_points)
     cps = np.stack([xs, g.height / 2 * section_scale(xs, g), np.zeros_like(xs)], axis=1)
     n_chambers = 2 * len(g.segments)
     return RobotMesh(nodes=nodes, tets=tets, region=region.astype(np.int8), region_names=REGIONS, tris=tris,
                      tri_chamber=tri_chamber.astype(np.int8), fixed_nodes=np.asarray(piv, dtype=np.int64),
-                     output_points=cps, output_nodes=nodes_near(nodes, cps, cfg.nodes_per_point),
+                     output_points=cps, output_nodes=nodes_near(nodes, cps, sizes.nodes_per_point),
                      output_axes=np.array([0, 2]), chamber_inputs=np.eye(n_chambers),
                      input_pairs=np.arange(n_chambers).reshape(-1, 2), input_lower=np.full(n_chambers, -np.inf),
                      chamber_names=tuple(f"chamber{c}" for c in range(n_chambers)),

@@ -20,10 +20,10 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from ..config import IntegratorConfig
 from ..errors import SimulationDiverged
 from .fem import CorotationalModel
 from .linear_solve import GeneralLU, LinearSolver, openblas_controller
+from .params import Integrator
 from .pressure import pressure_force
 
 
@@ -46,14 +46,14 @@ class Simulator:
     model : CorotationalModel
     tris : (T, 3) chamber wall triangles (normals out of the cavity)
     tri_chamber : (T,) chamber index of each triangle
-    integrator : IntegratorConfig
+    integrator : Integrator
     chamber_inputs : (C, m) chamber pressures per unit input; None: one input per chamber
     """
 
     model: CorotationalModel
     tris: np.ndarray
     tri_chamber: np.ndarray
-    integrator: IntegratorConfig = field(default_factory=IntegratorConfig)
+    integrator: Integrator = field(default_factory=Integrator)
     chamber_inputs: np.ndarray | None = None
 
     def __post_init__(self):

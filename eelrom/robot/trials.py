@@ -14,9 +14,9 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import MaterialConfig, SimulateConfig, TrialsConfig
 from ..errors import InvalidArgument, NumericalFailure, SimulationDiverged
 from .fem import CorotationalModel
+from .params import Dataset, Integrator, Material
 from .robot_mesh import RobotMesh, node_masses, tet_volumes
 from .simulator import Simulator
 
@@ -25,7 +25,7 @@ AMPLITUDE_PATTERNS = (("L", 0, 0), (0, "L", 0), (0, 0, "L"), ("L", "L", "L"),
                       ("H", 0, 0), (0, "H", 0), (0, 0, "H"), ("H", "H", "H"))
 
 
-def trial_parameters(trial: int, cfg: TrialsConfig) -> tuple[float, tuple]:
+def trial_parameters(trial: int, cfg: Dataset) -> tuple[float, tuple]:
     """Frequency (Hz) and amplitudes of a trial: Table I's pattern (such as ``("L", 0, 0)``), or the
     schedule entry's amplitudes in units of A_H."""
     if cfg.schedule:
@@ -39,7 +39,7 @@ def trial_parameters(trial: int, cfg: TrialsConfig) -> tuple[float, tuple]:
     return cfg.frequencies[col], AMPLITUDE_PATTERNS[row]
 
 
-def trial_inputs(trial: int, a_high: float, cfg: TrialsConfig, steps: int, dt: float,
+def trial_inputs(trial: int, a_high: float, cfg: Dataset, steps: int, dt: float,
                  n_inputs: int = 6) -> np.ndarray:
     """Inputs (m, steps + 1) in kPa for one trial.
 
@@ -90,7 +90,7 @@ def csv_inputs(path: str, t: np.ndarray, n_inputs: int, trial: int) -> np.ndarra
     return np.stack([np.interp(t, data[:, 0], data[:, 1 + j]) for j in range(n_inputs)])
 
 
-def build_model(mesh: RobotMesh, material: MaterialConfig, rotation: str = "polar",
+def build_model(mesh: RobotMesh, material: Material, rotation: str = "polar",
                 tangent: str = "projected") -> CorotationalModel:
     """The corotational model of the robot: moduli per region, lumped mass, fixed set held.
 
@@ -113,9 +113,16 @@ def build_model(mesh: RobotMesh, material: MaterialConfig, rotation: str = "pola
                              tangent)
 
 
-def build_simulator(mesh: RobotMesh, cfg: SimulateConfig) -> Simulator:
-    model = build_model(mesh, cfg.material, cfg.integrator.rotation, cfg.integrator.tangent)
-    return Simulator(model, mesh.tris, mesh.tri_chamber.astype(np.int64), cfg.integrator,
+def build_simulator(mesh: RobotMesh, material: Material = Material(),
+                    integrator: Integrator = Integrator()) -> Simulator:
+    """The robot's simulator at rest: its model (:func:`build_model`) stepped by ``integrator``.
+
+    Returns
+    -------
+    Simulator
+    """
+    model = build_model(mesh, material, integrator.rotation, integrator.tangent)
+    return Simulator(model, mesh.tris, mesh.tri_chamber.astype(np.int64), integrator,
                      chamber_inputs=mesh.chamber_inputs)
 
 

@@ -178,7 +178,7 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
                             "controller": cfg["controller"], "reference_spec": spec, "u_max": u_max})
         return
     setup = time.perf_counter() - t0
-    sim = build_simulator(mesh, sim_cfg)
+    sim = build_simulator(mesh, sim_cfg.material.params(), sim_cfg.integrator.params())
     plant = FullOrderPlant(sim, output_matrix(mesh), y_neutral)
     # the artifact is open (as a temporary) while the loop runs, so `eelrom status` shows how far it is
     with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()}, force=force) as w:

@@ -23,7 +23,7 @@ def make_mesh(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], 
     else:
         from ..robot.geometry import build_mesh
 
-        mesh = build_mesh(cfg)
+        mesh = build_mesh(cfg.geometry.params(), cfg.params())
     with store.writer(job.ref, config=job.config, force=force) as w:
         write_mesh(w, mesh)
         w.attrs["summary"] = mesh_summary(mesh)
@@ -64,21 +64,20 @@ def load_mesh(art: Artifact):
 
 
 def make_calibration(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
-    from ..config import IntegratorConfig
     from ..robot.trials import build_simulator, calibrate_high_amplitude, robot_calibration
     from ..robot_file import Calibration
 
     mesh_art = store.open(job.upstream["mesh"])
     mesh = load_mesh(mesh_art)
     cfg = job.config
-    sim_cfg = SimulateConfig(material=cfg.get("material", {}), integrator=IntegratorConfig(rotation="polar"))
-    sim = build_simulator(mesh, sim_cfg)
+    material = SimulateConfig(material=cfg.get("material", {})).material.params()
+    sim = build_simulator(mesh, material)
     try:
         if "robot_calibration" in cfg:
             result = robot_calibration(sim, mesh, Calibration.model_validate(cfg["robot_calibration"]),
                                        cfg["unit_mm"], cfg["size_mm"], log=log)
         else:
-            geometry = MeshConfig.model_validate(mesh_art.config).geometry
+            geometry = MeshConfig.model_validate(mesh_art.config).geometry.params()
             result = calibrate_high_amplitude(sim, mesh, geometry, cfg["target_bend_deg"], log=log)
     except SimulationDiverged as exc:
         raise EelromError(f"calibration failed: {exc}") from None
@@ -110,7 +109,7 @@ def make_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str],
         raise EelromError(f"u_max = {u_max:.4g} kPa (from A_H = {a_high:.4g} kPa) exceeds "
                           f"trials.pressure_limit = {cfg.trials.pressure_limit:g} kPa")
     steps, dt = cfg.steps, cfg.integrator.dt
-    u = trial_inputs(trial, a_high, cfg.trials, steps, dt, mesh.n_inputs)
+    u = trial_inputs(trial, a_high, cfg.trials.params(), steps, dt, mesh.n_inputs)
     low = np.flatnonzero(u.min(axis=1) < mesh.input_lower - 1e-9 * max(a_high, 1e-30))
     if len(low):
         i = int(low[0])
@@ -120,7 +119,7 @@ def make_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str],
         if not np.allclose(u[b], -u[a]):
             raise EelromError(f"trial {trial} drives inputs {a} and {b}, an antagonistic pair, with u_{b} != -u_{a}; "
                               f"give input {b} minus input {a}'s amplitude and the same phase")
-    sim = build_simulator(mesh, cfg)
+    sim = build_simulator(mesh, cfg.material.params(), cfg.integrator.params())
     c_out = output_matrix(mesh)
     n = sim.model.n_dof
     x_neutral = sim.state.x.copy()
@@ -150,7 +149,7 @@ def make_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str],
                 start = (k + 1) - j
                 states[:, start:k + 2] = buf[:, : j + 1]
                 w.progress(k + 1, steps)
-        f, pattern = trial_parameters(trial, cfg.trials)
+        f, pattern = trial_parameters(trial, cfg.trials.params())
         w.write("inputs", u, ("input", "time"))
         w.write("outputs", outputs, ("output", "time"))
         w.write("time", np.arange(steps + 1) * dt, ("time",))
