@@ -57,3 +57,46 @@ def test_the_api_reference_builds_without_warnings(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     pages = {p.name for p in (tmp_path / "html" / "generated").glob("*.html")}
     assert {"eelrom.control.mpc.html", "eelrom.rom.lopinf.html", "eelrom.robot_file.html"} <= pages
+
+
+LIBRARY = ("eelrom.rom", "eelrom.estimation", "eelrom.control", "eelrom.robot.params")
+
+
+def _library_callables():
+    """(name, object) of every public function and method the library packages export."""
+    import importlib
+    import inspect
+
+    for pkg in LIBRARY:
+        mod = importlib.import_module(pkg)
+        for name in getattr(mod, "__all__", [n for n in vars(mod) if not n.startswith("_")]):
+            obj = getattr(mod, name)
+            if inspect.isfunction(obj):
+                yield f"{pkg}.{name}", obj
+            elif inspect.isclass(obj) and obj.__module__.startswith("eelrom"):
+                yield f"{pkg}.{name}", obj
+                for attr, member in vars(obj).items():
+                    if not attr.startswith("_") and (inspect.isfunction(member) or isinstance(member, property)):
+                        yield f"{pkg}.{name}.{attr}", member
+
+
+def test_every_library_function_has_returns_and_an_example_that_runs():
+    """The library API (the packages' ``__all__``): each function and method documents what it returns
+    and shows one example; the examples run as doctests."""
+    import doctest
+    import inspect
+
+    flags = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
+    missing, finder, runner = [], doctest.DocTestFinder(recurse=False), doctest.DocTestRunner(optionflags=flags)
+    for qual, obj in _library_callables():
+        doc = inspect.getdoc(obj.fget if isinstance(obj, property) else obj) or ""
+        fn = obj.fget if isinstance(obj, property) else obj
+        returns_something = inspect.signature(fn).return_annotation not in (None, "None")
+        if not isinstance(obj, property) and inspect.isfunction(fn) and returns_something and "Returns\n-------" not in doc:
+            missing.append(f"{qual}: no Returns section")
+        if not isinstance(obj, property) and ">>>" not in doc:
+            missing.append(f"{qual}: no example")
+        for test in finder.find(fn, qual, globs={**vars(inspect.getmodule(fn)), "np": np}):
+            runner.run(test)
+    assert not missing, "\n".join(missing)
+    assert runner.failures == 0 and runner.tries > 0

@@ -51,6 +51,14 @@ def antagonistic_map(m: int, pairs=None) -> np.ndarray:
     Returns
     -------
     (m, m - k) float
+
+    Examples
+    --------
+    >>> antagonistic_map(4)
+    array([[ 1.,  0.],
+           [-1.,  0.],
+           [ 0.,  1.],
+           [ 0., -1.]])
     """
     if pairs is None:
         if m % 2:
@@ -239,6 +247,17 @@ class MPC:
     antagonistic : optimize only the independent channels of the antagonistic ``input_pairs``
     input_pairs : (k, 2) antagonistic pairs (a, b), ``u_b = -u_a``; None: (0, 1), (2, 3), ...
     u_min : (m,) lowest value of each input (``-inf``: ``-u_max``); an input in a pair takes ``-u_max``
+
+    Examples
+    --------
+    >>> from eelrom.rom import LinearROM
+    >>> rom = LinearROM(A=[[0.9]], B=[[0.1, -0.1]], C=[[1.0]], D=np.zeros((1, 2)), dt=0.01)  # one antagonistic pair
+    >>> mpc = MPC(rom, horizon=20, output_weights=1.0, input_weight=1e-4, rate_weight=0.0, u_max=2.0)
+    >>> x0, yref, u_prev = np.zeros(1), np.ones((1, 20)), np.zeros(2)
+    >>> plan = mpc.solve(x0, yref, u_prev)  # (m, T): a step of 1 needs the bound at first
+    >>> plan[:, :2]
+    array([[ 2.,  2.],
+           [-2., -2.]])
     """
 
     #: above this size of H the QP's products H v go through the model: a dense H that fits one
@@ -318,7 +337,22 @@ class MPC:
         """``H v`` (n,) through the model instead of the dense H: the plan's outputs by a forward
         simulation, ``Gamma^T Q`` by the adjoint recursion, and the block-diagonal and
         block-tridiagonal input terms. O(T (r^2 + p r)) operations on a few kB, where ``H @ v`` reads
-        all of H (18 MB at T = 499), which the QP did several times per iteration."""
+        all of H (18 MB at T = 499), which the QP did several times per iteration.
+
+        Returns
+        -------
+        (n,) array
+
+        Examples
+        --------
+        >>> from eelrom.rom import LinearROM
+        >>> rom = LinearROM(A=[[0.9]], B=[[0.1, -0.1]], C=[[1.0]], D=np.zeros((1, 2)), dt=0.01)  # one antagonistic pair
+        >>> mpc = MPC(rom, horizon=20, output_weights=1.0, input_weight=1e-4, rate_weight=0.0, u_max=2.0)
+        >>> x0, yref, u_prev = np.zeros(1), np.ones((1, 20)), np.zeros(2)
+        >>> v = np.ones(mpc.H.shape[0])
+        >>> bool(np.allclose(mpc.hessian_product(v), mpc.H @ v))
+        True
+        """
         w = v.reshape(self.n_blocks, self.nw)
         y = _forced_outputs(self._a, self._bt, self._c, w, self.T)
         if self.has_d:
@@ -333,14 +367,45 @@ class MPC:
         return 2 * g.ravel()
 
     def gradient(self, x0: np.ndarray, yref: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
-        """Linear term f (n,) of the QP for this step."""
+        """Linear term f (n,) of the QP for this step.
+
+        Returns
+        -------
+        (n,) array
+            ``n = n_blocks * nw``: the independent channels over the plan's input blocks.
+
+        Examples
+        --------
+        >>> from eelrom.rom import LinearROM
+        >>> rom = LinearROM(A=[[0.9]], B=[[0.1, -0.1]], C=[[1.0]], D=np.zeros((1, 2)), dt=0.01)  # one antagonistic pair
+        >>> mpc = MPC(rom, horizon=20, output_weights=1.0, input_weight=1e-4, rate_weight=0.0, u_max=2.0)
+        >>> x0, yref, u_prev = np.zeros(1), np.ones((1, 20)), np.zeros(2)
+        >>> mpc.gradient(x0, yref, u_prev).shape
+        (20,)
+        """
         w_prev = np.linalg.lstsq(self.input_map, np.asarray(u_prev, float), rcond=None)[0]
         f = self.fx @ x0 - self._gamma_t_q(yref)
         f[: self.nw] -= self.rate_first @ w_prev
         return 2 * f
 
     def objective(self, u: np.ndarray, x0: np.ndarray, yref: np.ndarray, u_prev: np.ndarray) -> float:
-        """The MPC cost of a plan ``u`` (m, T), or (m, T+1) when D != 0, by direct simulation."""
+        """The MPC cost of a plan ``u`` (m, T), or (m, T+1) when D != 0, by direct simulation.
+
+        Returns
+        -------
+        float
+
+        Examples
+        --------
+        >>> from eelrom.rom import LinearROM
+        >>> rom = LinearROM(A=[[0.9]], B=[[0.1, -0.1]], C=[[1.0]], D=np.zeros((1, 2)), dt=0.01)  # one antagonistic pair
+        >>> mpc = MPC(rom, horizon=20, output_weights=1.0, input_weight=1e-4, rate_weight=0.0, u_max=2.0)
+        >>> x0, yref, u_prev = np.zeros(1), np.ones((1, 20)), np.zeros(2)
+        >>> plan = mpc.solve(x0, yref, u_prev)
+        >>> w, f = plan[0], mpc.gradient(x0, yref, u_prev)  # the QP's value differs by the constant |y*|^2_Wy
+        >>> bool(np.isclose(mpc.objective(plan, x0, yref, u_prev), 0.5 * w @ mpc.H @ w + f @ w + 20.0))
+        True
+        """
         rom = self.rom
         x = np.asarray(x0, float)
         prev = np.asarray(u_prev, float)
@@ -362,6 +427,21 @@ class MPC:
 
         On a solver failure the previous plan shifted by one step is returned and
         counted in ``stats.failures``.
+
+        Returns
+        -------
+        (m, T) array
+            Within the bounds and the antagonistic map; ``last_full`` also holds ``u_T`` when D != 0.
+
+        Examples
+        --------
+        >>> from eelrom.rom import LinearROM
+        >>> rom = LinearROM(A=[[0.9]], B=[[0.1, -0.1]], C=[[1.0]], D=np.zeros((1, 2)), dt=0.01)  # one antagonistic pair
+        >>> mpc = MPC(rom, horizon=20, output_weights=1.0, input_weight=1e-4, rate_weight=0.0, u_max=2.0)
+        >>> x0, yref, u_prev = np.zeros(1), np.ones((1, 20)), np.zeros(2)
+        >>> plan = mpc.solve(x0, yref, u_prev)
+        >>> plan.shape, bool(np.allclose(plan[1], -plan[0])), float(np.abs(plan).max())
+        ((2, 20), True, 2.0)
         """
         yref = np.asarray(yref, float)
         if yref.shape != (self.rom.p, self.T):

@@ -25,6 +25,17 @@ def outside_fraction(inputs: np.ndarray, basis: np.ndarray) -> float:
     """``||(I - Q Q^T) U||_F / ||U||_F``: the share of an input history U (m, K) outside span(Q), Q (m, k).
 
     0 for an all-zero input.
+
+    Returns
+    -------
+    float
+        In [0, 1].
+
+    Examples
+    --------
+    >>> q = np.array([[-1.0], [1.0], [0.0]]) / np.sqrt(2)  # the span of one antagonistic pair's inputs
+    >>> round(outside_fraction(np.array([[1.0], [0.0], [1.0]]), q), 4)
+    0.866
     """
     u = np.asarray(inputs, float)
     norm = np.linalg.norm(u)
@@ -34,5 +45,15 @@ def outside_fraction(inputs: np.ndarray, basis: np.ndarray) -> float:
 
 
 def coverage(fraction: float) -> str:
-    """'inside' or 'outside' the training span, for a share :func:`outside_fraction` of an input."""
+    """'inside' or 'outside' the training span, for a share :func:`outside_fraction` of an input.
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> coverage(0.5), coverage(0.001)
+    ('outside', 'inside')
+    """
     return "outside" if fraction > OUTSIDE else "inside"

@@ -8,7 +8,19 @@ from ..rom.base import LinearROM
 
 
 def open_loop(rom: LinearROM, inputs: np.ndarray) -> np.ndarray:
-    """Predicted outputs (p, K) from the inputs alone, ``x_0 = 0``."""
+    """Predicted outputs (p, K) from the inputs alone, ``x_0 = 0``.
+
+    Returns
+    -------
+    (p, K) array
+
+    Examples
+    --------
+    >>> from eelrom.rom import LinearROM
+    >>> rom = LinearROM(A=np.diag([0.9, 0.8]), B=[[1.0], [1.0]], C=[[1.0, 1.0]], D=[[0.0]], dt=0.01)
+    >>> open_loop(rom, np.ones((1, 4)))
+    array([[0.  , 2.  , 3.7 , 5.15]])
+    """
     return rom.simulate(inputs)
 
 
@@ -28,6 +40,17 @@ def closed_loop(rom: LinearROM, inputs: np.ndarray, outputs: np.ndarray, gain: n
     -------
     estimate : (p, K)
     states : (r, K), only when ``return_states``
+
+    Examples
+    --------
+    >>> from eelrom.rom import LinearROM
+    >>> rom = LinearROM(A=np.diag([0.9, 0.8]), B=[[1.0], [1.0]], C=[[1.0, 1.0]], D=[[0.0]], dt=0.01)
+    >>> u = np.ones((1, 20))
+    >>> y = rom.simulate(u, x0=[1.0, -2.0])  # measured from a state the open loop does not know
+    >>> from eelrom.estimation import luenberger_gain
+    >>> estimate = closed_loop(rom, u, y, luenberger_gain(rom, [0.1, 0.2]))
+    >>> bool(abs(estimate[0, -1] - y[0, -1]) < 1e-6)
+    True
     """
     a, b, c, d = rom.A, rom.B, rom.C, rom.D
     k = inputs.shape[1]
@@ -45,7 +68,17 @@ def closed_loop(rom: LinearROM, inputs: np.ndarray, outputs: np.ndarray, gain: n
 
 
 def relative_error(truth: np.ndarray, estimate: np.ndarray) -> float:
-    """``||Y - Y~||_F / ||Y||_F`` (1 for the zero predictor)."""
+    """``||Y - Y~||_F / ||Y||_F`` (1 for the zero predictor).
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> relative_error(np.array([[3.0, 4.0]]), np.array([[3.0, 3.0]]))
+    0.2
+    """
     return float(np.linalg.norm(truth - estimate) / np.linalg.norm(truth))
 
 

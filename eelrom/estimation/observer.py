@@ -17,7 +17,17 @@ from ..rom.linalg import numerical_rank
 
 
 def default_poles(r: int, low: float = -0.5, high: float = 0.5) -> np.ndarray:
-    """The study's choice: r real poles evenly spaced in [low, high]."""
+    """The study's choice: r real poles evenly spaced in [low, high].
+
+    Returns
+    -------
+    (r,) array
+
+    Examples
+    --------
+    >>> default_poles(3)
+    array([-0.5,  0. ,  0.5])
+    """
     return np.linspace(low, high, r) if r > 1 else np.array([0.5 * (low + high)])
 
 
@@ -30,9 +40,23 @@ def luenberger_gain(rom: LinearROM, poles=None, tol: float = 1e-6) -> np.ndarray
 
     Raises
     ------
-    EelromError
+    InvalidArgument
+        If the number of poles is not the ROM's dimension.
+    NumericalFailure
         If the poles cannot be placed (unobservable modes, or a pole repeated more
         often than the rank of C).
+
+    Returns
+    -------
+    (r, p) array
+
+    Examples
+    --------
+    >>> from eelrom.rom import LinearROM
+    >>> rom = LinearROM(A=np.diag([0.9, 0.8]), B=[[1.0], [1.0]], C=[[1.0, 1.0]], D=[[0.0]], dt=0.01)
+    >>> gain = luenberger_gain(rom, [0.1, 0.2])
+    >>> np.sort(np.linalg.eigvals(rom.A - gain @ rom.C)).round(12)
+    array([0.1, 0.2])
     """
     a, c = rom.A, rom.C
     r = a.shape[0]
@@ -106,6 +130,19 @@ def kalman_gain(rom: LinearROM, process_noise, measurement_noise) -> np.ndarray:
     ----------
     process_noise : (r, r) covariance Q, or a scalar times the identity
     measurement_noise : (p, p) covariance R, or a scalar times the identity
+
+    Returns
+    -------
+    (r, p) array
+        ``A - L C`` is stable for a detectable ROM.
+
+    Examples
+    --------
+    >>> from eelrom.rom import LinearROM
+    >>> rom = LinearROM(A=np.diag([0.9, 0.8]), B=[[1.0], [1.0]], C=[[1.0, 1.0]], D=[[0.0]], dt=0.01)
+    >>> gain = kalman_gain(rom, process_noise=1e-2, measurement_noise=1.0)
+    >>> bool(np.abs(np.linalg.eigvals(rom.A - gain @ rom.C)).max() < 1)
+    True
     """
     a, c = rom.A, rom.C
     q = np.asarray(process_noise, float)

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+__all__ = ["EelGeometry", "MeshSizes", "Material", "Integrator", "ScheduledTrial", "Dataset", "frozen"]
+
 
 @dataclass(frozen=True)
 class EelGeometry:
@@ -26,6 +28,11 @@ class EelGeometry:
     (``|z| >= chamber_z_min``, inset ``wall`` from the skin, split by ``chamber_ribs``
     ribs) either side of a strain-limiting layer ``|z| < layer_half_thickness``. The two
     pivot nodes sit at ``x = pivot_x`` on the dorsal and ventral skin.
+
+    Examples
+    --------
+    >>> EelGeometry().length, len(EelGeometry().segments)
+    (1117.0, 3)
     """
 
     length: float = 1117.0
@@ -52,6 +59,11 @@ class MeshSizes:
     ``size`` away from the chambers, ``size_chamber`` on their walls, growing back over
     ``refine_distance``; ``n_control_points`` dorsal output points from head to tail tip,
     each the mean of its ``nodes_per_point`` nearest nodes.
+
+    Examples
+    --------
+    >>> MeshSizes(size=90.0).size_chamber
+    20.0
     """
 
     size: float = 40.0
@@ -65,7 +77,13 @@ class MeshSizes:
 @dataclass(frozen=True)
 class Material:
     """Young's moduli per region (kPa), one Poisson ratio, and the mass: ``total_mass`` (kg)
-    lumped uniformly over the nodes, or ``density`` (kg/mm^3) when ``total_mass`` is None."""
+    lumped uniformly over the nodes, or ``density`` (kg/mm^3) when ``total_mass`` is None.
+
+    Examples
+    --------
+    >>> Material().young_layer / Material().young_silicone
+    12.5
+    """
 
     young_silicone: float = 2.0e3
     young_layer: float = 25.0e3
@@ -99,6 +117,11 @@ class Integrator:
     warp_preconditioner : rotate the stored factor to the current nodal frames
     cg_max_iterations : sofa_cg's iteration cap
     gravity : (3,) acceleration (mm/s^2)
+
+    Examples
+    --------
+    >>> Integrator(tol=1e-6).tol, Integrator().rayleigh_mass
+    (1e-06, 0.0)
     """
 
     dt: float = 0.01
@@ -124,7 +147,13 @@ class Integrator:
 class ScheduledTrial:
     """One trial of a schedule: ``u_j(t) = A_H (offset_j + amplitude_j sin(2 pi frequency t +
     phase_j))`` (amplitudes and offsets in units of A_H, phases in deg), or the inputs read from
-    the CSV file ``csv`` (``time, u_0, u_1, ...`` in s and kPa, a header row)."""
+    the CSV file ``csv`` (``time, u_0, u_1, ...`` in s and kPa, a header row).
+
+    Examples
+    --------
+    >>> ScheduledTrial(frequency=0.5, amplitude=(1.0, -1.0)).phase_deg is None
+    True
+    """
 
     frequency: float | None = None
     amplitude: tuple[float, ...] | None = None
@@ -137,7 +166,13 @@ class ScheduledTrial:
 class Dataset:
     """The dataset's inputs: Table I (``frequencies`` x 8 amplitude patterns on three
     antagonistic pairs, segment phases ``phases_deg``, A_L = ``low_ratio`` A_H), or a
-    ``schedule``, one trial per entry."""
+    ``schedule``, one trial per entry.
+
+    Examples
+    --------
+    >>> len(Dataset().frequencies) * 8  # Table I's trials
+    40
+    """
 
     schedule: tuple[ScheduledTrial, ...] | None = None
     frequencies: tuple[float, ...] = (0.1, 0.3, 0.5, 1.0, 1.5)

@@ -32,6 +32,12 @@ def zero_order_hold(ac: np.ndarray, bc: np.ndarray, dt: float) -> tuple[np.ndarr
     -------
     ad : (r, r)
     bd : (r, m)
+
+    Examples
+    --------
+    >>> ad, bd = zero_order_hold([[-1.0]], [[1.0]], 0.1)  # x' = -x + u
+    >>> bool(np.isclose(ad[0, 0], np.exp(-0.1))), bool(np.isclose(bd[0, 0], 1 - np.exp(-0.1)))
+    (True, True)
     """
     ac = np.atleast_2d(np.asarray(ac, float))
     bc = np.asarray(bc, float).reshape(ac.shape[0], -1)
@@ -51,6 +57,16 @@ def input_span(inputs: Iterable[np.ndarray], rtol: float = 1e-6) -> np.ndarray:
     inputs : iterable of (m, K_i) input histories
     rtol : singular values of the stacked inputs (m, sum K_i) above ``rtol`` times the
         largest count; k is their number (0 for all-zero inputs)
+
+    Returns
+    -------
+    (m, k) array
+
+    Examples
+    --------
+    >>> s = np.sin(0.1 * np.arange(100))
+    >>> input_span([np.vstack([s, -s, 0 * s])]).round(4).T  # one antagonistic pair, driven
+    array([[-0.7071,  0.7071,  0.    ]])
     """
     u = np.hstack([np.asarray(x, float) for x in inputs])
     q, s, _ = np.linalg.svd(u, full_matrices=False)
@@ -90,6 +106,12 @@ class LinearROM:
         'lopinf', 'dmdc' or 'era'.
     metadata : dict
         Training details (trials, basis size, solver residuals, ...).
+
+    Examples
+    --------
+    >>> rom = LinearROM(A=[[0.5]], B=[[1.0]], C=[[2.0]], D=[[0.0]], dt=0.1)
+    >>> rom.r, rom.m, rom.p
+    (1, 1, 1)
     """
 
     A: np.ndarray
@@ -109,14 +131,17 @@ class LinearROM:
 
     @property
     def r(self) -> int:
+        """The state dimension."""
         return self.A.shape[0]
 
     @property
     def m(self) -> int:
+        """The number of inputs."""
         return self.B.shape[1]
 
     @property
     def p(self) -> int:
+        """The number of outputs."""
         return self.C.shape[0]
 
     def simulate(self, inputs: np.ndarray, x0: np.ndarray | None = None, return_states: bool = False):
@@ -131,6 +156,12 @@ class LinearROM:
         -------
         outputs : (p, K)
         states : (r, K), only when ``return_states``
+
+        Examples
+        --------
+        >>> rom = LinearROM(A=[[0.5]], B=[[1.0]], C=[[2.0]], D=[[0.0]], dt=0.1)
+        >>> rom.simulate(np.ones((1, 4)))
+        array([[0. , 2. , 3. , 3.5]])
         """
         u = np.asarray(inputs, float).reshape(self.m, -1)
         k = u.shape[1]
@@ -143,7 +174,19 @@ class LinearROM:
         return (y, x) if return_states else y
 
     def markov_parameters(self, n: int) -> np.ndarray:
-        """``[D, CB, CAB, ..., CA^{n-2}B]`` as an array (n, p, m)."""
+        """``[D, CB, CAB, ..., CA^{n-2}B]`` as an array (n, p, m).
+
+        Returns
+        -------
+        (n, p, m) array
+            Entry ``i`` is the response at step ``i`` to a unit pulse at step 0.
+
+        Examples
+        --------
+        >>> rom = LinearROM(A=[[0.5]], B=[[1.0]], C=[[2.0]], D=[[0.0]], dt=0.1)
+        >>> rom.markov_parameters(3)[:, 0, 0]
+        array([0., 2., 1.])
+        """
         out = np.empty((n, self.p, self.m))
         out[0] = self.D
         ab = self.B.copy()
@@ -153,6 +196,18 @@ class LinearROM:
         return out
 
     def arrays(self) -> dict[str, np.ndarray]:
+        """The operators by name.
+
+        Returns
+        -------
+        dict
+            ``A``, ``B``, ``C``, ``D``.
+
+        Examples
+        --------
+        >>> sorted(LinearROM(A=[[0.5]], B=[[1.0]], C=[[2.0]], D=[[0.0]], dt=0.1).arrays())
+        ['A', 'B', 'C', 'D']
+        """
         return {"A": self.A, "B": self.B, "C": self.C, "D": self.D}
 
     def save(self, path) -> Path:

@@ -33,12 +33,31 @@ class PODBasis:
     ----------
     vectors : (n, k) orthonormal columns, by decreasing singular value
     values : (k,) singular values
+
+    Examples
+    --------
+    >>> from eelrom.rom import pod_basis
+    >>> rng = np.random.default_rng(0)
+    >>> x = rng.standard_normal((50, 3)) @ rng.standard_normal((3, 200))  # rank 3
+    >>> pod_basis([x[:, :100], x[:, 100:]], rank=5).vectors.shape  # the numerical rank caps it
+    (50, 3)
     """
 
     vectors: np.ndarray
     values: np.ndarray
 
     def truncate(self, r: int) -> np.ndarray:
+        """The first ``r`` vectors.
+
+        Returns
+        -------
+        (n, r) array
+
+        Examples
+        --------
+        >>> PODBasis(vectors=np.eye(4, 3), values=np.array([3.0, 2.0, 1.0])).truncate(2).shape
+        (4, 2)
+        """
         if r > self.vectors.shape[1]:
             raise InvalidArgument(f"the basis has {self.vectors.shape[1]} vectors, {r} requested")
         return self.vectors[:, :r]
@@ -62,6 +81,19 @@ def pod_basis(trials: Iterable[np.ndarray] | Sequence[Callable[[], np.ndarray]],
     per_trial_rank : columns kept per trial before the merge
     rtol : singular values below ``rtol * s_max`` are dropped (numerical rank; Gram-based
         singular values are accurate to about sqrt(machine eps) relative)
+
+    Returns
+    -------
+    PODBasis
+        At most ``rank`` vectors, fewer where the data's numerical rank is lower.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> x = rng.standard_normal((50, 3)) @ rng.standard_normal((3, 200))
+    >>> b = pod_basis([x[:, :100], x[:, 100:]], rank=2)
+    >>> bool(np.allclose(b.vectors.T @ b.vectors, np.eye(2)))
+    True
     """
     us = s = None
     keep = max(rank, per_trial_rank)

@@ -67,6 +67,23 @@ def fit_dmdc(states, inputs, outputs, *, r: int, dt: float, q: int | None = None
     are amplified by ``s_max / s_q``. The study's default keeps all of them down to
     ``rtol``; ``benchmarks/bench_dmdc_conditioning.py`` prints how far a round-off-size
     perturbation of the states moves the ROM at each q (docs/differences.md).
+
+    Returns
+    -------
+    LinearROM
+        ``metadata['omega_singular_values']``: the singular values of ``Omega`` the fit divided by.
+
+    Examples
+    --------
+    >>> from eelrom.rom import LinearROM, zero_order_hold
+    >>> k = 40.0 * np.array([[2.0, -1.0], [-1.0, 1.0]])  # two masses in a chain, the second one driven
+    >>> ad, bd = zero_order_hold(np.block([[np.zeros((2, 2)), np.eye(2)], [-k, -0.05 * k]]), [[0], [0], [0], [1]], 0.01)
+    >>> plant = LinearROM(ad, bd, np.eye(2, 4), np.zeros((2, 1)), dt=0.01)  # outputs: the positions
+    >>> u = np.sin(2 * np.pi * 0.7 * np.arange(1000) * 0.01)[None, :]
+    >>> q, x = plant.simulate(u, return_states=True)  # the full state (4, 1000) makes DMDc exact
+    >>> rom = fit_dmdc(x, u, q, dt=0.01, r=4)
+    >>> bool(np.allclose(rom.simulate(u), q, atol=1e-8))
+    True
     """
     if snapshots not in ("positions", "velocity", "delay"):
         raise InvalidArgument(f"snapshots must be positions, velocity or delay, got {snapshots!r}")

@@ -168,6 +168,24 @@ def fit_lopinf(states, inputs, outputs, *, dt: float, r: int, basis: PODBasis | 
     dt : sampling time
     r : even ROM dimension
     basis : a precomputed POD basis of the same states (shared across a sweep)
+
+    Returns
+    -------
+    LinearROM
+        Discrete-time (zero-order hold of the fitted second-order model); ``metadata`` holds the
+        basis size, the operators' eigenvalue bounds and the solver's residuals.
+
+    Examples
+    --------
+    >>> from eelrom.rom import LinearROM, zero_order_hold
+    >>> k = 40.0 * np.array([[2.0, -1.0], [-1.0, 1.0]])  # two masses in a chain, the second one driven
+    >>> ad, bd = zero_order_hold(np.block([[np.zeros((2, 2)), np.eye(2)], [-k, -0.05 * k]]), [[0], [0], [0], [1]], 0.01)
+    >>> plant = LinearROM(ad, bd, np.eye(2, 4), np.zeros((2, 1)), dt=0.01)  # outputs: the positions
+    >>> u = np.sin(2 * np.pi * 0.7 * np.arange(1000) * 0.01)[None, :]
+    >>> q = plant.simulate(u)  # positions (2, 1000): LOpInf fits the second-order model from them
+    >>> rom = fit_lopinf(q, u, q, dt=0.01, r=4)
+    >>> bool(np.abs(rom.simulate(u) - q).max() < 0.05 * np.abs(q).max())
+    True
     """
     us, ys = (as_trial_list(a) for a in (inputs, outputs))
     check_dimension(r)
