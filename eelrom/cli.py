@@ -399,6 +399,114 @@ def example(name: Annotated[str, typer.Argument(help="finger | eel | eel-sofa")]
         out.print(f"wrote {path}", highlight=False)
 
 
+PlanArg = Annotated[Optional[Path], typer.Argument(help="plan YAML or name (default: the embedded quick plan)")]
+RunOpt = Annotated[Optional[str], typer.Option("--run", help="the control run's key (or its first characters; "
+                                               "eelrom status -a lists them)")]
+MethodOpt = Annotated[Optional[str], typer.Option("--method", help="choose the control run by its ROM's method")]
+ROpt = Annotated[Optional[int], typer.Option("--r", help="... and its dimension")]
+TrialOpt = Annotated[Optional[int], typer.Option("--trial", help="... and its feasible reference's trial")]
+EndpointOpt = Annotated[str, typer.Option("--endpoint", help="ZeroMQ endpoint; the default listens on this "
+                                          "machine only")]
+TokenOpt = Annotated[Optional[str], typer.Option("--token", envvar="EELROM_TOKEN",
+                                                 help="shared token every request must carry (or EELROM_TOKEN)")]
+
+
+CpuOpt = Annotated[Optional[int], typer.Option("--cpu", help="run on this CPU core alone (one thread)")]
+
+
+def _one_core(cpu: int | None) -> None:
+    """One BLAS/MKL thread (a control period is too short to share), pinned to ``cpu`` if given."""
+    import os
+
+    from threadpoolctl import threadpool_limits
+
+    for k in ("MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+        os.environ.setdefault(k, "1")
+    threadpool_limits(1)
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+        except (OSError, AttributeError) as exc:
+            raise ConfigError(f"--cpu {cpu}: cannot run on that core ({exc})") from None
+
+
+def _control_run(plan_file, set, store, run, method, r, trial):
+    from . import stages
+
+    plan = load_plan(plan_file, set)
+    st = ArtifactStore(store)
+    return st, stages.select_control_run(plan, run, method, r, trial)
+
+
+@app.command()
+def serve(plan_file: PlanArg = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, run: RunOpt = None,
+          method: MethodOpt = None, r: ROpt = None, trial: TrialOpt = None,
+          endpoint: EndpointOpt = "tcp://127.0.0.1:5555", token: TokenOpt = None,
+          silence: Annotated[float, typer.Option(help="seconds without a measurement before the plant "
+                                                 "counts as silent")] = 0.5,
+          cpu: CpuOpt = None, quiet: QuietOpt = False):
+    """Serve a control run's controller (ROM, observer, MPC, reference) to a plant in another process:
+    measurements in, inputs out, over ZeroMQ (docs/remote.md). Needs the run's ROM in the store."""
+    from .remote.server import ControllerServer, serve as serve_forever
+    from .stages import deployed_controller
+
+    server = None
+    try:
+        _one_core(cpu)
+        st, job = _control_run(plan_file, set, store, run, method, r, trial)
+        controller = deployed_controller(st, job)
+        log = (lambda s: None) if quiet else (lambda s: console.print(s, highlight=False, soft_wrap=True))
+        server = ControllerServer(controller, token=token, silence=silence, log=log)
+        if not quiet:
+            c = job.config["controller"]
+            console.print(f"serving {c['method']} r={c['r']} (run {job.ref.key}, T = {controller.mpc.T}, "
+                          f"dt = {controller.dt:g} s) at {endpoint}; Ctrl-C stops", highlight=False)
+        serve_forever(server, endpoint)
+    except EelromError as exc:
+        _fail(exc)
+    except KeyboardInterrupt:
+        console.print(f"stopped after {server.stats.measurements if server else 0} measurements", highlight=False)
+        raise typer.Exit(130)
+
+
+@app.command()
+def plant(plan_file: PlanArg = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, run: RunOpt = None,
+          method: MethodOpt = None, r: ROpt = None, trial: TrialOpt = None,
+          endpoint: EndpointOpt = "tcp://127.0.0.1:5555", token: TokenOpt = None,
+          steps: Annotated[Optional[int], typer.Option(help="ticks to run (default: the run's steps)")] = None,
+          pace: Annotated[bool, typer.Option(help="tick in real time at dt (--no-pace: back to back)")] = True,
+          timeout: Annotated[float, typer.Option(help="seconds to wait for each input")] = 1.0,
+          connect: Annotated[float, typer.Option(help="seconds to wait for the controller at the start")] = 60.0,
+          log: Annotated[Optional[Path], typer.Option(help="write the run's record to this NPZ file")] = None,
+          cpu: CpuOpt = None, quiet: QuietOpt = False):
+    """Run a control run's FEM robot as a plant in real time against `eelrom serve`: outputs out,
+    inputs in, with the round trip and every missed deadline recorded."""
+    from .remote.client import Client
+    from .remote.plant import run_paced
+    from .stages import measured_plant
+
+    try:
+        _one_core(cpu)
+        st, job = _control_run(plan_file, set, store, run, method, r, trial)
+        fem, dt = measured_plant(st, job)
+        client = Client(endpoint, token=token, timeout=timeout)
+        record = run_paced(fem, client, steps or job.config["mpc"]["steps"], dt, pace=pace, connect_seconds=connect)
+        client.close()
+    except EelromError as exc:
+        _fail(exc)
+    except KeyboardInterrupt:
+        _interrupted()
+    if log is not None:
+        np.savez(log, **{k: v for k, v in vars(record).items() if isinstance(v, np.ndarray)})
+    if not quiet:
+        s = record.summary()
+        out.print(f"{s['steps']} steps: round trip median {s['round_trip_ms_median']:.2f} ms, p99 "
+                  f"{s['round_trip_ms_p99']:.2f} ms; {s['missed']} missed deadlines, {s['overruns']} overruns "
+                  f"(plant step median {s['plant_step_ms_median']:.1f} ms), {s['safe']} safe inputs"
+                  + (f"; diverged at step {record.diverged_at}" if record.diverged_at is not None else ""),
+                  highlight=False)
+
+
 @app.callback(invoke_without_command=True)
 def _main(version: Annotated[bool, typer.Option("--version", help="print the version and exit")] = False):
     if version:

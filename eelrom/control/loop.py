@@ -1,27 +1,19 @@
-"""The closed loop: plant -> observer -> MPC -> plant, one step per sample.
+"""The closed loop: plant -> controller -> plant, one step per sample.
 
-At step k the observer's estimate ``x^_k`` (predictor form, built from outputs up
-to k-1) seeds the MPC with the reference ``y*_{k+1..k+T}`` and the previous input;
-the first planned input ``u_k`` drives the plant; then the observer takes ``y_k``:
-``x^_{k+1} = A x^_k + B u_k + L (y_k - C x^_k - D u_k)``. Outputs are centered.
-
-Optionally (``disturbance_gain`` g > 0, offset-free MPC) a constant output
-disturbance ``d`` is estimated from the observer's residual,
-``d^_{k+1} = d^_k + g (y_k - d^_k - C x^_k - D u_k)``; the observer then works on
-``y_k - d^_k`` and the MPC tracks ``y* - d^_k``. A ROM whose steady-state gain
-is wrong otherwise settles the plant into a constant offset (or winds its inputs
-up to the bound trying to remove one); the estimate of d gives the loop integral action.
+At step k the plant's centered outputs ``y_k`` go to the :class:`~eelrom.control.controller.Controller`
+(observer and MPC, with the reference ``y*_{k+1..k+T}``), and its input ``u_k`` drives the plant.
+The controller's docstring gives the observer timings and the optional disturbance estimate.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
 import numpy as np
 
 from ..errors import InvalidArgument, SimulationDiverged
+from .controller import Controller
 from .mpc import MPC
 
 
@@ -77,60 +69,32 @@ def run_closed_loop(plant: Plant, mpc: MPC, gain: np.ndarray, reference: np.ndar
 
     Parameters
     ----------
-    disturbance_gain : in [0, 1); 0 is the study's loop, > 0 adds the output-disturbance estimate above
-        (predictor timing only)
-    previous_input : "applied" (``u_{-1}`` of each solve is the input applied last step, the paper's
-        equations) or "zero" (the study's loop)
-    observer_timing : "predictor" (above) or "current": the estimate seeding step k is
-        ``x^_k = A x^_{k-1} + B u_{k-1} + L (y_k - C x^_{k-1} - D u_{k-1})`` from ``x^_{-1} = 0, u_{-1} = 0``,
-        the study's loop
+    disturbance_gain, previous_input, observer_timing : as :class:`~eelrom.control.controller.Controller`
+        (0, "applied", "predictor": the paper's equations; the study's loop: "zero", "current")
 
     Returns
     -------
     LoopLog ; ``estimates[:, k]`` is the estimate that seeded step k
     """
-    if not 0.0 <= disturbance_gain < 1.0:
-        raise InvalidArgument(f"disturbance_gain must be in [0, 1), got {disturbance_gain}")
-    if previous_input not in ("applied", "zero") or observer_timing not in ("predictor", "current"):
-        raise InvalidArgument(f"previous_input {previous_input!r} / observer_timing {observer_timing!r} unknown")
-    if disturbance_gain and observer_timing != "predictor":
-        raise InvalidArgument("the disturbance estimate needs observer_timing 'predictor'")
-    rom, horizon = mpc.rom, mpc.T
-    if reference.shape[1] < steps + horizon + 1:
-        raise InvalidArgument(f"the reference needs {steps + horizon + 1} columns, has {reference.shape[1]}")
-    current = observer_timing == "current"
+    if reference.shape[1] < steps + mpc.T + 1:
+        raise InvalidArgument(f"the reference needs {steps + mpc.T + 1} columns, has {reference.shape[1]}")
+    ctl = Controller(mpc, gain, reference, disturbance_gain=disturbance_gain, previous_input=previous_input,
+                     observer_timing=observer_timing)
+    rom = mpc.rom
     y = np.full((rom.p, steps + 1), np.nan)
     u = np.full((rom.m, steps), np.nan)
     xh = np.full((rom.r, steps + 1), np.nan)
-    xh[:, 0] = 0.0
     secs = np.full(steps, np.nan)
     status = np.ones(steps, np.int8)
-    u_prev = np.zeros(rom.m)
-    zero_u = np.zeros(rom.m)
-    d = np.zeros(rom.p)
-    a_lc, b_ld = rom.A - gain @ rom.C, rom.B - gain @ rom.D
     for k in range(steps):
         y[:, k] = plant.output()
-        if current:  # the innovation of y_k against the previous estimate
-            xh[:, k] = (a_lc @ xh[:, k - 1] + b_ld @ u[:, k - 1] if k else 0.0) + gain @ y[:, k]
-        failures = mpc.stats.failures
-        t0 = time.perf_counter()
-        plan = mpc.solve(xh[:, k], reference[:, k + 1:k + 1 + horizon] - d[:, None],
-                         u_prev if previous_input == "applied" else zero_u)
-        secs[k] = time.perf_counter() - t0
-        status[k] = 0 if mpc.stats.failures > failures else 1
-        u[:, k] = plan[:, 0]
+        u[:, k] = ctl.step(y[:, k])
+        xh[:, k], secs[k], status[k] = ctl.estimate, ctl.last_seconds, ctl.last_solved
         try:
             plant.step(u[:, k])
         except SimulationDiverged as exc:  # the controller destabilized the robot: a result, not a crash
             return LoopLog(y, u, xh, secs, status, diverged_at=k, divergence=str(exc))
-        if disturbance_gain:
-            d += disturbance_gain * (y[:, k] - d - rom.C @ xh[:, k] - rom.D @ u[:, k])
-        if not current:
-            xh[:, k + 1] = a_lc @ xh[:, k] + b_ld @ u[:, k] + gain @ (y[:, k] - d)
-        u_prev = u[:, k]
         progress(k)
     y[:, steps] = plant.output()
-    if current:
-        xh[:, steps] = a_lc @ xh[:, steps - 1] + b_ld @ u[:, steps - 1] + gain @ y[:, steps]
+    xh[:, steps] = ctl.next_estimate(y[:, steps])
     return LoopLog(y, u, xh, secs, status)

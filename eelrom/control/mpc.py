@@ -299,7 +299,6 @@ class MPC:
         self.btt = bg.T  # (nw, r)
         self.fx = self._fx(a, c)
         self.stats = MPCStats()
-        self._last = np.zeros((rom.m, horizon))
         if not np.isfinite(self.H).all() or not np.isfinite(self.fx).all():
             raise NumericalFailure(self._ill_posed())
         self._a, self._bt, self._c, self._dt, self._tt = a, bg, c, dg, gtg
@@ -307,7 +306,21 @@ class MPC:
         # not (benchmarks/bench_mpc.py times both)
         self.qp = BoxQP(self.H, np.tile(self.w_low, self.n_blocks), self.u_max,
                         hmul=self.hessian_product if self.H.nbytes > self.DENSE_H_BYTES else None)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm start: the next solve starts from no active bounds and a zero previous plan.
+
+        Examples
+        --------
+        >>> from eelrom.rom import LinearROM
+        >>> mpc = MPC(LinearROM([[0.5]], [[1.0]], [[1.0]], [[0.0]], 0.01), horizon=5, output_weights=1.0,
+        ...           input_weight=0.0, rate_weight=0.0, u_max=1.0, antagonistic=False)
+        >>> mpc.reset(); mpc.stats.solves
+        0
+        """
         self._active = None  # the last solve's active set, shifted one block to warm-start the next
+        self._last = np.zeros((self.rom.m, self.T))
 
     def _ill_posed(self) -> str:
         rho = float(np.abs(np.linalg.eigvals(self.rom.A)).max())

@@ -7,7 +7,8 @@ the store) and write the artifact; ``execute``: running jobs through an executor
 reporting what is complete, running or missing.
 """
 
-from .closed_loop import FullOrderPlant, control_reference, control_weights, tracked_layout
+from .closed_loop import (FullOrderPlant, control_reference, control_weights, deployed_controller, measured_plant,
+                          select_control_run, tracked_layout)
 from .execute import (RUNNERS, RunSummary, execute_job, job_seconds, plan_status, run_jobs, run_plan, run_stage,
                       stage_progress)
 from .jobs import (SCHEMA, STAGE_ORDER, Job, available_stages, calibration_job, control_experiments,
@@ -17,7 +18,8 @@ from ..rom.methods import METHODS
 from .models import estimation_rows, estimation_summary, load_rom, training_trials, write_rom
 from .testbench import amplitude_high, centered_trial, load_mesh, mesh_summary, write_mesh
 
-__all__ = ["FullOrderPlant", "control_reference", "control_weights", "tracked_layout", "RUNNERS", "RunSummary", "execute_job",
+__all__ = ["FullOrderPlant", "control_reference", "control_weights", "deployed_controller", "measured_plant",
+           "select_control_run", "tracked_layout", "RUNNERS", "RunSummary", "execute_job",
            "job_seconds", "plan_status", "run_jobs", "run_plan", "run_stage", "stage_progress", "METHODS", "SCHEMA",
            "STAGE_ORDER", "Job", "available_stages", "calibration_job", "control_experiments", "control_jobs",
            "estimate_jobs", "mesh_jobs", "plan_jobs", "pod_job", "reference_specs", "rom_job", "simulate_jobs",

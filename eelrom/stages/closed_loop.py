@@ -149,6 +149,87 @@ def control_problem(store: ArtifactStore, job: Job) -> ControlProblem:
                           mesh.input_pairs, mesh.input_lower, scale, float(data.attrs["u_max"]))
 
 
+def select_control_run(plan, run: str | None = None, method: str | None = None, r: int | None = None,
+                       trial: int | None = None) -> Job:
+    """The one control run of ``plan`` that matches: a key prefix ``run``, or the controller's
+    ``method`` and ``r`` and the feasible reference's ``trial`` (each optional).
+
+    Returns
+    -------
+    Job
+
+    Raises
+    ------
+    EelromError
+        When no run or several match; the message lists them.
+    """
+    from .jobs import control_jobs
+
+    runs = control_jobs(plan)[2]
+    hits = [j for j in runs
+            if (run is None or j.ref.key.startswith(run))
+            and (method is None or j.config["controller"]["method"] == method)
+            and (r is None or j.config["controller"]["r"] == r)
+            and (trial is None or j.config["reference"].get("trial") == trial)]
+    if len(hits) == 1:
+        return hits[0]
+
+    def line(j: Job) -> str:
+        c = j.config["controller"]
+        return f"{j.ref.key} {c['method']} r={c['r']} trials={c['trials']} reference={j.config['reference']}"
+
+    listing = "; ".join(line(j) for j in (hits or runs)[:8])
+    raise EelromError(f"{'no' if not hits else len(hits)} control runs of plan '{plan.name}' match "
+                      f"({'choose with --run KEY or --method/--r/--trial: ' if hits else 'the plan has: '}{listing})")
+
+
+def deployed_controller(store: ArtifactStore, job: Job):
+    """The :class:`~eelrom.control.Controller` of a control run, as its closed loop runs it: its ROM,
+    observer, MPC and reference, taking outputs as the robot measures them (the dataset's rest
+    outputs are subtracted).
+
+    Returns
+    -------
+    Controller
+
+    Raises
+    ------
+    EelromError
+        When the ROM gives no controller (the message says why).
+    """
+    from ..control import Controller
+
+    mpc_cfg = job.config["mpc"]
+    problem = control_problem(store, job)
+    gain, mpc = problem.controller(mpc_cfg)
+    data = store.open(job.upstream["dataset"])
+    return Controller(mpc, gain, problem.reference, output_offset=data.load("neutral_output"),
+                      disturbance_gain=mpc_cfg["disturbance_gain"], previous_input=mpc_cfg["previous_input"],
+                      observer_timing=mpc_cfg["observer_timing"])
+
+
+def measured_plant(store: ArtifactStore, job: Job) -> tuple[FullOrderPlant, float]:
+    """The control run's FEM robot at rest as a plant that reports its outputs as measured
+    (not centered), and its step ``dt`` (s). One step at zero input has run and been undone, so
+    the kernels are compiled and the first factorization made before a real-time loop starts.
+
+    Returns
+    -------
+    (FullOrderPlant, float)
+    """
+    from ..robot.robot_mesh import output_matrix
+    from ..robot.trials import build_simulator
+
+    data = store.open(job.upstream["dataset"])
+    sim_cfg = dataset_sim_config(data)
+    mesh = load_mesh(store.open(job.upstream["mesh"]))
+    sim = build_simulator(mesh, sim_cfg.material.params(), sim_cfg.integrator.params())
+    sim.step(np.zeros(mesh.n_inputs))
+    sim.reset()
+    c_out = output_matrix(mesh)
+    return FullOrderPlant(sim, c_out, np.zeros(c_out.shape[0])), sim_cfg.integrator.dt
+
+
 def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     from ..control.loop import run_closed_loop
     from ..control.metrics import last_seconds, pointwise_rms_error, pointwise_tracking_error, tracking_error

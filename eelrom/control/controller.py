@@ -1,0 +1,211 @@
+"""The reduced-order controller as deployed: observer and MPC, one control period per call.
+
+:class:`Controller` holds a ROM's observer gain and its :class:`~eelrom.control.mpc.MPC`,
+the reference, and the loop's state (estimate, previous input, disturbance estimate). Each
+:meth:`Controller.step` takes the outputs measured at step ``k`` and returns the input
+``u_k`` to apply, inside the bounds and on the antagonistic map. The closed loop of the
+study (:func:`eelrom.control.loop.run_closed_loop`) and ``eelrom serve`` step the same object.
+
+Timing (``observer_timing``): ``"predictor"`` seeds step k with
+``x^_k = A x^_{k-1} + B u_{k-1} + L (y_{k-1} - C x^_{k-1} - D u_{k-1})``, built from outputs up
+to ``k - 1``; ``"current"`` also uses ``y_k`` (the study's loop). With ``disturbance_gain``
+g > 0 a constant output disturbance is estimated from the residual,
+``d^_{k+1} = d^_k + g (y_k - d^_k - C x^_k - D u_k)``; the observer then works on ``y - d^``
+and the MPC tracks ``y* - d^`` (offset-free MPC, predictor timing only).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..errors import InvalidArgument
+from .mpc import MPC
+
+
+class Controller:
+    """Observer + MPC on a ROM, tracking a reference sampled at the ROM's ``dt``.
+
+    Parameters
+    ----------
+    mpc : MPC
+    gain : (r, p) observer gain
+    reference : (p, K) centered reference; column k is the target of step k (held beyond K)
+    output_offset : (p,) subtracted from every measurement (the plant's outputs at rest);
+        zero when the plant sends centered outputs
+    disturbance_gain : in [0, 1); 0: no disturbance estimate
+    previous_input : ``"applied"`` (each solve's ``u_{-1}`` is the last applied input) or
+        ``"zero"`` (the study's loop)
+    observer_timing : ``"predictor"`` or ``"current"`` (above)
+
+    Attributes
+    ----------
+    k : the step the next call serves
+    estimate : (r,) the estimate that seeded the last solve
+    last_seconds : wall time of the last :meth:`step` (observer, QP and mapping)
+    last_solved : False when the last QP failed and the shifted previous plan was applied
+
+    Examples
+    --------
+    >>> from eelrom.control import MPC, Controller
+    >>> from eelrom.estimation import luenberger_gain
+    >>> from eelrom.rom import LinearROM
+    >>> rom = LinearROM(A=[[0.9]], B=[[0.1, -0.1]], C=[[1.0]], D=np.zeros((1, 2)), dt=0.01)
+    >>> mpc = MPC(rom, horizon=20, output_weights=1.0, input_weight=1e-4, rate_weight=0.0, u_max=2.0)
+    >>> ctl = Controller(mpc, luenberger_gain(rom, [0.5]), reference=np.ones((1, 100)))
+    >>> x = 0.0
+    >>> for _ in range(60):  # the ROM itself as the plant
+    ...     u = ctl.step(np.array([x]))
+    ...     x = 0.9 * x + 0.1 * (u[0] - u[1])
+    >>> round(float(x), 3)
+    1.0
+    """
+
+    def __init__(self, mpc: MPC, gain: np.ndarray, reference: np.ndarray, *, output_offset=None,
+                 disturbance_gain: float = 0.0, previous_input: str = "applied",
+                 observer_timing: str = "predictor"):
+        rom = mpc.rom
+        if not 0.0 <= disturbance_gain < 1.0:
+            raise InvalidArgument(f"disturbance_gain must be in [0, 1), got {disturbance_gain}")
+        if previous_input not in ("applied", "zero") or observer_timing not in ("predictor", "current"):
+            raise InvalidArgument(f"previous_input {previous_input!r} / observer_timing {observer_timing!r} unknown")
+        if disturbance_gain and observer_timing != "predictor":
+            raise InvalidArgument("the disturbance estimate needs observer_timing 'predictor'")
+        reference = np.asarray(reference, float)
+        if reference.ndim != 2 or reference.shape[0] != rom.p or reference.shape[1] < 1:
+            raise InvalidArgument(f"the reference must be (p, K) with p = {rom.p}, got {reference.shape}")
+        self.mpc, self.rom, self.gain, self.reference = mpc, rom, np.asarray(gain, float), reference
+        if self.gain.shape != (rom.r, rom.p):
+            raise InvalidArgument(f"the observer gain must be (r, p) = ({rom.r}, {rom.p}), got {self.gain.shape}")
+        self.output_offset = np.zeros(rom.p) if output_offset is None else np.asarray(output_offset, float)
+        self.disturbance_gain, self.previous_input = float(disturbance_gain), previous_input
+        self.current = observer_timing == "current"
+        self._a_lc, self._b_ld = rom.A - self.gain @ rom.C, rom.B - self.gain @ rom.D
+        self.reset()
+
+    @property
+    def dt(self) -> float:
+        """The control period (s), the ROM's sampling time."""
+        return float(self.rom.dt)
+
+    @property
+    def safe_input(self) -> np.ndarray:
+        """The input a plant gets when the loop cannot be trusted: zero pressure, (m,)."""
+        return np.zeros(self.rom.m)
+
+    def reset(self, k: int = 0) -> None:
+        """Start over at step ``k``: zero estimate, zero previous input and disturbance estimate.
+
+        Examples
+        --------
+        >>> from eelrom.rom import LinearROM
+        >>> ctl = Controller(MPC(LinearROM([[0.5]], [[1.0]], [[1.0]], [[0.0]], 0.01), horizon=5,
+        ...                      output_weights=1.0, input_weight=0.0, rate_weight=0.0, u_max=1.0,
+        ...                      antagonistic=False), np.array([[0.1]]), np.zeros((1, 10)))
+        >>> ctl.reset(k=3); ctl.k, float(ctl.estimate[0])
+        (3, 0.0)
+        """
+        rom = self.rom
+        self.k = int(k)
+        self.estimate = np.zeros(rom.r)
+        self._seed = np.zeros(rom.r)  # predictor: x^_k before y_k; current: x^_{k-1}
+        self._u_prev = np.zeros(rom.m)
+        self._d = np.zeros(rom.p)
+        self._started = False
+        self.last_seconds, self.last_solved = 0.0, True
+        self.mpc.reset()
+
+    def window(self, k: int) -> np.ndarray:
+        """The reference ``y*_{k+1} .. y*_{k+T}`` (p, T), the last column held beyond the reference.
+
+        Returns
+        -------
+        (p, T) array
+
+        Examples
+        --------
+        >>> from eelrom.rom import LinearROM
+        >>> ctl = Controller(MPC(LinearROM([[0.5]], [[1.0]], [[1.0]], [[0.0]], 0.01), horizon=3,
+        ...                      output_weights=1.0, input_weight=0.0, rate_weight=0.0, u_max=1.0,
+        ...                      antagonistic=False), np.array([[0.1]]), np.arange(4.0)[None, :])
+        >>> ctl.window(1)
+        array([[2., 3., 3.]])
+        """
+        idx = np.minimum(np.arange(k + 1, k + 1 + self.mpc.T), self.reference.shape[1] - 1)
+        return self.reference[:, idx]
+
+    def next_estimate(self, y: np.ndarray | None = None) -> np.ndarray:
+        """The estimate that would seed the next step: known already with predictor timing; with
+        current timing it takes that step's (centered) outputs ``y`` (p,).
+
+        Returns
+        -------
+        (r,) array
+
+        Examples
+        --------
+        >>> from eelrom.rom import LinearROM
+        >>> ctl = Controller(MPC(LinearROM([[0.5]], [[1.0]], [[1.0]], [[0.0]], 0.01), horizon=5,
+        ...                      output_weights=1.0, input_weight=0.0, rate_weight=0.0, u_max=1.0,
+        ...                      antagonistic=False), np.array([[0.1]]), np.full((1, 10), 0.5))
+        >>> u = ctl.step(np.zeros(1))
+        >>> ctl.next_estimate().round(3)  # 0.5 * 0 + u_0 + 0.1 * (0 - 0)
+        array([0.5])
+        """
+        if not self.current:
+            return self._seed.copy()
+        return self._a_lc @ self._seed + self._b_ld @ self._u_prev + self.gain @ (np.asarray(y, float)
+                                                                                   - self.output_offset)
+
+    def step(self, y: np.ndarray, t: float | None = None) -> np.ndarray:
+        """One control period: the outputs ``y`` (p,) measured at step k in, the input ``u_k`` (m,) out.
+
+        ``t`` (s), when given, sets k to ``round(t / dt)`` (a plant's clock); otherwise k counts
+        the calls. Raises :class:`~eelrom.errors.InvalidArgument` for a wrong-sized or non-finite
+        ``y`` and leaves the state as it was.
+
+        Returns
+        -------
+        (m,) array
+            Within the MPC's bounds, antagonistic pairs opposite.
+
+        Examples
+        --------
+        >>> from eelrom.rom import LinearROM
+        >>> ctl = Controller(MPC(LinearROM([[0.5]], [[1.0]], [[1.0]], [[0.0]], 0.01), horizon=5,
+        ...                      output_weights=1.0, input_weight=0.0, rate_weight=0.0, u_max=1.0,
+        ...                      antagonistic=False), np.array([[0.1]]), np.full((1, 10), 0.5))
+        >>> ctl.step(np.zeros(1)).round(3)  # y = 0.5 after one step needs u = 0.5
+        array([0.5])
+        """
+        y = np.asarray(y, float)
+        if y.shape != (self.rom.p,):
+            raise InvalidArgument(f"y must have the ROM's {self.rom.p} outputs, got shape {y.shape}")
+        if not np.isfinite(y).all():
+            raise InvalidArgument(f"y has {int((~np.isfinite(y)).sum())} non-finite values (first at index "
+                                  f"{int(np.flatnonzero(~np.isfinite(y))[0])})")
+        t0 = time.perf_counter()
+        if t is not None:
+            self.k = int(round(t / self.dt))
+        rom, y = self.rom, y - self.output_offset
+        if self.current:  # the innovation of y_k against the previous estimate
+            prev = self._a_lc @ self._seed + self._b_ld @ self._u_prev if self._started else 0.0
+            self.estimate = prev + self.gain @ y
+        else:
+            self.estimate = self._seed
+        failures = self.mpc.stats.failures
+        plan = self.mpc.solve(self.estimate, self.window(self.k) - self._d[:, None],
+                              self._u_prev if self.previous_input == "applied" else np.zeros(rom.m))
+        u = plan[:, 0].copy()
+        self.last_solved = self.mpc.stats.failures == failures
+        if self.disturbance_gain:
+            self._d = self._d + self.disturbance_gain * (y - self._d - rom.C @ self.estimate - rom.D @ u)
+        if self.current:
+            self._seed = self.estimate
+        else:
+            self._seed = self._a_lc @ self.estimate + self._b_ld @ u + self.gain @ (y - self._d)
+        self._u_prev, self._started = u, True
+        self.k += 1
+        self.last_seconds = time.perf_counter() - t0
+        return u

@@ -1,0 +1,184 @@
+"""The controller in its own process: the protocol's checks, the faults it survives (each over
+loopback, bounded by the client's timeouts), and the two-process loop against the in-process one."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, TRAIN_SETS, run_cli
+from eelrom.control import MPC, Controller
+from eelrom.remote.client import Client, NoReply
+from eelrom.remote.protocol import decode, encode
+from eelrom.remote.server import ControllerServer, serve
+from eelrom.rom import LinearROM
+
+zmq = pytest.importorskip("zmq")
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp://127.0.0.1:{s.getsockname()[1]}"
+
+
+def toy_controller() -> Controller:
+    """x+ = 0.5 x + u_0 - u_1 (one antagonistic pair), y = x, tracking 0.5."""
+    rom = LinearROM([[0.5]], [[1.0, -1.0]], [[1.0]], np.zeros((1, 2)), 0.01)
+    mpc = MPC(rom, horizon=5, output_weights=1.0, input_weight=0.0, rate_weight=0.0, u_max=1.0)
+    return Controller(mpc, np.array([[0.1]]), np.full((1, 50), 0.5))
+
+
+class Running:
+    """``serve`` in a thread until ``stop()``."""
+
+    def __init__(self, server: ControllerServer, endpoint: str):
+        self.done = False
+        self.thread = threading.Thread(target=serve, args=(server, endpoint), kwargs={"stop": lambda: self.done},
+                                       daemon=True)
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.done = True
+        self.thread.join(5)
+        assert not self.thread.is_alive()
+
+
+def test_bad_requests_get_an_error_naming_the_field_and_the_server_keeps_answering():
+    endpoint, server = free_endpoint(), ControllerServer(toy_controller())
+    running = Running(server, endpoint)
+    sock = zmq.Context.instance().socket(zmq.REQ)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.RCVTIMEO, 2000)
+    sock.connect(endpoint)
+    try:
+        replies = []
+        bad = (b"not json", b"[1, 2]", encode({"type": "launch"}), encode({"type": "measure", "y": [0.0, 1.0]}),
+               b'{"type": "measure", "y": [NaN]}', encode({"type": "measure", "y": ["a"]}),
+               encode({"type": "measure", "t": "soon", "y": [0.0]}),
+               encode({"type": "measure", "seq": 1.5, "y": [0.0]}))
+        for raw in bad:
+            sock.send(raw)
+            replies.append(decode(sock.recv()))
+        assert [r["type"] for r in replies] == ["error"] * 8
+        assert [r["field"] for r in replies] == ["message", "message", "type", "y", "y", "y", "t", "seq"]
+        assert "non-finite" in replies[4]["message"] and "2 values" in replies[3]["message"]
+        sock.send(encode({"type": "measure", "seq": 7, "t": 0.0, "y": [0.0]}))
+        good = decode(sock.recv())
+        assert good["type"] == "input" and good["seq"] == 7 and good["u"] == pytest.approx([0.25, -0.25])
+        assert server.stats.errors == 8 and server.stats.measurements == 1
+    finally:
+        sock.close()
+        running.stop()
+
+
+def test_a_client_without_the_token_is_refused():
+    endpoint = free_endpoint()
+    server = ControllerServer(toy_controller(), token="s3cret")
+    running = Running(server, endpoint)
+    try:
+        for token in (None, "guess"):
+            c = Client(endpoint, token=token, timeout=2.0)
+            reply = c.measure([0.0], 0.0, 0)
+            assert reply["type"] == "error" and reply["field"] == "token"
+            c.close()
+        c = Client(endpoint, token="s3cret", timeout=2.0)
+        assert c.hello()["p"] == 1 and c.measure([0.0], 0.0, 0)["type"] == "input"
+        c.close()
+        assert server.stats.measurements == 1
+    finally:
+        running.stop()
+
+
+def test_a_silent_plant_gets_the_safe_input_when_it_returns():
+    endpoint = free_endpoint()
+    lines: list[str] = []
+    server = ControllerServer(toy_controller(), silence=0.2, log=lines.append)
+    running = Running(server, endpoint)
+    try:
+        c = Client(endpoint, timeout=2.0)
+        c.hello()
+        first = c.measure([0.0], 0.0, 0)
+        assert not first["safe"] and max(first["u"]) > 0
+        time.sleep(0.5)  # silent for longer than 0.2 s: the server reports it while waiting
+        assert any("silent" in s for s in lines)
+        back = c.measure([0.3], 0.5, 1)
+        assert back["safe"] and back["u"] == [0.0, 0.0]
+        after = c.measure([0.3], 0.51, 2)
+        assert not after["safe"] and after["k"] == 51  # restarted at the returning measurement's time
+        c.close()
+    finally:
+        running.stop()
+
+
+def test_the_client_reconnects_to_a_restarted_server_and_a_restarted_plant_starts_afresh():
+    endpoint = free_endpoint()
+    running = Running(ControllerServer(toy_controller()), endpoint)
+    c = Client(endpoint, timeout=0.3)
+    assert c.measure([0.0], 0.0, 0)["type"] == "input"
+    running.stop()
+    t0 = time.monotonic()
+    with pytest.raises(NoReply):
+        c.measure([0.0], 0.01, 1)
+    assert time.monotonic() - t0 < 2.0
+    server = ControllerServer(toy_controller())
+    running = Running(server, endpoint)
+    try:
+        reply = None
+        for _ in range(20):  # the renewed socket finds the new server
+            try:
+                reply = c.measure([0.0], 0.01, 1)
+                break
+            except NoReply:
+                pass
+        assert reply is not None and reply["type"] == "input"
+        c.close()
+        fresh = Client(endpoint, timeout=2.0)  # a restarted plant says hello: the controller starts over
+        assert fresh.hello()["type"] == "hello" and server.controller.k == 0
+        assert fresh.measure([0.0], 0.0, 0)["k"] == 0
+        fresh.close()
+    finally:
+        running.stop()
+
+
+def test_two_processes_over_loopback_reproduce_the_in_process_loop(trained, tmp_path):
+    """`eelrom serve` and `eelrom plant` (back to back, no real-time pacing) apply the inputs the
+    control stage's in-process loop applied, to within the FEM's linear-solver tolerance."""
+    from eelrom import stages
+    from eelrom.parallel import Executor
+    from eelrom.store import ArtifactStore
+
+    plan, store = trained
+    root = tmp_path / "store"
+    shutil.copytree(store.root, root)
+    st = ArtifactStore(root)
+    with Executor(quiet=True) as ex:
+        stages.run_stage("control", plan, st, ex, quiet=True)
+    job = stages.select_control_run(plan, method="lopinf", r=2)
+    in_process = st.open(job.ref).load("inputs")
+    endpoint = free_endpoint()
+    sets = [a for s in TRAIN_SETS for a in ("--set", s)]
+    args = [str(ROOT / "pipelines" / "tiny.yaml"), *sets, "--store", str(root), "--run", job.ref.key,
+            "--endpoint", endpoint]
+    server = subprocess.Popen([sys.executable, "-m", "eelrom.cli", "serve", *args, "-q"],
+                              env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        r = run_cli("plant", *args, "--no-pace", "--log", str(tmp_path / "plant.npz"), timeout=300)
+        assert r.returncode == 0, r.stdout + r.stderr
+    finally:
+        server.terminate()
+        _, err = server.communicate(timeout=30)
+    log = np.load(tmp_path / "plant.npz")
+    assert log["inputs"].shape == in_process.shape
+    u_max = float(np.abs(in_process).max())
+    assert u_max > 0 and np.abs(log["inputs"] - in_process).max() <= 1e-6 * u_max, err
+    assert not log["missed"].any() and not log["safe"].any()
