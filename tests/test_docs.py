@@ -17,6 +17,7 @@ def test_the_readme_library_example_runs_and_plans_within_the_bound():
     plan = scope["plan"]
     assert plan.shape == (2, 50) and np.abs(plan).max() <= 1.0 + 1e-12
     assert np.allclose(scope["rom"].simulate(scope["u"]), scope["y"], atol=1e-8)  # ERA recovers the plant
+    assert scope["u_0"].shape == (2,) and np.abs(scope["u_0"]).max() <= 1.0 + 1e-12
 
 
 def test_links_in_the_readme_and_docs_resolve():
