@@ -28,7 +28,6 @@ import platform
 import socket
 import subprocess
 import sys
-import time
 
 import numpy as np
 

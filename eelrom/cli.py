@@ -507,6 +507,49 @@ def plant(plan_file: PlanArg = None, set: SetOpt = None, store: StoreOpt = DEFAU
                   highlight=False)
 
 
+@app.command("import")
+def import_(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
+            quiet: QuietOpt = False):
+    """Read the plan's recorded trials (simulate.recorded: NPZ, HDF5 or CSV files) into trial artifacts,
+    checked, so that train and estimate run on them (docs/recorded-data.md)."""
+    try:
+        plan = load_plan(config, set)
+        if not plan.simulate.recorded:
+            raise ConfigError(f"plan '{plan.name}' simulates its trials (no simulate.recorded); eelrom simulate "
+                              "makes them")
+    except EelromError as exc:
+        _fail(exc)
+    _stage_command("simulate", None, None, store, force, quiet, "sequential", None, None, plan=plan)
+
+
+@app.command()
+def export(out_file: Annotated[Path, typer.Argument(help="file to write: .npz, .h5, .csv (a recording) or "
+                                                   ".xdmf (a trial's deforming mesh)")],
+           config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+           trial: Annotated[Optional[int], typer.Option(help="the dataset trial to write")] = None,
+           run: RunOpt = None, quiet: QuietOpt = False):
+    """Write a trial (--trial N) or a closed-loop run (--run KEY) in the formats eelrom import reads,
+    or a trial's deforming mesh with its chamber pressures as an XDMF time series for ParaView."""
+    from . import stages
+    from .stages.export import export_run, export_trial
+
+    try:
+        plan = load_plan(config, set)
+        st = ArtifactStore(store)
+        if (trial is None) == (run is None):
+            raise ConfigError("give one of --trial N and --run KEY")
+        if trial is not None:
+            if trial not in plan.simulate.trial_numbers:
+                raise ConfigError(f"trial {trial} is not in plan '{plan.name}''s dataset")
+            path = export_trial(st, stages.trial_job(plan, trial), out_file)
+        else:
+            path = export_run(st, stages.select_control_run(plan, run=run), out_file)
+    except EelromError as exc:
+        _fail(exc)
+    if not quiet:
+        out.print(f"wrote {path}", highlight=False)
+
+
 @app.callback(invoke_without_command=True)
 def _main(version: Annotated[bool, typer.Option("--version", help="print the version and exit")] = False):
     if version:

@@ -278,6 +278,20 @@ class TrialsConfig(Strict):
         return self
 
 
+class RecordedTrial(Strict):
+    """A trial recorded elsewhere, read by ``eelrom import`` (docs/recorded-data.md): an NPZ or HDF5 file
+    with arrays ``inputs`` (m, K), ``outputs`` (p, K), optionally ``states`` (n, K), and ``dt`` (s) or
+    ``time`` (K,); or a CSV with a header row, a time column and named input and output columns."""
+
+    file: str = Field(description="the recording, relative to the plan (.npz, .h5/.hdf5 or .csv)")
+    time: str = Field("time", description="CSV: the time column (s)")
+    inputs: list[str] | None = Field(None, min_length=1, description="CSV: the input columns (kPa), in order")
+    outputs: list[str] | None = Field(None, min_length=1, description="CSV: the output columns (mm), in order")
+    nonuniform: Literal["refuse", "resample"] = Field(
+        "refuse", description="time steps that differ from simulate.integrator.dt: refuse the file, or "
+        "resample it linearly onto t = 0, dt, 2 dt, ...")
+
+
 class SimulateConfig(Strict):
     """Full-order simulation of the dataset trials."""
 
@@ -287,10 +301,14 @@ class SimulateConfig(Strict):
     steps: int = Field(1000, ge=1)
     run_trials: list[int] | None = Field(None, description="trial numbers to simulate (1..40 for Table I, "
                                          "1..len(schedule) for a schedule); null: all")
+    recorded: list[RecordedTrial] | None = Field(None, description="trials recorded elsewhere instead of "
+                                                 "simulated: trial n is entry n (eelrom import)")
 
     @property
     def n_trials(self) -> int:
         """How many trials the dataset defines (40 for Table I)."""
+        if self.recorded:
+            return len(self.recorded)
         return len(self.trials.schedule) if self.trials.schedule else 8 * len(self.trials.frequencies)
 
     @property
@@ -695,6 +713,9 @@ def _relative_to(data: dict, base: Path) -> None:
     schedule = trials.get("schedule") if isinstance(trials, dict) else None
     for entry in schedule if isinstance(schedule, list) else []:
         fix(entry, "csv")
+    recorded = sim.get("recorded") if isinstance(sim, dict) else None
+    for entry in recorded if isinstance(recorded, list) else []:
+        fix(entry, "file")
 
 
 def embedded_plan_path(name: str = "quick") -> Path:

@@ -30,6 +30,11 @@ class RobotFileError(ConfigError):
     chamber outside the body, parts that overlap, a fixed set that selects nothing, ...)."""
 
 
+class RecordingError(ConfigError):
+    """A recorded trial eelrom cannot import (missing arrays, wrong shapes, NaN, time that does
+    not increase, a step that differs from the plan's dt)."""
+
+
 class MissingArtifactError(EelromError):
     """An upstream artifact does not exist or is incomplete."""
 

@@ -27,6 +27,8 @@ class Method:
     uses_basis : ``uses_basis(sweep)``: whether the fit projects on the training set's POD basis
     refuse : ``refuse(r, trials, steps, sweep, n_inputs)``: raises for a request that cannot be met
         (``steps`` samples per trial, ``n_inputs`` independent input channels)
+    needs_states : whether the fit needs the trials' states; the others train on output-only data
+        (DMDc then takes the outputs as its snapshots)
     """
 
     name: str
@@ -34,6 +36,7 @@ class Method:
     fit: Callable
     uses_basis: Callable
     refuse: Callable
+    needs_states: bool
 
 
 def _fit_lopinf(states, us, ys, dt, r, basis, o):
@@ -82,7 +85,7 @@ def _refuse_era(r, trials, steps, sweep, n_inputs):
 
 
 METHODS: dict[str, Method] = {m.name: m for m in (
-    Method("lopinf", "tab:green", _fit_lopinf, lambda sweep: True, _refuse_lopinf),
-    Method("dmdc", "tab:blue", _fit_dmdc, lambda sweep: bool(sweep.projection_rank), _refuse_dmdc),
-    Method("era", "tab:red", _fit_era, lambda sweep: False, _refuse_era),
+    Method("lopinf", "tab:green", _fit_lopinf, lambda sweep: True, _refuse_lopinf, needs_states=True),
+    Method("dmdc", "tab:blue", _fit_dmdc, lambda sweep: bool(sweep.projection_rank), _refuse_dmdc, needs_states=False),
+    Method("era", "tab:red", _fit_era, lambda sweep: False, _refuse_era, needs_states=False),
 )}

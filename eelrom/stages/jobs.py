@@ -8,6 +8,7 @@ a trial the dataset lacks) are refused when the jobs are made, before any work s
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 from ..config import ControlConfig, Plan, artifact_key, canonical_json
@@ -40,7 +41,10 @@ def _job(stage: str, config: dict, upstream: dict[str, ArtifactRef], command: st
 
 
 def mesh_jobs(plan: Plan) -> list[Job]:
-    """The mesh; a robot file's mesh is keyed by the content of the file and of every file it names."""
+    """The mesh; a robot file's mesh is keyed by the content of the file and of every file it names.
+    None for a recorded dataset, which has no robot in eelrom."""
+    if plan.simulate.recorded:
+        return []
     cfg = plan.mesh.model_dump(mode="json")
     if plan.mesh.robot is None:
         return [_job("mesh", cfg, {}, "eelrom mesh")]
@@ -51,7 +55,7 @@ def mesh_jobs(plan: Plan) -> list[Job]:
 
 def calibration_job(plan: Plan) -> Job | None:
     sim = plan.simulate
-    if sim.trials.amplitude_high != "auto":
+    if sim.trials.amplitude_high != "auto" or sim.recorded:
         return None
     cfg = {"material": sim.material.model_dump(mode="json"), "target_bend_deg": sim.trials.target_bend_deg}
     if plan.mesh.robot is not None:  # the robot file's target, in mm
@@ -68,7 +72,9 @@ def calibration_job(plan: Plan) -> Job | None:
 
 def trial_job(plan: Plan, trial: int) -> Job:
     """The artifact of one trial; its key does not depend on which other trials run."""
-    sim = plan.simulate.model_dump(mode="json")
+    if plan.simulate.recorded:
+        return recorded_job(plan, trial)
+    sim = plan.simulate.model_dump(mode="json", exclude={"recorded"})
     sim.pop("run_trials")
     upstream = {"mesh": mesh_jobs(plan)[0].ref}
     cal = calibration_job(plan)
@@ -90,6 +96,45 @@ def trial_job(plan: Plan, trial: int) -> Job:
         entry["csv"] = file_digest(Path(entry["csv"]))
     identity = {**cfg, "trials": {**sim["trials"], "schedule": [entry]}}
     return _job("simulate", cfg, upstream, "eelrom simulate", identity=identity)
+
+
+def recorded_job(plan: Plan, trial: int) -> Job:
+    """A recorded trial's artifact (``eelrom import``), keyed by the file's bytes and how it is read."""
+    from pathlib import Path
+
+    from ..store import file_digest
+
+    entry = plan.simulate.recorded[trial - 1].model_dump(mode="json")
+    if not Path(entry["file"]).is_file():
+        raise EelromError(f"simulate.recorded: trial {trial}'s file {entry['file']} does not exist")
+    cfg = {"recorded": entry, "dt": plan.simulate.integrator.dt, "trial": trial}
+    identity = {**cfg, "recorded": {**entry, "file": file_digest(Path(entry["file"]))}}
+    return _job("simulate", cfg, {}, "eelrom import", identity=identity)
+
+
+def recorded_shape(plan: Plan) -> tuple[int, int, bool]:
+    """(fewest samples of a trial, inputs, whether every trial has states) of a recorded dataset."""
+    from pathlib import Path
+
+    dt = plan.simulate.integrator.dt
+    return _recorded_shape(tuple((canonical_json(e.model_dump(mode="json")), Path(e.file).stat().st_mtime_ns)
+                                 for e in plan.simulate.recorded), dt)
+
+
+@functools.lru_cache(maxsize=16)
+def _recorded_shape(entries: tuple, dt: float) -> tuple[int, int, bool]:
+    from ..config import RecordedTrial
+    from ..recordings import read_recording
+
+    shapes = []
+    for text, _ in entries:
+        e = RecordedTrial.model_validate_json(text)
+        shapes.append(read_recording(e.file, dt, time=e.time, inputs=e.inputs, outputs=e.outputs,
+                                     nonuniform=e.nonuniform))
+    if len({d["inputs"].shape[0] for d in shapes}) > 1 or len({d["outputs"].shape[0] for d in shapes}) > 1:
+        raise EelromError("simulate.recorded: the trials must have the same inputs and outputs (their counts differ)")
+    return (min(len(d["time"]) for d in shapes), shapes[0]["inputs"].shape[0],
+            all(d["states"] is not None for d in shapes))
 
 
 def simulate_jobs(plan: Plan) -> list[Job]:
@@ -119,9 +164,17 @@ def rom_job(plan: Plan, method: str, r: int, trials: list[int], pods: dict) -> J
     _check_trials(plan, trials, f"a {method} ROM")
     if method not in METHODS:
         raise EelromError(f"ROM method '{method}' is not one of {', '.join(METHODS)}")
-    METHODS[method].refuse(r, trials, plan.simulate.steps + 1, sweep, independent_inputs(plan))
+    states = True
+    if plan.simulate.recorded:
+        samples, n_inputs, states = recorded_shape(plan)
+        if METHODS[method].needs_states and not states:
+            raise EelromError(f"{method} needs the trials' states (n, K) and the recorded trials give outputs only: "
+                              "train dmdc or era, or record the states")
+    else:
+        samples, n_inputs = plan.simulate.steps + 1, independent_inputs(plan)
+    METHODS[method].refuse(r, trials, samples, sweep, n_inputs)
     upstream = {f"trial{t}": trial_job(plan, t).ref for t in trials}
-    if METHODS[method].uses_basis(sweep):
+    if states and METHODS[method].uses_basis(sweep):
         key = tuple(trials)
         pods.setdefault(key, pod_job(plan, trials))
         upstream["pod"] = pods[key].ref
@@ -204,9 +257,11 @@ def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
     """(name, control runs) of each experiment of the plan; a run shared by experiments appears in each.
 
     A run's ``mpc`` settings hold the steps it runs: ``steps`` for bio and physical references,
-    :func:`feasible_steps` for feasible ones.
+    :func:`feasible_steps` for feasible ones. A recorded dataset has none: its robot is not in eelrom.
     """
     out = []
+    if plan.simulate.recorded:
+        return out
     for name, c in plan.control.experiment_configs():
         mpc_cfg = c.model_dump(mode="json", exclude={"reference", "controllers", "feasible_trials", "bio",
                                                       "physical", "experiments", "feasible_steps"})
@@ -235,6 +290,8 @@ def control_jobs(plan: Plan) -> tuple[list[Job], list[Job], list[Job]]:
     part way has some of every experiment to report, with its controllers on the same references.
     """
     pods, roms, runs = {}, {}, {}
+    if plan.simulate.recorded:
+        return [], [], []
     for _, c in plan.control.experiment_configs():
         for spec in c.controllers:
             rj = rom_job(plan, spec.method, spec.r, list(spec.trials), pods)

@@ -35,8 +35,10 @@ def make_rom(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], N
     method, r, opts = cfg["method"], cfg["r"], cfg["options"]
     arts = [store.open(job.upstream[f"trial{t}"]) for t in cfg["trials"]]
     data = [centered_trial(a, states=False) for a in arts]
-    # states are loaded one trial at a time, when a fit projects them
-    states = [lambda a=a: centered_trial(a)["states"] for a in arts]
+    # states are loaded one trial at a time, when a fit projects them; output-only recordings give
+    # their outputs instead (DMDc's snapshots; LOpInf was refused when the job was made)
+    with_states = all("states" in a for a in arts)
+    states = [lambda a=a: centered_trial(a)["states"] for a in arts] if with_states else [d["outputs"] for d in data]
     dt = float(arts[0].load("time")[1] - arts[0].load("time")[0])
     us, ys = [d["inputs"] for d in data], [d["outputs"] for d in data]
     basis = None
@@ -110,7 +112,8 @@ def make_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[st
                 else:
                     continue
                 e_y[i, j] = relative_error(d["outputs"], est)
-                per_point[i, j] = pointwise_error(d["outputs"], est)
+                if rom.p % 2 == 0:  # (x, z) pairs per output point
+                    per_point[i, j] = pointwise_error(d["outputs"], est)
     with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()}, force=force) as w:
         w.write("test_trials", np.array(tests), ("trial",))
         w.write("e_y", e_y, ("law", "trial"))
@@ -121,10 +124,12 @@ def make_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[st
 
 
 def _dataset_identity(art: Artifact) -> str:
-    """What makes trials of one dataset: the simulate config without the trial number, and its upstream keys."""
+    """What makes trials of one dataset: the simulate config without the trial number (a recorded
+    trial: without its file), and its upstream keys."""
     from ..config import canonical_json
 
-    return canonical_json({"config": {k: v for k, v in art.config.items() if k != "trial"},
+    return canonical_json({"config": {k: (True if k == "recorded" else v) for k, v in art.config.items()
+                                      if k != "trial"},
                            "upstream": art.attrs.get("upstream", {})})
 
 

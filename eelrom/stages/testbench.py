@@ -95,7 +95,30 @@ def amplitude_high(store: ArtifactStore, plan_or_job_config: dict, upstream: dic
     return float(cal.attrs["calibration"]["amplitude_high"]), f"calibration/{cal.ref.key}"
 
 
+def make_recorded_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    """A trial recorded elsewhere, read and checked (:mod:`eelrom.recordings`); centered on its first sample."""
+    from ..recordings import read_recording
+
+    e, trial = job.config["recorded"], job.config["trial"]
+    d = read_recording(e["file"], job.config["dt"], time=e["time"], inputs=e["inputs"], outputs=e["outputs"],
+                       nonuniform=e["nonuniform"])
+    with store.writer(job.ref, config=job.config, upstream={}, force=force) as w:
+        if d["states"] is not None:
+            w.write("states", d["states"], ("dof", "time"), chunks=(d["states"].shape[0], 50))
+            w.write("neutral_state", d["states"][:, 0], ("dof",))
+        w.write("inputs", d["inputs"], ("input", "time"))
+        w.write("outputs", d["outputs"], ("output", "time"))
+        w.write("time", d["time"], ("time",))
+        w.write("neutral_output", d["outputs"][:, 0], ("output",))
+        w.attrs.update({"trial": trial, "recorded_from": e["file"], "frequency": float("nan"), "pattern": [],
+                        "amplitude_high": float("nan"), "u_max": float(np.abs(d["inputs"]).max()),
+                        "meta": {"samples": len(d["time"]), "states": d["states"] is not None}})
+    log(f"trial {trial}: imported {len(d['time'])} samples from {e['file']}")
+
+
 def make_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    if "recorded" in job.config:
+        return make_recorded_trial(store, job, force, log)
     from ..robot.robot_mesh import output_matrix
     from ..robot.trials import build_simulator, trial_inputs, trial_parameters
 

@@ -1,0 +1,103 @@
+"""``eelrom export``: a trial or a closed-loop run out of the store, in the formats ``eelrom import`` reads,
+and a trial's deforming mesh as an XDMF time series for ParaView."""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import EelromError
+from ..store import ArtifactStore
+from .jobs import Job
+from .testbench import load_mesh
+
+
+def export_trial(store: ArtifactStore, job: Job, path: Path) -> Path:
+    """Write a trial artifact as NPZ, HDF5 or CSV (states kept except in CSV), or its mesh as XDMF.
+
+    The arrays are as recorded (not centered), so the file imports back to the same centered data.
+
+    Returns
+    -------
+    Path
+    """
+    art = store.open(job.ref)
+    t = art.load("time")
+    dt = float(t[1] - t[0])
+    if Path(path).suffix.lower() == ".xdmf":
+        if "states" not in art or "mesh" not in job.upstream:
+            raise EelromError(f"trial {art.attrs['trial']} has no FEM states to write as a mesh (a recording "
+                              "without states); export it as .npz, .h5 or .csv")
+        mesh = load_mesh(store.open(job.upstream["mesh"]))
+        return write_xdmf(Path(path), mesh, art.load("states"), art.load("inputs"), dt)
+    states = art.load("states") if "states" in art else None
+    return _write(path, art.load("inputs"), art.load("outputs"), dt, states)
+
+
+def export_run(store: ArtifactStore, job: Job, path: Path) -> Path:
+    """Write a closed-loop run as a recording: inputs u_0..u_{K-1} and the outputs measured with them
+    (y_0..y_{K-1}, as measured: the dataset's rest outputs added back).
+
+    Returns
+    -------
+    Path
+    """
+    if Path(path).suffix.lower() == ".xdmf":
+        raise EelromError("a closed-loop run records the outputs, not the FEM states; export a trial as .xdmf")
+    art = store.open(job.ref)
+    if "inputs" not in art:
+        raise EelromError(f"control run {job.ref.key} has no loop ({art.attrs.get('controller_error', 'no controller')})")
+    data = store.open(job.upstream["dataset"])
+    dt = float(data.load("time")[1] - data.load("time")[0])
+    u = art.load("inputs")
+    y = art.load("outputs")[:, : u.shape[1]] + data.load("neutral_output")[:, None]
+    return _write(path, u, y, dt, None)
+
+
+def _write(path, u, y, dt, states) -> Path:
+    from ..recordings import write_recording
+
+    try:
+        return write_recording(path, u, y, dt, states)
+    except OSError as exc:
+        raise EelromError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+def write_xdmf(path: Path, mesh, states: np.ndarray, inputs: np.ndarray, dt: float) -> Path:
+    """The deforming mesh as an XDMF time series (ParaView: *Warp By Vector* on ``displacement``).
+
+    Point data ``displacement`` (mm) on the nodes and on the output points (appended as vertex
+    cells, at their nodes' mean); cell data ``pressure`` (kPa) on the chamber walls, ``region``
+    on the tetrahedra.
+
+    Returns
+    -------
+    Path
+        The ``.xdmf`` file (its arrays in the ``.h5`` beside it).
+    """
+    import meshio
+
+    n_nodes, n_pts = len(mesh.nodes), len(mesh.output_nodes)
+    rest_pts = mesh.nodes[mesh.output_nodes].mean(axis=1)
+    points = np.vstack([mesh.nodes, rest_pts])
+    cells = [("tetra", mesh.tets), ("triangle", mesh.tris), ("vertex", n_nodes + np.arange(n_pts)[:, None])]
+    chamber_pressure = mesh.chamber_inputs @ inputs  # (C, K)
+    tri_chamber = mesh.tri_chamber.astype(int)
+    path = Path(path).resolve()
+    try:  # meshio writes the .h5 beside the working directory's name for it: write from the file's directory
+        with contextlib.chdir(path.parent), meshio.xdmf.TimeSeriesWriter(path.name) as w:
+            w.write_points_cells(points, cells)
+            for k in range(states.shape[1]):
+                x = states[:, k].reshape(-1, 3)
+                disp = x - mesh.nodes
+                disp_pts = x[mesh.output_nodes].mean(axis=1) - rest_pts
+                w.write_data(k * dt, point_data={"displacement": np.vstack([disp, disp_pts])},
+                             cell_data={"pressure": [np.zeros(len(mesh.tets)), chamber_pressure[tri_chamber, k],
+                                                     np.zeros(n_pts)],
+                                        "region": [mesh.region.astype(float), np.full(len(mesh.tris), -1.0),
+                                                   np.full(n_pts, -1.0)]})
+    except OSError as exc:
+        raise EelromError(f"cannot write {path}: {exc.strerror or exc}") from None
+    return path

@@ -1,0 +1,150 @@
+"""Trials recorded elsewhere: the readers' checks, and a round trip store -> NPZ / CSV -> eelrom import
+that trains the same ROMs."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import run_cli
+from eelrom.errors import RecordingError
+from eelrom.recordings import read_recording, write_recording
+
+TRAIN = {"lopinf": {"r": [2, 4], "trial_sets": [[1], [1, 2]]}, "dmdc": {"r": [2, 4], "trial_sets": [[1]]},
+         "era": {"r": [2, 4], "trial_sets": [[1], [1, 2]]}}
+ORIGINAL = {1: 40, 2: 17}  # recorded trial n is the exported trial ORIGINAL[n]
+
+
+def recorded_plan(tmp_path, files, train, csv=False):
+    entries = [{"file": str(f), **({"inputs": [f"u{i}" for i in range(6)],
+                                    "outputs": [f"y{i}" for i in range(40)]} if csv else {})} for f in files]
+    plan = {"name": "rig", "simulate": {"recorded": entries}, "train": train}
+    path = tmp_path / ("rig-csv.yaml" if csv else "rig.yaml")
+    path.write_text(yaml.safe_dump(plan))
+    return path
+
+
+def roms_by_identity(plan, store, numbering):
+    from eelrom import stages
+
+    out = {}
+    for job in stages.train_jobs(plan)[1]:
+        art = store.open(job.ref)
+        trials = tuple(numbering.get(t, t) for t in job.config["trials"])
+        out[(job.config["method"], job.config["r"], trials)] = stages.load_rom(art)
+    return out
+
+
+def test_exported_trials_import_back_and_train_the_same_roms(trained, tmp_path):
+    from eelrom.config import load_plan
+    from eelrom.store import ArtifactStore
+
+    plan, store = trained
+    root = tmp_path / "store"
+    shutil.copytree(store.root, root)
+    files = {}
+    for fmt in ("npz", "csv", "h5"):
+        for t in (40, 17):
+            path = tmp_path / f"trial{t}.{fmt}"
+            r = run_cli("export", str(path), "-c", str(plan_path()), *sets(), "--store", str(root), "--trial", str(t))
+            assert r.returncode == 0, r.stderr
+            files.setdefault(fmt, []).append(path)
+    original = roms_by_identity(plan, ArtifactStore(root), {})
+    for fmt, train, csv in (("npz", TRAIN, False), ("h5", TRAIN, False),
+                            ("csv", {"lopinf": {"r": []}, "dmdc": {"r": []}, "era": TRAIN["era"]}, True)):
+        (tmp_path / fmt).mkdir()
+        yml = recorded_plan(tmp_path / fmt, files[fmt], train, csv)
+        for cmd in ("import", "train", "estimate"):
+            r = run_cli(cmd, "-c", str(yml), "--store", str(root))
+            assert r.returncode == 0, (fmt, cmd, r.stdout + r.stderr)
+        imported = roms_by_identity(load_plan(yml), ArtifactStore(root), ORIGINAL)
+        assert imported and set(imported) <= set(original)
+        for ident, rom in imported.items():
+            ref = original[ident]
+            for name in "ABCD":
+                a, b = getattr(rom, name), getattr(ref, name)
+                assert np.abs(a - b).max() <= 1e-10 * max(np.abs(b).max(), 1.0), (fmt, ident, name)
+
+
+def plan_path():
+    from conftest import ROOT
+
+    return ROOT / "pipelines" / "tiny.yaml"
+
+
+def sets():
+    from conftest import TRAIN_SETS
+
+    return [a for s in TRAIN_SETS for a in ("--set", s)]
+
+
+def test_output_only_recordings_refuse_lopinf_in_one_sentence(tmp_path):
+    path = write_recording(tmp_path / "run.csv", np.zeros((2, 50)), np.random.default_rng(0).standard_normal((4, 50)),
+                           0.01)
+    plan = {"name": "rig", "simulate": {"recorded": [{"file": str(path), "inputs": ["u0", "u1"],
+                                                      "outputs": ["y0", "y1", "y2", "y3"]}]},
+            "train": {"lopinf": {"r": [2], "trial_sets": [[1]]}, "dmdc": {"r": []}, "era": {"r": []}}}
+    (tmp_path / "p.yaml").write_text(yaml.safe_dump(plan))
+    r = run_cli("train", "-c", str(tmp_path / "p.yaml"), "--store", str(tmp_path / "s"))
+    assert r.returncode != 0 and "lopinf needs the trials' states" in r.stderr and r.stderr.count("\n") <= 3
+
+
+@pytest.mark.parametrize("arrays, fragment", [
+    ({"inputs": np.zeros((2, 10)), "outputs": np.zeros((3, 9)), "dt": 0.01}, "inputs has 10 samples, the time axis 9"),
+    ({"inputs": np.zeros((2, 10)), "outputs": np.full((3, 10), np.nan), "dt": 0.01}, "NaN or infinite"),
+    ({"inputs": np.zeros((2, 10)), "outputs": np.zeros((3, 10)), "dt": 0.02}, "the plan's dt is 0.01"),
+    ({"inputs": np.zeros((2, 10)), "outputs": np.zeros((3, 10))}, "neither 'dt' nor 'time'"),
+    ({"outputs": np.zeros((3, 10)), "dt": 0.01}, "no array 'inputs'"),
+    ({"inputs": np.zeros((2, 4)), "outputs": np.zeros((3, 4)), "time": np.array([0, 0.01, 0.03, 0.02])},
+     "time must increase"),
+])
+def test_bad_recordings_are_refused_in_one_sentence(tmp_path, arrays, fragment):
+    path = tmp_path / "bad.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(RecordingError, match=fragment):
+        read_recording(path, 0.01)
+
+
+def test_nonuniform_time_is_resampled_when_asked(tmp_path):
+    t = np.array([0.0, 0.01, 0.025, 0.03, 0.04])
+    path = tmp_path / "run.npz"
+    np.savez(path, inputs=np.zeros((1, 5)), outputs=2.0 * t[None, :], time=t)
+    with pytest.raises(RecordingError, match="nonuniform: resample"):
+        read_recording(path, 0.01)
+    d = read_recording(path, 0.01, nonuniform="resample")
+    assert np.allclose(d["time"], [0, 0.01, 0.02, 0.03, 0.04]) and np.allclose(d["outputs"], 2.0 * d["time"])
+
+
+def test_import_of_a_bad_file_writes_nothing_and_exits_2(tmp_path):
+    path = tmp_path / "bad.npz"
+    np.savez(path, inputs=np.zeros((2, 10)), outputs=np.full((3, 10), np.nan), dt=0.01)
+    (tmp_path / "p.yaml").write_text(yaml.safe_dump({"name": "rig", "simulate": {"recorded": [{"file": "bad.npz"}]}}))
+    r = run_cli("import", "-c", str(tmp_path / "p.yaml"), "--store", str(tmp_path / "s"))
+    assert r.returncode == 2 and "NaN or infinite" in r.stderr
+    assert not list((tmp_path / "s").glob("simulate/*"))
+
+
+def test_a_trial_exports_as_an_xdmf_time_series_of_the_deforming_mesh(trained, tmp_path):
+    import meshio
+
+    from eelrom import stages
+
+    plan, store = trained
+    path = tmp_path / "trial40.xdmf"
+    r = run_cli("export", str(path), "-c", str(plan_path()), *sets(), "--store", str(store.root), "--trial", "40")
+    assert r.returncode == 0, r.stderr
+    art = store.open(stages.trial_job(plan, 40).ref)
+    mesh = stages.load_mesh(store.open(stages.mesh_jobs(plan)[0].ref))
+    states, inputs = art.load("states"), art.load("inputs")
+    with meshio.xdmf.TimeSeriesReader(path) as reader:
+        points, cells = reader.read_points_cells()
+        assert reader.num_steps == states.shape[1]
+        t, point_data, cell_data = reader.read_data(states.shape[1] - 1)
+    assert {c.type for c in cells} == {"tetra", "triangle", "vertex"} and len(points) == len(mesh.nodes) + 20
+    last = states[:, -1].reshape(-1, 3)
+    assert np.allclose(point_data["displacement"][: len(mesh.nodes)], last - mesh.nodes)
+    tri_p = (mesh.chamber_inputs @ inputs[:, -1])[mesh.tri_chamber.astype(int)]
+    assert np.allclose(cell_data["pressure"][1], tri_p) and t == pytest.approx(0.01 * (states.shape[1] - 1))
