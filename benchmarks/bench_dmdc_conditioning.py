@@ -39,6 +39,17 @@ def markov(rom, n: int = 300) -> np.ndarray:
     return np.array(out)
 
 
+def markov_change(new, old) -> str:
+    """Relative change of the first 300 Markov parameters, or why it is not defined."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        m1, m0 = markov(new), markov(old)
+        change = np.linalg.norm(m1 - m0) / np.linalg.norm(m0)
+    if not np.isfinite(change):
+        rho = max(np.abs(np.linalg.eigvals(r.A)).max() for r in (new, old))
+        return f"overflow (spectral radius {rho:.4g}: C A^k B leaves double range)"
+    return f"{change:.1e}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plan", default="quick")
@@ -74,7 +85,7 @@ def main() -> None:
         rank = stored.metadata["omega_rank"]
         same = fit_dmdc([x], [u], [y], r=r, q=q_opt, dt=stored.dt, basis=basis)
         print(f"r = {r}: the store's ROM keeps q = {stored.metadata['q']} of Omega's rank {rank}; refit on the same "
-              f"data: Markov change {np.abs(markov(same) - markov(stored)).max():.1e} (absolute)")
+              f"data: Markov change {markov_change(same, stored)}")
         print("   q   s_q/s_1   Markov change")
         for q in sorted({rank, rank - 1, rank - 3, rank - 6, rank - 9, rank - 11}, reverse=True):
             if q < max(r, 1):
@@ -82,8 +93,7 @@ def main() -> None:
             clean = fit_dmdc([x], [u], [y], r=r, q=q, dt=stored.dt, basis=basis)
             pert = fit_dmdc([noisy], [u], [y], r=r, q=q, dt=stored.dt, basis=basis)
             s = clean.metadata["omega_singular_values"]
-            m0, m1 = markov(clean), markov(pert)
-            print(f"  {q:3d}   {s[-1] / s[0]:.1e}   {np.linalg.norm(m1 - m0) / np.linalg.norm(m0):.1e}")
+            print(f"  {q:3d}   {s[-1] / s[0]:.1e}   {markov_change(pert, clean)}")
 
 
 if __name__ == "__main__":
