@@ -69,15 +69,16 @@ def time_steps(step, n):
 def load_or_build(name: str, mesh_store: str | None):
     """Mesh a preset (and keep it in ``mesh_store`` when given); returns (mesh, seconds to mesh)."""
     t0 = time.perf_counter()
+    cfg = preset(name)
     if mesh_store is None:
-        return build_mesh(preset(name)), time.perf_counter() - t0
+        return build_mesh(cfg.geometry.params(), cfg.params()), time.perf_counter() - t0
     from eelrom.stages import load_mesh, write_mesh
     from eelrom.stages.jobs import _job
     from eelrom.store import ArtifactStore
 
-    store, job = ArtifactStore(mesh_store), _job("mesh", preset(name).model_dump(mode="json"), {}, "eelrom mesh")
+    store, job = ArtifactStore(mesh_store), _job("mesh", cfg.model_dump(mode="json"), {}, "eelrom mesh")
     if not store.exists(job.ref):
-        mesh = build_mesh(preset(name))
+        mesh = build_mesh(cfg.geometry.params(), cfg.params())
         with store.writer(job.ref, config=job.config, upstream={}) as w:
             write_mesh(w, mesh)
     return load_mesh(store.open(job.ref)), time.perf_counter() - t0

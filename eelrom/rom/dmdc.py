@@ -36,11 +36,6 @@ from .ddt import derivative
 from .linalg import gram_eig, numerical_rank
 
 
-def _eig_desc(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`gram_eig` of the symmetric part of an accumulated Gram matrix."""
-    return gram_eig(0.5 * (g + g.T))
-
-
 def fit_dmdc(states, inputs, outputs, *, r: int, dt: float, q: int | None = None, rtol: float = 1e-7,
              basis: PODBasis | None = None,
              snapshots: Literal["positions", "velocity", "delay"] = "positions") -> LinearROM:
@@ -113,12 +108,12 @@ def fit_dmdc(states, inputs, outputs, *, r: int, dt: float, q: int | None = None
         p_ho += z[:, 1:] @ omega.T
         y_x += y[:, :-1] @ z[:, :-1].T
         n_pairs += z.shape[1] - 1
-    s_o, ut = _eig_desc(g_o)
+    s_o, ut = gram_eig(g_o, symmetrize=True)
     rank_o = numerical_rank(s_o, rtol)
     q_req = min(1000, n_pairs) if q is None else q
     q_used = min(q_req, rank_o)
     s_o, ut = s_o[:q_used], ut[:, :q_used]
-    s_h, uh = _eig_desc(g_h)
+    s_h, uh = gram_eig(g_h, symmetrize=True)
     rank_h = numerical_rank(s_h, rtol)
     if r > rank_h:
         raise InvalidArgument(f"r = {r} exceeds the rank of the shifted snapshots ({rank_h})")
@@ -126,7 +121,7 @@ def fit_dmdc(states, inputs, outputs, *, r: int, dt: float, q: int | None = None
     xp_vt_sinv = uh.T @ p_ho @ (ut / s_o**2)  # Uh^T X' Vt S^-1  (r, q)
     a = xp_vt_sinv @ (ut[:k].T @ uh)
     b = xp_vt_sinv @ ut[k:].T
-    s_x, ux = _eig_desc(g_o[:k, :k])  # X X^T
+    s_x, ux = gram_eig(g_o[:k, :k], symmetrize=True)  # X X^T
     kx = numerical_rank(s_x, rtol)
     s_x, ux = s_x[:kx], ux[:, :kx]
     c = y_x @ (ux / s_x**2) @ (ux.T @ uh)

@@ -24,12 +24,14 @@ def numerical_rank(s: np.ndarray, rtol: float) -> int:
     return int((s > rtol * s[0]).sum())
 
 
-def gram_eig(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def gram_eig(g: np.ndarray, symmetrize: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Singular values and right singular vectors of ``W`` from its Gram matrix ``g = W^T W``.
 
     Parameters
     ----------
     g : (c, c) symmetric positive semidefinite
+    symmetrize : use ``(g + g^T) / 2`` (a Gram matrix accumulated over trials, whose halves
+        differ by round-off)
 
     Returns
     -------
@@ -43,6 +45,6 @@ def gram_eig(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     >>> s.tolist()
     [3.0, 2.0]
     """
-    w, v = np.linalg.eigh(g)
+    w, v = np.linalg.eigh(0.5 * (g + g.T) if symmetrize else g)
     order = np.argsort(w)[::-1]
     return np.sqrt(np.clip(w[order], 0, None)), v[:, order]
