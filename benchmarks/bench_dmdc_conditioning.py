@@ -3,7 +3,9 @@
 DMDc's A and B divide by the q kept singular values of Omega = [X; U]. This fits the
 plan's DMDc ROM of one training trial on the trial's states, and on the states times
 (1 + eps * noise), with the plan's own POD basis, and prints per q the ratio s_q / s_1
-and the relative change of the first 300 Markov parameters C A^k B. The plan's stages
+and the relative change of the first 300 Markov parameters C A^k B. It also refits the store's
+ROM on the same data with one BLAS thread, as the pipeline's workers fit it, and with two
+(a different summation order: round-off of another kind). The plan's stages
 up to train are run into the store first where they are missing (the quick plan:
 about 2 minutes).
 
@@ -19,6 +21,7 @@ import argparse
 import platform
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from eelrom import stages
 from eelrom.config import load_plan
@@ -83,9 +86,13 @@ def main() -> None:
         r, q_opt = j.config["r"], j.config["options"]["q"]
         stored = load_rom(store.open(j.ref))
         rank = stored.metadata["omega_rank"]
-        same = fit_dmdc([x], [u], [y], r=r, q=q_opt, dt=stored.dt, basis=basis)
+        with threadpool_limits(1):
+            same = fit_dmdc([x], [u], [y], r=r, q=q_opt, dt=stored.dt, basis=basis)
+        with threadpool_limits(2):
+            two = fit_dmdc([x], [u], [y], r=r, q=q_opt, dt=stored.dt, basis=basis)
         print(f"r = {r}: the store's ROM keeps q = {stored.metadata['q']} of Omega's rank {rank}; refit on the same "
-              f"data: Markov change {markov_change(same, stored)}")
+              f"data, one BLAS thread: Markov change {markov_change(same, stored)}; two threads: "
+              f"{markov_change(two, stored)}")
         print("   q   s_q/s_1   Markov change")
         for q in sorted({rank, rank - 1, rank - 3, rank - 6, rank - 9, rank - 11}, reverse=True):
             if q < max(r, 1):
