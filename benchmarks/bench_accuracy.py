@@ -16,16 +16,13 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import time
 from pathlib import Path
 
 import numpy as np
+from bench_settings import run_side  # this folder is on sys.path when a script in it runs
 
 from eelrom import stages
-from eelrom.config import load_plan
-from eelrom.parallel import Executor
 from eelrom.stages.testbench import centered_trial
-from eelrom.store import ArtifactStore
 
 INTEG = "simulate.integrator."
 SETTINGS = {
@@ -38,15 +35,6 @@ SETTINGS = {
     "refactor-50": [f"{INTEG}refactor_iterations=50"],
 }
 REL, ABS = 0.01, 0.005
-
-
-def run(plan_name: str, sets: list[str], root: Path):
-    plan = load_plan(plan_name, sets)
-    store = ArtifactStore(root)
-    t0 = time.perf_counter()
-    with Executor(plan.execution.executor, plan.execution.workers, quiet=True) as ex:
-        stages.run_plan(plan, store, ex, force=False, quiet=True)
-    return plan, store, time.perf_counter() - t0
 
 
 def e_y(plan, store) -> dict:
@@ -88,7 +76,7 @@ def main() -> None:
         names = ["strict", *[n for n in names if n != "strict"]]
     results = {}
     for name in names:
-        plan, store, secs = run(args.plan, SETTINGS[name], Path(args.store_root) / name)
+        plan, store, secs = run_side(args.plan, SETTINGS[name], Path(args.store_root) / name)
         sim = sum(store.open(j.ref).attrs["meta"]["simulate_seconds"] for j in stages.simulate_jobs(plan))
         results[name] = (plan, store, sim)
         print(f"{name}: plan run in {secs:.0f} s", flush=True)
