@@ -148,3 +148,30 @@ def test_a_trial_exports_as_an_xdmf_time_series_of_the_deforming_mesh(trained, t
     assert np.allclose(point_data["displacement"][: len(mesh.nodes)], last - mesh.nodes)
     tri_p = (mesh.chamber_inputs @ inputs[:, -1])[mesh.tri_chamber.astype(int)]
     assert np.allclose(cell_data["pressure"][1], tri_p) and t == pytest.approx(0.01 * (states.shape[1] - 1))
+
+
+def test_a_recorded_dataset_runs_end_to_end_and_era_recovers_its_system(tmp_path):
+    """Output-only recordings of a known 2-state, 2-input system (outputs offset by 1 mm at rest):
+    `eelrom run` imports, trains, estimates and reports, and ERA r = 2 predicts held-out trials
+    to round-off."""
+    from eelrom import stages
+    from eelrom.config import load_plan
+    from eelrom.store import ArtifactStore
+
+    rng = np.random.default_rng(0)
+    a, b, c = np.diag([0.95, 0.9]), rng.standard_normal((2, 2)), rng.standard_normal((4, 2))
+    for i in range(3):
+        u, x = rng.standard_normal((2, 300)), np.zeros((2, 300))
+        for k in range(299):
+            x[:, k + 1] = a @ x[:, k] + b @ u[:, k]
+        write_recording(tmp_path / f"run{i}.csv", u, c @ x + 1.0, 0.01)
+    entries = [{"file": f"run{i}.csv", "inputs": ["u0", "u1"], "outputs": ["y0", "y1", "y2", "y3"]} for i in range(3)]
+    plan = {"name": "rig", "simulate": {"recorded": entries},
+            "train": {"lopinf": {"r": []}, "dmdc": {"r": []}, "era": {"r": [2], "trial_sets": [[1]]}}}
+    (tmp_path / "rig.yaml").write_text(yaml.safe_dump(plan))
+    r = run_cli("run", str(tmp_path / "rig.yaml"), "--store", str(tmp_path / "s"), cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (tmp_path / "report" / "index.html").is_file()
+    rows = stages.estimation_rows(load_plan(tmp_path / "rig.yaml"), ArtifactStore(tmp_path / "s"))
+    assert {row["test_trial"] for row in rows} == {2, 3}
+    assert max(row["e_y"] for row in rows if row["law"] == "open") < 1e-6

@@ -64,9 +64,10 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
     ours: dict[str, str] = {}
 
     # mesh and trials
-    mesh_ref = stages.mesh_jobs(plan)[0].ref
+    mesh_jobs = stages.mesh_jobs(plan)  # none for a recorded dataset
+    mesh_ref = mesh_jobs[0].ref if mesh_jobs else None
     plane, channels = fg.EEL, None
-    if store.exists(mesh_ref):
+    if mesh_ref is not None and store.exists(mesh_ref):
         m = store.open(mesh_ref)
         mesh = stages.load_mesh(m)
         plane, channels = centerline_plane(mesh, plan.control.tracked_axis), input_channels(mesh, 0)
@@ -81,9 +82,11 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
         if store.exists(job.ref):
             a = store.open(job.ref)
             name = f"trial{a.attrs['trial']}.png"
-            fg.trial_figure(a.load("time"), a.load("inputs"), a.load("outputs"), a.load("neutral_output"),
-                            f"trial {a.attrs['trial']}: f = {a.attrs['frequency']} Hz, pattern {a.attrs['pattern']}, "
-                            f"A_H = {a.attrs['amplitude_high']:.3g} kPa ({a.attrs['amplitude_high_source']})",
+            title = (f"trial {a.attrs['trial']}: recorded, {Path(a.attrs['recorded_from']).name}"
+                     if "recorded_from" in a.attrs else
+                     f"trial {a.attrs['trial']}: f = {a.attrs['frequency']} Hz, pattern {a.attrs['pattern']}, "
+                     f"A_H = {a.attrs['amplitude_high']:.3g} kPa ({a.attrs['amplitude_high_source']})")
+            fg.trial_figure(a.load("time"), a.load("inputs"), a.load("outputs"), a.load("neutral_output"), title,
                             fig_dir / name, plane, channels)
             trial_imgs.append(name)
             trial_keys.append(job.ref.key)
