@@ -57,7 +57,7 @@ def in_process(store, job, steps: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def two_process(args, plan_args: list[str], store, job, steps: int):
-    """The paced plant here (core 1) against ``eelrom serve`` in a subprocess (core 0)."""
+    """The paced plant in this process (core 1) against ``eelrom serve`` in a subprocess (core 0)."""
     from eelrom.remote.client import Client
     from eelrom.remote.plant import run_paced
     from eelrom.stages import measured_plant

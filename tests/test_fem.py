@@ -242,7 +242,7 @@ def test_nodal_rotations_and_warped_preconditioner_follow_a_rigid_rotation():
 def test_pinned_beam_conserves_angular_momentum_about_the_pivot_line():
     """A beam pinned at two nodes on the y axis, released from a bent shape: with no external
     moment the implicit step gives H_{n+1} = H_n / (1 + h alpha) exactly for the projected
-    tangent (here H_0 = 0, so H stays 0); SOFA's R K0 R^T tangent lets the stiffness damping
+    tangent (in this test H_0 = 0, so H stays 0); SOFA's R K0 R^T tangent lets the stiffness damping
     and the linearization spin the beam about the pivots."""
     nodes, tets = box_mesh(12, 3, 2, 4.0, 1.0, 0.5)
     pivots = np.flatnonzero(np.isclose(nodes[:, 0], 0) & np.isclose(nodes[:, 2], 0) & (np.isclose(nodes[:, 1], 0)

@@ -244,7 +244,7 @@ class LinearSolver:
             except NumericalFailure:
                 if not self.single:
                     raise
-                # float32 lost positive definiteness (an ill-conditioned matrix): double from here on
+                # float32 lost positive definiteness (an ill-conditioned matrix): double from now on
                 self.single, self.factor = False, PardisoCholesky(a)
         else:
             self.factor = factorize(a)

@@ -1,8 +1,8 @@
 """Plain settings of the robot code, with the study's defaults.
 
 The numerical robot code takes these frozen dataclasses; a plan file's pydantic
-sections (:mod:`eelrom.config`) validate user input, take their defaults from
-here and convert with ``.params()``. Lengths in mm, pressures and moduli in kPa,
+sections (:mod:`eelrom.config`) validate user input, take their defaults from these
+dataclasses and convert with ``.params()``. Lengths in mm, pressures and moduli in kPa,
 masses in kg, times in s.
 
 Examples
