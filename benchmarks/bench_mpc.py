@@ -14,6 +14,8 @@ polished, Clarabel, HiGHS) to show which are exact on this problem and how fast.
 
 At small T the dense H stays in cache and is used as it is; above ``MPC.DENSE_H_BYTES`` the
 products ``H v`` go through the model. The script prints both beside DAQP on the same QPs.
+eelrom's first time is its whole step (the QP's linear term, the QP, the mapping to inputs);
+the second line per loop times its QP alone, as DAQP's time is.
 """
 
 from __future__ import annotations
@@ -61,6 +63,15 @@ def run_eelrom(rom, horizon, steps, u_max, weights, amp=1.5, dense=False):
     if dense:
         mpc.qp.hmul = mpc.H.dot
     setup = time.perf_counter() - t0
+    solve, qp_seconds = mpc.qp.solve, []
+
+    def timed(f, guess):  # the QP alone, as DAQP is timed: the step's f and the mapping left out
+        t1 = time.perf_counter()
+        out = solve(f, guess)
+        qp_seconds.append(time.perf_counter() - t1)
+        return out
+
+    mpc.qp.solve = timed
     yref = reference(rom, steps + horizon + 1, amp * u_max)
     x, u_prev, fs, ws = np.zeros(rom.r), np.zeros(6), [], []
     for k in range(steps):
@@ -69,6 +80,7 @@ def run_eelrom(rom, horizon, steps, u_max, weights, amp=1.5, dense=False):
         ws.append(np.linalg.lstsq(mpc.input_map, u, rcond=None)[0].T.ravel())  # the plan in the QP variables
         u_prev = u[:, 0]
         x = rom.A @ x + rom.B @ u_prev
+    mpc.qp_seconds = np.array(qp_seconds)
     return np.array(mpc.stats.seconds), setup, mpc.stats.failures, mpc, fs, ws
 
 
@@ -184,6 +196,9 @@ def main():
                   f"{1e3 * np.median(t_dense):7.3f} ms; DAQP warm median "
                   f"{1e3 * np.median(td):7.3f} ms -> {np.median(td) / np.median(t):5.1f}x; objective gap {gap:.1e}",
                   flush=True)
+            qp = mpc.qp_seconds
+            print(f"{'':26s} the QP alone: eelrom median {1e3 * np.median(qp):7.3f} ms, DAQP warm "
+                  f"{1e3 * np.median(td):7.3f} ms -> {np.median(td) / np.median(qp):5.1f}x", flush=True)
             if label == "tracking":
                 t_tracking = t
         # the same QPs through qpsolvers, each backend set up from scratch every step (no reuse)

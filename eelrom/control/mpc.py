@@ -280,6 +280,7 @@ class MPC:
             raise InvalidArgument("output weights must be non-negative")
         self.input_map = antagonistic_map(rom.m, input_pairs) if antagonistic else np.eye(rom.m)  # u = G w
         self.nw = self.input_map.shape[1]
+        self._channels_of_inputs = np.linalg.pinv(self.input_map)  # w = G^+ u, the least-squares channels
         self.u_low = input_lower_bounds(rom.m, u_min, self.u_max)  # (m,)
         self.w_low = channel_lower_bounds(self.input_map, self.u_low, self.u_max)  # (nw,)
         self.has_d = bool(np.abs(rom.D).max() > 0)
@@ -396,7 +397,7 @@ class MPC:
         >>> mpc.gradient(x0, yref, u_prev).shape
         (20,)
         """
-        w_prev = np.linalg.lstsq(self.input_map, np.asarray(u_prev, float), rcond=None)[0]
+        w_prev = self._channels_of_inputs @ np.asarray(u_prev, float)
         f = self.fx @ x0 - self._gamma_t_q(yref)
         f[: self.nw] -= self.rate_first @ w_prev
         return 2 * f
