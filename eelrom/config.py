@@ -46,15 +46,6 @@ class Strict(BaseModel):
 class GeometryConfig(Strict):
     """Parametric eel geometry (mm). Head tip at x = 0, body toward -x, y dorsal, z lateral."""
 
-    def params(self) -> EelGeometry:
-        """The geometry as the robot code takes it.
-
-        Returns
-        -------
-        EelGeometry
-        """
-        return self.to(EelGeometry)
-
     length: float = Field(EelGeometry.length, gt=0, description="head tip to tail tip along -x")
     height: float = Field(EelGeometry.height, gt=0, description="section extent in y (dorsal-ventral)")
     width: float = Field(EelGeometry.width, gt=0, description="section extent in z (lateral)")
@@ -81,6 +72,15 @@ class GeometryConfig(Strict):
     rib_thickness: float = Field(EelGeometry.rib_thickness, gt=0, description="rib extent in x")
     pivot_x: float = Field(EelGeometry.pivot_x, description="x of the head base where the two pivot nodes sit")
 
+    def params(self) -> EelGeometry:
+        """The geometry as the robot code takes it.
+
+        Returns
+        -------
+        EelGeometry
+        """
+        return self.to(EelGeometry)
+
     @model_validator(mode="after")
     def _consistent(self) -> "GeometryConfig":
         if not (self.layer_half_thickness <= self.chamber_z_min < self.width / 2 - self.wall):
@@ -101,15 +101,6 @@ class GeometryConfig(Strict):
 class MeshConfig(Strict):
     """The robot to mesh: a robot file, or the parametric eel with its mesh sizes (mm) and output map."""
 
-    def params(self) -> MeshSizes:
-        """The mesh sizes and output map as the robot code takes them.
-
-        Returns
-        -------
-        MeshSizes
-        """
-        return self.to(MeshSizes)
-
     name: str = Field("custom", description="preset name, for display only")
     robot: str | None = Field(None, description="robot file (docs/robot-file.md), relative to the plan; "
                               "when given, the robot file alone describes the robot and its mesh")
@@ -122,12 +113,28 @@ class MeshConfig(Strict):
         MeshSizes.nodes_per_point, ge=1, description="nearest nodes averaged per control point")
     optimize: bool = Field(MeshSizes.optimize, description="run gmsh's tetrahedral optimizer")
 
+    def params(self) -> MeshSizes:
+        """The mesh sizes and output map as the robot code takes them.
+
+        Returns
+        -------
+        MeshSizes
+        """
+        return self.to(MeshSizes)
+
 
 # --------------------------------------------------------------------------- simulate
 
 
 class MaterialConfig(Strict):
     """Linear elastic material per region (kPa) and mass (kg)."""
+
+    young_silicone: float = Field(Material.young_silicone, gt=0)
+    young_layer: float = Field(Material.young_layer, gt=0)
+    young_couple: float = Field(Material.young_couple, gt=0)
+    poisson: float = Field(Material.poisson, gt=-1.0, lt=0.5)
+    total_mass: float | None = Field(Material.total_mass, gt=0, description="lumped uniformly over the nodes")
+    density: float | None = Field(Material.density, gt=0, description="kg/mm^3; used when total_mass is null")
 
     def params(self) -> Material:
         """The material as the robot code takes it.
@@ -138,13 +145,6 @@ class MaterialConfig(Strict):
         """
         return self.to(Material)
 
-    young_silicone: float = Field(Material.young_silicone, gt=0)
-    young_layer: float = Field(Material.young_layer, gt=0)
-    young_couple: float = Field(Material.young_couple, gt=0)
-    poisson: float = Field(Material.poisson, gt=-1.0, lt=0.5)
-    total_mass: float | None = Field(Material.total_mass, gt=0, description="lumped uniformly over the nodes")
-    density: float | None = Field(Material.density, gt=0, description="kg/mm^3; used when total_mass is null")
-
     @model_validator(mode="after")
     def _mass(self) -> "MaterialConfig":
         if (self.total_mass is None) == (self.density is None):
@@ -154,15 +154,6 @@ class MaterialConfig(Strict):
 
 class IntegratorConfig(Strict):
     """Backward Euler with one linearized solve per step (SOFA's EulerImplicitSolver)."""
-
-    def params(self) -> Integrator:
-        """The integrator settings as the robot code takes them.
-
-        Returns
-        -------
-        Integrator
-        """
-        return self.to(Integrator)
 
     dt: float = Field(Integrator.dt, gt=0, le=0.1)
     rayleigh_mass: float = Field(
@@ -204,7 +195,16 @@ class IntegratorConfig(Strict):
         Integrator.warp_preconditioner, description="pcg: rotate the stored factor to the current "
         "nodal frames (fewer refactorizations under large motion)")
     cg_max_iterations: int = Field(Integrator.cg_max_iterations, ge=1, description="sofa_cg: iteration cap")
-    gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gravity: tuple[float, float, float] = Integrator.gravity
+
+    def params(self) -> Integrator:
+        """The integrator settings as the robot code takes them.
+
+        Returns
+        -------
+        Integrator
+        """
+        return self.to(Integrator)
 
 
 class ScheduledTrial(Strict):
@@ -424,7 +424,6 @@ class EstimateConfig(Strict):
     poles: Poles = Field((-0.5, 0.5), description="Luenberger: r real poles evenly in this range")
     process_noise: float = Field(1e-4, gt=0, description="Kalman: Q = this * I")
     measurement_noise: float = Field(1e-2, gt=0, description="Kalman: R = this * I")
-
 
 
 # --------------------------------------------------------------------------- control

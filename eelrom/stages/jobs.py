@@ -42,7 +42,7 @@ def _job(stage: str, config: dict, upstream: dict[str, ArtifactRef], command: st
 
 def mesh_jobs(plan: Plan) -> list[Job]:
     """The mesh; a robot file's mesh is keyed by the content of the file and of every file it names.
-    None for a recorded dataset, which has no robot in eelrom."""
+    Empty for a recorded dataset, which has no robot in eelrom."""
     if plan.simulate.recorded:
         return []
     cfg = plan.mesh.model_dump(mode="json")
@@ -124,6 +124,7 @@ def recorded_shape(plan: Plan) -> tuple[int, int, bool]:
 @functools.lru_cache(maxsize=16)
 def _recorded_shape(entries: tuple, dt: float) -> tuple[int, int, bool]:
     from ..config import RecordedTrial
+    from ..errors import RecordingError
     from ..recordings import read_recording
 
     shapes = []
@@ -132,7 +133,7 @@ def _recorded_shape(entries: tuple, dt: float) -> tuple[int, int, bool]:
         shapes.append(read_recording(e.file, dt, time=e.time, inputs=e.inputs, outputs=e.outputs,
                                      nonuniform=e.nonuniform))
     if len({d["inputs"].shape[0] for d in shapes}) > 1 or len({d["outputs"].shape[0] for d in shapes}) > 1:
-        raise EelromError("simulate.recorded: the trials must have the same inputs and outputs (their counts differ)")
+        raise RecordingError("simulate.recorded: the trials must have the same inputs and outputs (their counts differ)")
     return (min(len(d["time"]) for d in shapes), shapes[0]["inputs"].shape[0],
             all(d["states"] is not None for d in shapes))
 
