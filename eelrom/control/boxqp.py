@@ -31,6 +31,7 @@ from typing import Callable
 
 import numpy as np
 import scipy.linalg as sl
+from scipy.linalg.blas import dsymv
 
 from ..errors import InvalidArgument, NumericalFailure, QPFailed
 
@@ -61,6 +62,7 @@ class BoxQP:
             raise NumericalFailure("the MPC QP's Hessian is not positive definite") from exc
         hinv = sl.cho_solve(chol, np.eye(n))
         self.Hinv = 0.5 * (hinv + hinv.T)
+        self._hinv_columns = self.Hinv.T  # the same memory in Fortran order, which symv takes without a copy
         self._h_max = float(np.abs(self.H).max())
         self.max_iter = int(max_iter)
         self.xtol = 1e-10 * (self.hi - self.lo)
@@ -75,7 +77,8 @@ class BoxQP:
         without it the guess is the unconstrained optimum's violated bounds.
         """
         f = np.asarray(f, float)
-        x_unc = functools.cache(lambda: -(self.Hinv @ f))  # one pass over H^-1, made only if an iteration needs it
+        # one pass over half of H^-1 (symmetric: BLAS symv reads one triangle), made only if an iteration needs it
+        x_unc = functools.cache(lambda: -dsymv(1.0, self._hinv_columns, f, lower=1))
         if active is None:
             s = np.zeros(len(f), np.int8)
             s[x_unc() > self.hi] = 1
