@@ -132,8 +132,10 @@ class Controller:
         >>> ctl.window(1)
         array([[2., 3., 3.]])
         """
-        idx = np.minimum(np.arange(k + 1, k + 1 + self.mpc.T), self.reference.shape[1] - 1)
-        return self.reference[:, idx]
+        end = k + 1 + self.mpc.T
+        if end <= self.reference.shape[1]:
+            return self.reference[:, k + 1:end]
+        return self.reference[:, np.minimum(np.arange(k + 1, end), self.reference.shape[1] - 1)]
 
     def next_estimate(self, y: np.ndarray | None = None) -> np.ndarray:
         """The estimate that would seed the next step: known already with predictor timing; with

@@ -76,32 +76,35 @@ def antagonistic_map(m: int, pairs=None) -> np.ndarray:
     return t
 
 
-@njit(cache=True)
+#: the model-based products' loops may reassociate their sums (SIMD) and fuse multiply-adds; not assume
+#: finite values, so an unstable ROM's overflow still shows as inf or NaN
+LOOP_MATH = {"reassoc", "contract"}
+
+
+@njit(cache=True, fastmath=LOOP_MATH)
 def _adjoint(at: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``lam_n = z_n + A^T lam_{n+1}`` backward over columns n = T-1..0 of z (r, T)."""
+    """``lam_n = z_n + A^T lam_{n+1}`` backward over columns n = T-1..0 of z (r, T); returns lam (r, T)."""
     r, t = z.shape
-    lam = np.empty((r, t))
-    cur = np.zeros(r)
+    lam = np.empty((t, r))
+    cur, nxt = np.zeros(r), np.empty(r)
     for n in range(t - 1, -1, -1):
-        nxt = np.empty(r)
         for i in range(r):
             s = z[i, n]
             for j in range(r):
                 s += at[i, j] * cur[j]
             nxt[i] = s
-        cur = nxt
-        lam[:, n] = cur
-    return lam
+        cur, nxt = nxt, cur
+        lam[n] = cur
+    return lam.T
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=LOOP_MATH)
 def _forced_outputs(a: np.ndarray, bt: np.ndarray, c: np.ndarray, w: np.ndarray, t: int) -> np.ndarray:
     """``y_i = C x_i`` (p, t) for i = 1..t of ``x_{i+1} = A x_i + (B G) w_i`` from ``x_0 = 0``; w (>= t, nw)."""
     r, nw, p = a.shape[0], bt.shape[1], c.shape[0]
-    y = np.empty((p, t))
-    x = np.zeros(r)
+    y = np.empty((t, p))
+    x, nxt = np.zeros(r), np.empty(r)
     for i in range(t):
-        nxt = np.empty(r)
         for k in range(r):
             s = 0.0
             for j in range(r):
@@ -109,13 +112,13 @@ def _forced_outputs(a: np.ndarray, bt: np.ndarray, c: np.ndarray, w: np.ndarray,
             for j in range(nw):
                 s += bt[k, j] * w[i, j]
             nxt[k] = s
-        x = nxt
+        x, nxt = nxt, x
         for k in range(p):
             s = 0.0
             for j in range(r):
                 s += c[k, j] * x[j]
-            y[k, i] = s
-    return y
+            y[i, k] = s
+    return y.T
 
 
 def input_lower_bounds(m: int, u_min, u_max: float) -> np.ndarray:
