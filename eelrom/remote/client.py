@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import time
 
+from ..errors import EelromError, InvalidArgument
 from .protocol import decode, encode
 
 
-class NoReply(Exception):
+class NoReply(EelromError):
     """The controller did not answer within the timeout."""
 
 
@@ -50,7 +51,11 @@ class Client:
             self._sock.close()
         self._sock = self._ctx.socket(zmq.REQ)
         self._sock.setsockopt(zmq.LINGER, 0)
-        self._sock.connect(self.endpoint)
+        try:
+            self._sock.connect(self.endpoint)
+        except zmq.ZMQError as exc:
+            self._sock.close()
+            raise InvalidArgument(f"cannot connect to {self.endpoint}: {exc}") from None
 
     def request(self, message: dict) -> dict:
         """Send one request and wait for its reply; reconnect if none comes.
