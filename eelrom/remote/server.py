@@ -5,7 +5,7 @@ not come. The server keeps running through every bad request (an ``error`` reply
 field). A plant that sends nothing for ``silence`` seconds after its last measurement is
 reported silent; its next measurement is answered with the safe input (zero pressure) and
 restarts the controller at that measurement's time, since the estimate no longer follows the
-robot. A ``hello`` starts a session (the controller restarts at step 0), so a restarted plant
+robot. A ``hello`` restarts the controller at step 0, so a restarted plant
 begins afresh; a restarted server is found again by the client's reconnection.
 """
 
