@@ -79,7 +79,9 @@ class Client:
         raise NoReply(f"no reply from {self.endpoint} within {self.timeout:g} s")
 
     def hello(self) -> dict:
-        """Announce the plant (the controller restarts at step 0); the reply gives the controller's ``p``, ``m``, ``dt`` and ``horizon``.
+        """Announce the plant (the controller restarts at step 0).
+
+        The reply gives the controller's ``p``, ``m``, ``dt`` and ``horizon``.
 
         Returns
         -------
