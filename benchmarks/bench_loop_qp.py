@@ -3,7 +3,7 @@
 A control artifact records the observer's estimates and the applied inputs, so its QP
 stream (x^_k, the reference window, u_{k-1}) can be solved again without the FEM
 plant. Each run is replayed three ways in one process: the current solver, the
-solver with dense products ``H v``, and with ``max_iter`` 30. It prints the QP seconds, active-set iterations, DAQP
+solver with dense products ``H v`` and ``H^-1 f``, and with ``max_iter`` 30. It prints the QP seconds, active-set iterations, DAQP
 fallbacks and the largest deviation of the first planned input from the recorded
 one (the loop's inputs; rounding-level where the solver changed nothing but speed).
 
@@ -28,14 +28,14 @@ from eelrom.config import load_plan
 from eelrom.stages.closed_loop import control_problem
 from eelrom.store import ArtifactStore
 
-VARIANTS = {"eelrom": {}, "dense H v": {"dense": True}, "max_iter 30": {"max_iter": 30}}
+VARIANTS = {"eelrom": {}, "dense H, H^-1": {"dense": True}, "max_iter 30": {"max_iter": 30}}
 
 
 def replay(problem, mpc_cfg, xh, u, steps, dense=False, max_iter=None):
     """Solve the recorded loop's first ``steps`` QPs; (seconds, iterations, fallbacks, max |u_0 - u_recorded|)."""
     _, mpc = problem.controller(mpc_cfg)
     if dense:
-        mpc.qp.hmul = mpc.H.dot
+        mpc.qp.use_dense_products()
     if max_iter is not None:
         mpc.qp.max_iter = max_iter
     horizon, dev = mpc_cfg["horizon"], 0.0

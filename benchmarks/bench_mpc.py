@@ -13,7 +13,8 @@ polished, Clarabel, HiGHS) to show which are exact on this problem and how fast.
     python benchmarks/bench_mpc.py [--steps 200] [--cvxpy-steps 10]
 
 At small T the dense H stays in cache and is used as it is; above ``MPC.DENSE_H_BYTES`` the
-products ``H v`` go through the model. The script prints both beside DAQP on the same QPs.
+products ``H v`` go through the model and ``-H^-1 f`` through a Riccati recursion. The script
+prints both beside DAQP on the same QPs.
 eelrom's first time is its whole step (the QP's linear term, the QP, the mapping to inputs);
 the second line per loop times its QP alone, as DAQP's time is.
 """
@@ -55,13 +56,13 @@ def reference(rom, steps, amp, seed=1):
 def run_eelrom(rom, horizon, steps, u_max, weights, amp=1.5, dense=False):
     """A receding-horizon loop on the ROM: per-solve seconds, setup seconds, failures, the QPs' f, the plans.
 
-    ``dense``: the active-set solver's products ``H v`` with the assembled H
-    instead of through the model."""
+    ``dense``: the active-set solver's products ``H v`` and ``H^-1 f`` with the assembled H and
+    H^-1 instead of through the model."""
     t0 = time.perf_counter()
     mpc = MPC(rom, horizon=horizon, output_weights=weights[0], input_weight=weights[1], rate_weight=weights[2],
               u_max=u_max)
     if dense:
-        mpc.qp.hmul = mpc.H.dot
+        mpc.qp.use_dense_products()
     setup = time.perf_counter() - t0
     solve, qp_seconds = mpc.qp.solve, []
 
@@ -192,7 +193,7 @@ def main():
             at_bound = np.mean([np.mean(np.abs(w) >= u_max * (1 - 1e-9)) for w in ws])
             print(f"T = {horizon:3d} {label:9s} ({100 * at_bound:3.0f}% of inputs at a bound): eelrom median "
                   f"{1e3 * np.median(t):7.3f} ms, p99 {1e3 * np.percentile(t, 99):7.3f} ms (setup {setup:.2f} s, "
-                  f"{fails} failures, {mpc.qp.fallbacks} DAQP fallbacks, {args.steps} steps); with dense H v "
+                  f"{fails} failures, {mpc.qp.fallbacks} DAQP fallbacks, {args.steps} steps); with dense H, H^-1 "
                   f"{1e3 * np.median(t_dense):7.3f} ms; DAQP warm median "
                   f"{1e3 * np.median(td):7.3f} ms -> {np.median(td) / np.median(t):5.1f}x; objective gap {gap:.1e}",
                   flush=True)

@@ -26,10 +26,11 @@ def cvxpy_box(h, f, lo, hi):
     return x.value, prob.value
 
 
+@pytest.mark.parametrize("method", ["active-set", "daqp"])
 @pytest.mark.parametrize("spread", [1e-3, 3.0, 100.0])  # none, some, nearly all bounds active
-def test_cold_solve_matches_cvxpy(spread):
+def test_cold_solve_matches_cvxpy(spread, method):
     h, f, lo, hi = problem(spread=spread)
-    qp = BoxQP(h, lo, hi)
+    qp = BoxQP(h, lo, hi, method=method)
     x, s = qp.solve(f)
     ref, value = cvxpy_box(h, f, lo, hi)
     assert 0.5 * x @ h @ x + f @ x == pytest.approx(value, rel=1e-8, abs=1e-10)
@@ -63,6 +64,16 @@ def test_falls_back_to_daqp_when_the_active_set_method_does_not_converge():
     ref, _, flag, _ = daqp.solve(h, f, np.zeros((0, len(f))), hi, lo)
     assert flag == 1 and qp.fallbacks == 1
     assert np.allclose(x, ref, atol=1e-9)
+
+
+def test_with_daqp_first_a_daqp_failure_goes_to_the_active_set_method(monkeypatch):
+    h, f, lo, hi = problem(seed=3)
+    x_ref, s_ref = BoxQP(h, lo, hi).solve(f)
+    qp = BoxQP(h, lo, hi, method="daqp")
+    monkeypatch.setattr(qp, "_daqp_solve", lambda f, active=None: None)
+    x, s = qp.solve(f)
+    assert qp.fallbacks == 1 and qp.iterations > 0
+    assert np.allclose(x, x_ref, atol=1e-10) and np.array_equal(s, s_ref)
 
 
 def test_a_singular_hessian_is_refused():

@@ -120,6 +120,27 @@ def test_a_failed_solve_applies_the_previous_plan_shifted_and_is_counted(monkeyp
     assert log.status.all() and mpc.stats.failures == 1  # solving again once the solver works
 
 
+@pytest.mark.parametrize("feedthrough", [False, True, "deficient"])
+@pytest.mark.parametrize("antagonistic", [True, False])
+@pytest.mark.parametrize("horizon", [1, 2, 40, 300])
+@pytest.mark.parametrize("weights", [(0.3, 0.7), (1e-3, 0.7), (0.3, 0.0)])
+def test_riccati_recursion_gives_the_dense_unconstrained_optimum(feedthrough, antagonistic, horizon, weights):
+    """``-H^-1 f`` by the Riccati recursion on the model equals a dense solve with the assembled H."""
+    from eelrom.control.riccati import RiccatiPlan
+
+    rom = rom_fixture(seed=5, feedthrough=feedthrough)
+    c_u, c_du = weights
+    mpc = MPC(rom, horizon=horizon, output_weights=np.linspace(0.0, 1.0, rom.p), input_weight=c_u,
+              rate_weight=c_du, u_max=1.0, antagonistic=antagonistic)
+    g = mpc.input_map
+    lq = RiccatiPlan(rom.A, rom.B @ g, rom.C, rom.D @ g, mpc.w_y, g.T @ g, c_u, c_du, horizon, mpc.has_d)
+    f = np.random.default_rng(6).standard_normal(mpc.H.shape[0])
+    dense = -np.linalg.solve(mpc.H, f)
+    np.testing.assert_allclose(lq.solve(f), dense, rtol=0, atol=1e-9 * np.abs(dense).max())
+    assert (mpc.qp.unconstrained == mpc.qp._dense_unconstrained) == (mpc.H.nbytes <= MPC.DENSE_H_BYTES)
+    assert mpc.qp.method == ("daqp" if mpc.H.shape[0] <= MPC.DAQP_MAX_VARIABLES else "active-set")
+
+
 @pytest.mark.parametrize("feedthrough", [False, True])
 @pytest.mark.parametrize("antagonistic", [True, False])
 @pytest.mark.parametrize("horizon", [1, 2, 40, 300])

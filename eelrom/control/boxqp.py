@@ -22,6 +22,11 @@ handed to DAQP, set up on first use, and counted in ``fallbacks``. Some QPs of
 an unstable ROM oscillate for dozens of iterations before they settle, and DAQP
 is slow on them, so ``max_iter`` is 100 rather than a few tens
 (``benchmarks/bench_loop_qp.py`` replays a stored loop's QPs with either).
+
+On small QPs (a few hundred variables) DAQP, warm-started by its own working set, is
+faster than this method's factorizations and Python steps; ``method="daqp"`` makes it the
+first method and this one its fallback (``MPC`` chooses by size, ``benchmarks/bench_mpc.py``
+times both).
 """
 
 from __future__ import annotations
@@ -44,11 +49,18 @@ class BoxQP:
     H : (n, n) symmetric positive definite
     lo, hi : (n,) or scalar bounds, lo < hi
     max_iter : active-set iterations before falling back to DAQP
+    method : ``"active-set"`` (DAQP the fallback) or ``"daqp"`` (the active-set method the fallback)
     hmul : ``v (n,) -> H v``, e.g. a structured product cheaper than the dense one (default ``H.dot``)
+    unconstrained : ``f (n,) -> -H^-1 f``, the unconstrained optimum, e.g. by a recursion that
+        reads less memory than the dense ``H^-1`` (default: a symmetric product with ``H^-1``)
     """
 
     def __init__(self, H: np.ndarray, lo, hi, max_iter: int = 100,
-                 hmul: Callable[[np.ndarray], np.ndarray] | None = None):
+                 hmul: Callable[[np.ndarray], np.ndarray] | None = None,
+                 unconstrained: Callable[[np.ndarray], np.ndarray] | None = None, method: str = "active-set"):
+        if method not in ("active-set", "daqp"):
+            raise InvalidArgument(f"box QP method {method!r} unknown: active-set or daqp")
+        self.method = method
         self.H = np.ascontiguousarray(H, dtype=float)
         self.hmul = hmul if hmul is not None else self.H.dot
         n = self.H.shape[0]
@@ -63,9 +75,11 @@ class BoxQP:
         hinv = sl.cho_solve(chol, np.eye(n))
         self.Hinv = 0.5 * (hinv + hinv.T)
         self._hinv_columns = self.Hinv.T  # the same memory in Fortran order, which symv takes without a copy
+        self.unconstrained = unconstrained if unconstrained is not None else self._dense_unconstrained
         self._h_max = float(np.abs(self.H).max())
         self.max_iter = int(max_iter)
         self.xtol = 1e-10 * (self.hi - self.lo)
+        self._hi_inner, self._lo_inner = self.hi - self.xtol, self.lo + self.xtol
         self.iterations = 0  # over all solves
         self.fallbacks = 0
         self._daqp = None
@@ -74,11 +88,28 @@ class BoxQP:
         """Optimum ``x`` (n,) and its active set (n,) int8 (+1 at hi, -1 at lo, 0 free).
 
         ``active`` is the guess of the active set (e.g. the previous step's, shifted);
-        without it the guess is the unconstrained optimum's violated bounds.
+        without it the guess is the unconstrained optimum's violated bounds. DAQP, when it is
+        the ``method``, warm-starts from its own last working set instead. Raises
+        :class:`~eelrom.errors.QPFailed` when neither method solves the QP.
         """
         f = np.asarray(f, float)
-        # one pass over half of H^-1 (symmetric: BLAS symv reads one triangle), made only if an iteration needs it
-        x_unc = functools.cache(lambda: -dsymv(1.0, self._hinv_columns, f, lower=1))
+        first, second = ((self._daqp_solve, self._active_set) if self.method == "daqp"
+                         else (self._active_set, self._daqp_solve))
+        out = first(f, active)
+        if out is None:
+            self.fallbacks += 1
+            out = second(f, active)
+        if out is None:
+            raise QPFailed("neither the active-set method nor DAQP solved the MPC QP")
+        return out
+
+    def reset(self) -> None:
+        """Forget DAQP's working set, so a new loop's solves do not depend on an earlier loop's."""
+        self._daqp = None
+
+    def _active_set(self, f: np.ndarray, active: np.ndarray | None):
+        """The primal-dual active-set iteration; ``(x, s)``, or None when it did not converge."""
+        x_unc = functools.cache(lambda: self.unconstrained(f))  # made only if an iteration needs it
         if active is None:
             s = np.zeros(len(f), np.int8)
             s[x_unc() > self.hi] = 1
@@ -95,11 +126,22 @@ class BoxQP:
             nxt[(s == 1) & (mu < 0)] = 0
             nxt[(s == -1) & (mu > 0)] = 0
             if np.array_equal(nxt, s):
-                if self._kkt_ok(x, f, s):
+                # with no bound active x is the unconstrained optimum, stationary by construction (its
+                # solvers are tested against a dense solve); otherwise the equality solve is checked
+                if not s.any() or self._kkt_ok(x, f, s):
                     return x, s
-                break
+                return None
             s = nxt
-        return self._fallback(f)
+        return None
+
+    def use_dense_products(self) -> None:
+        """Multiply with the assembled ``H`` and ``H^-1`` from now on, whatever ``hmul`` and
+        ``unconstrained`` were given (the benchmarks compare both)."""
+        self.hmul, self.unconstrained = self.H.dot, self._dense_unconstrained
+
+    def _dense_unconstrained(self, f: np.ndarray) -> np.ndarray:
+        """``-H^-1 f`` in one pass over half of ``H^-1`` (symmetric: BLAS symv reads one triangle)."""
+        return -dsymv(1.0, self._hinv_columns, f, lower=1)
 
     def _equality_solve(self, f, s, x_unc):
         """``x`` with ``x_A`` at its bounds minimizing over ``x_F``, and multipliers ``mu = -(Hx + f)`` on A."""
@@ -131,10 +173,11 @@ class BoxQP:
         scale = np.abs(f).max() + self._h_max * np.abs(x).max() + 1e-300
         return bool(np.abs(g[s == 0]).max(initial=0.0) <= 1e-8 * scale)
 
-    def _fallback(self, f):
+    def _daqp_solve(self, f: np.ndarray, active=None):
+        """DAQP on the same QP, set up on first use and warm-started by its own working set;
+        ``(x, s)``, or None when it fails."""
         import daqp
 
-        self.fallbacks += 1
         if self._daqp is None:
             self._daqp = daqp.Model()
             flag = self._daqp.setup(self.H, f, np.zeros((0, len(f))), self.hi, self.lo)[0]
@@ -144,9 +187,10 @@ class BoxQP:
             self._daqp.update(f=f)
         x, _, flag, _ = self._daqp.solve()
         x = np.asarray(x, float)
-        if flag < 1 or not np.isfinite(x).all():
-            raise QPFailed(f"DAQP exit flag {flag}")
-        s = np.zeros(len(f), np.int8)
-        s[x >= self.hi - self.xtol] = 1
-        s[x <= self.lo + self.xtol] = -1
-        return np.clip(x, self.lo, self.hi), s
+        if flag < 1 or not np.isfinite(x @ x):  # |x| is bounded by the box, so x'x overflows only on inf or NaN
+            self._daqp = None  # its working set is no guide for the next QP
+            return None
+        upper, lower = x >= self._hi_inner, x <= self._lo_inner
+        s = upper.astype(np.int8) - lower
+        # a bound within xtol is active, and x sits on it exactly, as the active-set method leaves it
+        return np.where(upper, self.hi, np.where(lower, self.lo, x)), s

@@ -17,9 +17,11 @@ without forming the (pT x n_w T) prediction matrix; per step only ``f`` changes:
 
 and ``Gamma' Q y*`` is a backward (adjoint) recursion in the r-dimensional state
 space; so is every product ``H v`` the solver needs (:meth:`MPC.hessian_product`),
-which then reads H only for the blocks it factors. The box QP is solved by the
+which then reads H only for the blocks it factors, and the unconstrained optimum
+``-H^-1 f`` is a Riccati recursion (``riccati.RiccatiPlan``). The box QP is solved by the
 warm-started active-set method of ``boxqp.BoxQP`` (DAQP as its fallback),
-starting from the previous step's active bounds shifted by one block.
+starting from the previous step's active bounds shifted by one block; a QP of at most
+``MPC.DAQP_MAX_VARIABLES`` variables goes to DAQP first, the active-set method its fallback.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from numba import njit
 from ..errors import InvalidArgument, NumericalFailure, QPFailed
 from ..rom.base import LinearROM
 from .boxqp import BoxQP
+from .riccati import RiccatiPlan
 
 
 def l2_cache_bytes(default: int = 2 ** 21) -> int:
@@ -82,43 +85,49 @@ LOOP_MATH = {"reassoc", "contract"}
 
 
 @njit(cache=True, fastmath=LOOP_MATH)
-def _adjoint(at: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``lam_n = z_n + A^T lam_{n+1}`` backward over columns n = T-1..0 of z (r, T); returns lam (r, T)."""
+def _adjoint(a: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``lam_n = z_n + A^T lam_{n+1}`` backward over columns n = T-1..0 of z (r, T); returns lam (r, T).
+
+    ``A^T lam`` is summed over A's contiguous rows (``sum_j lam_j a_j``), which the compiler vectorizes.
+    """
     r, t = z.shape
     lam = np.empty((t, r))
     cur, nxt = np.zeros(r), np.empty(r)
     for n in range(t - 1, -1, -1):
         for i in range(r):
-            s = z[i, n]
-            for j in range(r):
-                s += at[i, j] * cur[j]
-            nxt[i] = s
-        cur, nxt = nxt, cur
+            nxt[i] = z[i, n]
+        for j in range(r):
+            cj = cur[j]
+            for i in range(r):
+                nxt[i] += a[j, i] * cj
+        cur[:] = nxt
         lam[n] = cur
     return lam.T
 
 
 @njit(cache=True, fastmath=LOOP_MATH)
-def _forced_outputs(a: np.ndarray, bt: np.ndarray, c: np.ndarray, w: np.ndarray, t: int) -> np.ndarray:
-    """``y_i = C x_i`` (p, t) for i = 1..t of ``x_{i+1} = A x_i + (B G) w_i`` from ``x_0 = 0``; w (>= t, nw)."""
-    r, nw, p = a.shape[0], bt.shape[1], c.shape[0]
-    y = np.empty((t, p))
+def _forced_states(at: np.ndarray, bg: np.ndarray, w: np.ndarray, t: int) -> np.ndarray:
+    """``x_i`` (r, t) for i = 1..t of ``x_{i+1} = A x_i + (B G) w_i`` from ``x_0 = 0``; w (>= t, nw).
+
+    at : (r, r) ``A'``; bg : (nw, r) ``(B G)'``: the products run over contiguous rows of the
+    transposes (``x += x_j a_j``), which the compiler vectorizes.
+    """
+    r, nw = at.shape[0], bg.shape[0]
+    xs = np.empty((t, r))
     x, nxt = np.zeros(r), np.empty(r)
     for i in range(t):
-        for k in range(r):
-            s = 0.0
-            for j in range(r):
-                s += a[k, j] * x[j]
-            for j in range(nw):
-                s += bt[k, j] * w[i, j]
-            nxt[k] = s
-        x, nxt = nxt, x
-        for k in range(p):
-            s = 0.0
-            for j in range(r):
-                s += c[k, j] * x[j]
-            y[i, k] = s
-    return y.T
+        nxt[:] = 0.0
+        for j in range(r):
+            xj = x[j]
+            for k in range(r):
+                nxt[k] += at[j, k] * xj
+        for j in range(nw):
+            wj = w[i, j]
+            for k in range(r):
+                nxt[k] += bg[j, k] * wj
+        x[:] = nxt
+        xs[i] = x
+    return xs.T
 
 
 def input_lower_bounds(m: int, u_min, u_max: float) -> np.ndarray:
@@ -266,6 +275,11 @@ class MPC:
     #: above this size of H the QP's products H v go through the model: a dense H that fits one
     #: core's L2 cache is faster to multiply as it is (the size is read from the OS, 2 MiB if unknown)
     DENSE_H_BYTES = l2_cache_bytes()
+    #: up to this many QP variables DAQP is the first QP method and the active-set method its
+    #: fallback; above it the reverse. On the tracking and the saturated QPs of
+    #: ``benchmarks/bench_mpc.py`` DAQP is faster on both at 150 variables (T = 50), the active-set
+    #: method on both at 450 (T = 150); at 300 each wins one
+    DAQP_MAX_VARIABLES = 300
 
     def __init__(self, rom: LinearROM, *, horizon: int, output_weights, input_weight: float, rate_weight: float,
                  u_max: float, antagonistic: bool = True, input_pairs=None, u_min=None):
@@ -299,17 +313,20 @@ class MPC:
         self.rate_first = rate_weight * gtg  # block 0 of S^T Rd e
         self.ctw = c.T * w_y  # (r, p) = C^T W
         self.dtw = dg.T * w_y  # (nw, p) = (D G)^T W
-        self.at = np.ascontiguousarray(a.T)
-        self.btt = bg.T  # (nw, r)
+        self.btt = np.ascontiguousarray(bg.T)  # (nw, r)
+        self._a, self._dt, self._tt = a, dg, gtg
+        self._c, self._at = c, np.ascontiguousarray(a.T)
         self.fx = self._fx(a, c)
         self.stats = MPCStats()
         if not np.isfinite(self.H).all() or not np.isfinite(self.fx).all():
             raise NumericalFailure(self._ill_posed())
-        self._a, self._bt, self._c, self._dt, self._tt = a, bg, c, dg, gtg
-        # a dense H that stays in a core's cache is faster to multiply than the model; a larger one is
-        # not (benchmarks/bench_mpc.py times both)
+        # a dense H (or H^-1) that stays in a core's cache is faster to multiply than the model; a larger
+        # one is not (benchmarks/bench_mpc.py times both)
+        large = self.H.nbytes > self.DENSE_H_BYTES
+        lq = RiccatiPlan(a, bg, c, dg, w_y, gtg, input_weight, rate_weight, horizon, self.has_d) if large else None
         self.qp = BoxQP(self.H, np.tile(self.w_low, self.n_blocks), self.u_max,
-                        hmul=self.hessian_product if self.H.nbytes > self.DENSE_H_BYTES else None)
+                        hmul=self.hessian_product if large else None, unconstrained=lq.solve if large else None,
+                        method="daqp" if self.H.shape[0] <= self.DAQP_MAX_VARIABLES else "active-set")
         self.reset()
 
     def reset(self) -> None:
@@ -325,6 +342,7 @@ class MPC:
         """
         self._active = None  # the last solve's active set, shifted one block to warm-start the next
         self._last = np.zeros((self.rom.m, self.T))
+        self.qp.reset()
 
     def _ill_posed(self) -> str:
         rho = float(np.abs(np.linalg.eigvals(self.rom.A)).max())
@@ -344,10 +362,11 @@ class MPC:
 
     def _gamma_t_q(self, y: np.ndarray) -> np.ndarray:
         """``Gamma^T Q y`` (n,) for an output sequence y (p, T), column i-1 holding y_i."""
-        lam = _adjoint(self.at, np.ascontiguousarray(self.ctw @ y))  # lam[:, n-1] = sum_{l>=n} (A^T)^(l-n) C^T W y_l
+        lam = _adjoint(self._a, np.ascontiguousarray(self.ctw @ y))  # lam[:, n-1] = sum_{l>=n} (A^T)^(l-n) C^T W y_l
         g = np.zeros((self.n_blocks, self.nw))
         g[: self.T] = (self.btt @ lam).T  # input j: (B G)^T lam_{j+1}
-        g[1:] += (self.dtw @ y).T[: self.n_blocks - 1]  # input j >= 1: (D G)^T W y_j
+        if self.has_d:
+            g[1:] += (self.dtw @ y).T[: self.n_blocks - 1]  # input j >= 1: (D G)^T W y_j
         return g.ravel()
 
     def hessian_product(self, v: np.ndarray) -> np.ndarray:
@@ -371,7 +390,7 @@ class MPC:
         True
         """
         w = v.reshape(self.n_blocks, self.nw)
-        y = _forced_outputs(self._a, self._bt, self._c, w, self.T)
+        y = self._c @ _forced_states(self._at, self.btt, w, self.T)
         if self.has_d:
             y += self._dt @ w[1:self.T + 1].T  # y_i also holds D u_i, i = 1..T
         g = self._gamma_t_q(y).reshape(self.n_blocks, self.nw) + self.c_u * w @ self._tt
