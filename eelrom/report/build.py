@@ -223,7 +223,7 @@ def _coverage_section(plan: Plan, rows: list[dict], fig_dir: Path) -> str:
             for part in ("inside", "outside"):
                 v = [r["e_y"] for r in rows if r["method"] == c.method and r["r"] == c.r and r["law"] == law
                      and r["trials"] == list(c.trials) and r["inputs"] == part]
-                cells.append(f"{np.nanmean(v):.3g} ({len(v)})" if v else "")
+                cells.append(f"{stages.finite_stats(v)[0]:.3g} ({len(v)})" if v else "")
         if any(cells):
             table.append([_label(c.model_dump())] + cells)
     extra = _table(["controller's ROM", "open, inside", "open, outside", "closed, inside", "closed, outside"],

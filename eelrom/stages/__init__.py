@@ -15,7 +15,7 @@ from .jobs import (SCHEMA, STAGE_ORDER, Job, available_stages, calibration_job, 
                    control_jobs, estimate_jobs, mesh_jobs, plan_jobs, pod_job, reference_specs, rom_job,
                    simulate_jobs, stage_jobs, train_jobs, trial_job)
 from ..rom.methods import METHODS
-from .models import estimation_rows, estimation_summary, load_rom, training_trials, write_rom
+from .models import estimation_rows, estimation_summary, finite_stats, load_rom, training_trials, write_rom
 from .testbench import amplitude_high, centered_trial, load_mesh, mesh_summary, write_mesh
 
 __all__ = ["FullOrderPlant", "control_reference", "control_weights", "deployed_controller", "measured_plant",
@@ -23,6 +23,6 @@ __all__ = ["FullOrderPlant", "control_reference", "control_weights", "deployed_c
            "job_seconds", "plan_status", "run_jobs", "run_plan", "run_stage", "stage_progress", "METHODS", "SCHEMA",
            "STAGE_ORDER", "Job", "available_stages", "calibration_job", "control_experiments", "control_jobs",
            "estimate_jobs", "mesh_jobs", "plan_jobs", "pod_job", "reference_specs", "rom_job", "simulate_jobs",
-           "stage_jobs", "train_jobs", "trial_job", "estimation_rows", "estimation_summary", "load_rom",
+           "stage_jobs", "train_jobs", "trial_job", "estimation_rows", "estimation_summary", "finite_stats", "load_rom",
            "training_trials", "write_rom", "amplitude_high", "centered_trial", "load_mesh", "mesh_summary",
            "write_mesh"]

@@ -187,6 +187,19 @@ def make_estimate_table(store: ArtifactStore, job: Job, force: bool, log: Callab
         w.attrs["summary"] = estimation_summary(rows)
 
 
+def finite_stats(values) -> tuple[float, float, int]:
+    """Mean and standard deviation of the finite ``values``, and their count; NaN, NaN, 0 when
+    none is finite (an e_y is NaN where a ROM's prediction diverged).
+
+    Returns
+    -------
+    (float, float, int)
+    """
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return (float(v.mean()), float(v.std()), len(v)) if len(v) else (float("nan"), float("nan"), 0)
+
+
 def estimation_summary(rows: list[dict], inputs: str | None = None) -> list[dict]:
     """Mean and standard deviation of e_y per (method, number of training trials, r, law).
 
@@ -201,7 +214,6 @@ def estimation_summary(rows: list[dict], inputs: str | None = None) -> list[dict
             groups.setdefault((row["method"], len(row["trials"]), row["r"], row["law"]), []).append(row["e_y"])
     out = []
     for (method, n, r, law), vals in sorted(groups.items()):
-        v = np.array(vals)
-        out.append({"method": method, "n_trials": n, "r": r, "law": law, "mean": float(np.nanmean(v)),
-                    "std": float(np.nanstd(v)), "count": int(np.isfinite(v).sum())})
+        mean, std, count = finite_stats(vals)
+        out.append({"method": method, "n_trials": n, "r": r, "law": law, "mean": mean, "std": std, "count": count})
     return out
