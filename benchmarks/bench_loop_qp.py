@@ -81,7 +81,7 @@ def main():
             for name, opts in VARIANTS.items():
                 secs, iters, falls, dev = replay(problem, job.config["mpc"], xh, u, steps, **opts)
                 base = base or secs
-                print(f"    {name:12s} {secs:7.2f} s ({secs / base:4.2f}x eelrom), {iters} iterations, "
+                print(f"    {name:14s} {secs:7.2f} s ({secs / base:4.2f}x eelrom), {iters} iterations, "
                       f"{falls} DAQP fallbacks, max |u_0 - recorded| {dev:.1e}", flush=True)
 
 

@@ -16,7 +16,8 @@ At small T the dense H stays in cache and is used as it is; above ``MPC.DENSE_H_
 products ``H v`` go through the model and ``-H^-1 f`` through a Riccati recursion. The script
 prints both beside DAQP on the same QPs.
 eelrom's first time is its whole step (the QP's linear term, the QP, the mapping to inputs);
-the second line per loop times its QP alone, as DAQP's time is.
+the second line per loop times its QP alone, in the loop and replayed back to back as DAQP's
+time is.
 """
 
 from __future__ import annotations
@@ -104,6 +105,19 @@ def run_daqp_warm(mpc, fs, ws, u_max):
         ref, val = 0.5 * w_ref @ h @ w_ref + f @ w_ref, 0.5 * w @ h @ w + f @ w
         gaps.append((ref - val) / max(abs(val), 1e-12))  # > 0: eelrom worse than DAQP
     return np.array(times), float(np.max(gaps))
+
+
+def replay_eelrom(mpc, fs):
+    """eelrom's QP solver on the loop's QPs replayed back to back, as DAQP warm is timed (caches
+    hot, nothing else between solves), warm-started as the loop does: per-solve seconds."""
+    mpc.reset()
+    qp, nw, active, times = mpc.qp, mpc.nw, None, []
+    for f in fs:
+        guess = None if active is None else np.concatenate([active[nw:], active[-nw:]])
+        t0 = time.perf_counter()
+        _, active = qp.solve(f, guess)
+        times.append(time.perf_counter() - t0)
+    return np.array(times)
 
 
 def run_backends(rom, horizon, steps, u_max, weights, solvers):
@@ -197,9 +211,10 @@ def main():
                   f"{1e3 * np.median(t_dense):7.3f} ms; DAQP warm median "
                   f"{1e3 * np.median(td):7.3f} ms -> {np.median(td) / np.median(t):5.1f}x; objective gap {gap:.1e}",
                   flush=True)
-            qp = mpc.qp_seconds
-            print(f"{'':26s} the QP alone: eelrom median {1e3 * np.median(qp):7.3f} ms, DAQP warm "
-                  f"{1e3 * np.median(td):7.3f} ms -> {np.median(td) / np.median(qp):5.1f}x", flush=True)
+            qp, tr = mpc.qp_seconds, replay_eelrom(mpc, fs)
+            print(f"{'':26s} the QP alone: eelrom median {1e3 * np.median(qp):7.3f} ms in the loop, "
+                  f"{1e3 * np.median(tr):7.3f} ms replayed as DAQP is; DAQP warm {1e3 * np.median(td):7.3f} ms "
+                  f"-> {np.median(td) / np.median(tr):5.1f}x ({mpc.qp.method} first)", flush=True)
             if label == "tracking":
                 t_tracking = t
         # the same QPs through qpsolvers, each backend set up from scratch every step (no reuse)

@@ -9,6 +9,7 @@ and whether the whole cycle overran the next tick (the model's own step included
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass
 
@@ -101,6 +102,7 @@ def run_paced(plant: Plant, client: Client, steps: int, dt: float, *, deadline: 
     u = np.full((m, steps), np.nan)
     rt, ctl_ms, step_s = (np.full(steps, np.nan) for _ in range(3))
     missed, safe, overrun = (np.zeros(steps, bool) for _ in range(3))
+    gc.freeze()  # the loaded libraries' objects out of the collector's way: no long collection mid-loop
     t0 = time.perf_counter()
     for k in range(steps):
         if pace:

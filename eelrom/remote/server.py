@@ -11,6 +11,7 @@ begins afresh; a restarted server is found again by the client's reconnection.
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -175,6 +176,7 @@ def serve(server: ControllerServer, endpoint: str = "tcp://127.0.0.1:5555", *,
     except zmq.ZMQError as exc:
         sock.close()
         raise InvalidArgument(f"cannot listen at {endpoint}: {exc}") from None
+    gc.freeze()  # the loaded libraries' objects out of the collector's way: no long collection mid-loop
     try:
         while not stop():
             if sock.poll(poll_ms, zmq.POLLIN):
