@@ -35,6 +35,7 @@ from numba import njit
 from ..errors import InvalidArgument, NumericalFailure, QPFailed
 from ..rom.base import LinearROM
 from .boxqp import BoxQP
+from .kernels import LOOP_MATH, add_rows
 from .riccati import RiccatiPlan
 
 
@@ -79,27 +80,15 @@ def antagonistic_map(m: int, pairs=None) -> np.ndarray:
     return t
 
 
-#: the model-based products' loops may reassociate their sums (SIMD) and fuse multiply-adds; not assume
-#: finite values, so an unstable ROM's overflow still shows as inf or NaN
-LOOP_MATH = {"reassoc", "contract"}
-
-
 @njit(cache=True, fastmath=LOOP_MATH)
 def _adjoint(a: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``lam_n = z_n + A^T lam_{n+1}`` backward over columns n = T-1..0 of z (r, T); returns lam (r, T).
-
-    ``A^T lam`` is summed over A's contiguous rows (``sum_j lam_j a_j``), which the compiler vectorizes.
-    """
+    """``lam_n = z_n + A^T lam_{n+1}`` backward over columns n = T-1..0 of z (r, T); returns lam (r, T)."""
     r, t = z.shape
     lam = np.empty((t, r))
     cur, nxt = np.zeros(r), np.empty(r)
     for n in range(t - 1, -1, -1):
-        for i in range(r):
-            nxt[i] = z[i, n]
-        for j in range(r):
-            cj = cur[j]
-            for i in range(r):
-                nxt[i] += a[j, i] * cj
+        nxt[:] = z[:, n]
+        add_rows(nxt, a, cur)
         cur[:] = nxt
         lam[n] = cur
     return lam.T
@@ -107,24 +96,15 @@ def _adjoint(a: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 @njit(cache=True, fastmath=LOOP_MATH)
 def _forced_states(at: np.ndarray, bg: np.ndarray, w: np.ndarray, t: int) -> np.ndarray:
-    """``x_i`` (r, t) for i = 1..t of ``x_{i+1} = A x_i + (B G) w_i`` from ``x_0 = 0``; w (>= t, nw).
-
-    at : (r, r) ``A'``; bg : (nw, r) ``(B G)'``: the products run over contiguous rows of the
-    transposes (``x += x_j a_j``), which the compiler vectorizes.
-    """
-    r, nw = at.shape[0], bg.shape[0]
+    """``x_i`` (r, t) for i = 1..t of ``x_{i+1} = A x_i + (B G) w_i`` from ``x_0 = 0``; w (>= t, nw),
+    at (r, r) ``A'``, bg (nw, r) ``(B G)'``."""
+    r = at.shape[0]
     xs = np.empty((t, r))
     x, nxt = np.zeros(r), np.empty(r)
     for i in range(t):
         nxt[:] = 0.0
-        for j in range(r):
-            xj = x[j]
-            for k in range(r):
-                nxt[k] += at[j, k] * xj
-        for j in range(nw):
-            wj = w[i, j]
-            for k in range(r):
-                nxt[k] += bg[j, k] * wj
+        add_rows(nxt, at, x)
+        add_rows(nxt, bg, w[i])
         x[:] = nxt
         xs[i] = x
     return xs.T

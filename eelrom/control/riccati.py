@@ -18,9 +18,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import NumericalFailure
-
-#: the same floating-point freedom as the MPC's other compiled loops (see ``mpc.LOOP_MATH``)
-LOOP_MATH = {"reassoc", "contract"}
+from .kernels import LOOP_MATH, add_rows
 
 
 @njit(cache=True, fastmath=LOOP_MATH)
@@ -28,8 +26,7 @@ def _affine_solve(gain, cross, rinv, a, at, bgt, f):
     """The plan ``w`` (N, nw) minimizing the LQ problem with input-only linear terms ``f`` (N, nw).
 
     gain, cross : (N, nw, nx) feedback ``K_i`` and ``Se_i``; rinv : (N, nw, nw) ``Re_i^-1``;
-    a, at : (r, r) ``A`` and ``A'``; bgt : (nw, r) ``(B G)'``; nx = r + nw. Matrix-vector products run over
-    contiguous rows (``y += x_l a_l``), which the compiler vectorizes.
+    a, at : (r, r) ``A`` and ``A'``; bgt : (nw, r) ``(B G)'``; nx = r + nw.
     """
     n_st, nw, nx = gain.shape
     r = a.shape[0]
@@ -47,10 +44,7 @@ def _affine_solve(gain, cross, rinv, a, at, bgt, f):
                 s += rinv[i, c, d] * ge[d]
             ff[i, c] = s
         pn[:] = 0.0  # p <- Ah' p - Se_i' k_i
-        for l in range(r):
-            pl = p[l]
-            for j in range(r):
-                pn[j] += a[l, j] * pl
+        add_rows(pn[:r], a, p[:r])
         for c in range(nw):
             kc = ff[i, c]
             for j in range(nx):
@@ -65,15 +59,9 @@ def _affine_solve(gain, cross, rinv, a, at, bgt, f):
                 s -= gain[i, c, j] * xi[j]
             w[i, c] = s
         xn[:] = 0.0  # xi <- Ah xi + Bh w_i
-        for l in range(r):
-            xl = xi[l]
-            for j in range(r):
-                xn[j] += at[l, j] * xl
-        for c in range(nw):
-            wc = w[i, c]
-            for j in range(r):
-                xn[j] += bgt[c, j] * wc
-            xn[r + c] = wc
+        add_rows(xn[:r], at, xi[:r])
+        add_rows(xn[:r], bgt, w[i])
+        xn[r:] = w[i]
         xi[:] = xn
     return w
 
