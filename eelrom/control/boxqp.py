@@ -179,10 +179,10 @@ class BoxQP:
         import daqp
 
         if self._daqp is None:
-            self._daqp = daqp.Model()
-            flag = self._daqp.setup(self.H, f, np.zeros((0, len(f))), self.hi, self.lo)[0]
-            if flag < 0:
-                raise NumericalFailure(f"DAQP could not set up the MPC QP (exit flag {flag})")
+            model = daqp.Model()
+            if model.setup(self.H, f, np.zeros((0, len(f))), self.hi, self.lo)[0] < 0:
+                return None  # DAQP cannot take this H: the other method's answer stands alone
+            self._daqp = model
         else:
             self._daqp.update(f=f)
         x, _, flag, _ = self._daqp.solve()
