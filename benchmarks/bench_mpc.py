@@ -10,7 +10,12 @@ then solved with Clarabel and with OSQP (polished, tight tolerances). The same
 condensed QPs also go through qpsolvers' backends (DAQP cold, ProxSuite, OSQP
 polished, Clarabel, HiGHS) to show which are exact on this problem and how fast.
 
-    python benchmarks/bench_mpc.py [--steps 200] [--cvxpy-steps 10]
+    python benchmarks/bench_mpc.py [--steps 200] [--cvxpy-steps 10] [--horizons 50,499]
+        [--first auto|active-set|daqp] [--backends daqp,proxqp,...]
+
+``--first active-set --horizons 50,100,150,300 --backends '' --cvxpy-steps 0`` times the
+active-set method against DAQP where the MPC would pick DAQP, the measurement behind
+``MPC.DAQP_MAX_VARIABLES``.
 
 At small T the dense H stays in cache and is used as it is; above ``MPC.DENSE_H_BYTES`` the
 products ``H v`` go through the model and ``-H^-1 f`` through a Riccati recursion. The script
@@ -54,14 +59,17 @@ def reference(rom, steps, amp, seed=1):
     return rom.simulate(antagonistic_map(6) @ w)
 
 
-def run_eelrom(rom, horizon, steps, u_max, weights, amp=1.5, dense=False):
+def run_eelrom(rom, horizon, steps, u_max, weights, amp=1.5, dense=False, first="auto"):
     """A receding-horizon loop on the ROM: per-solve seconds, setup seconds, failures, the QPs' f, the plans.
 
     ``dense``: the active-set solver's products ``H v`` and ``H^-1 f`` with the assembled H and
-    H^-1 instead of through the model."""
+    H^-1 instead of through the model. ``first``: the QP method that goes first ("auto": the
+    MPC's choice by size, or "active-set" or "daqp")."""
     t0 = time.perf_counter()
     mpc = MPC(rom, horizon=horizon, output_weights=weights[0], input_weight=weights[1], rate_weight=weights[2],
               u_max=u_max)
+    if first != "auto":
+        mpc.qp.method = first
     if dense:
         mpc.qp.use_dense_products()
     setup = time.perf_counter() - t0
@@ -125,6 +133,8 @@ def run_backends(rom, horizon, steps, u_max, weights, solvers):
 
     Reports median time per solve and the worst objective gap to eelrom's warm-started
     answer (relative), i.e. whether a backend is exact on this problem."""
+    if not solvers:
+        return {}
     import qpsolvers
 
     _, _, _, mpc, fs, ws = run_eelrom(rom, horizon, steps, u_max, weights)
@@ -189,6 +199,8 @@ def main():
     ap.add_argument("--horizons", default="50,499")
     ap.add_argument("--backends", default="daqp,proxqp,osqp,clarabel,highs", help="qpsolvers backends to compare")
     ap.add_argument("--backend-steps", type=int, default=10)
+    ap.add_argument("--first", default="auto", choices=["auto", "active-set", "daqp"],
+                    help="the QP method eelrom tries first (auto: by size, MPC.DAQP_MAX_VARIABLES)")
     ap.add_argument("--saturated-amplitude", type=float, default=3000.0,
                     help="reference amplitude (in units of u_max) of the saturated loop")
     args = ap.parse_args()
@@ -201,8 +213,8 @@ def main():
     weights = (np.tile([0.0, 0.6], 20), 1500 * (0.1 / u_max) ** 2, 1600 * (0.1 / u_max) ** 2)
     for horizon in (int(h) for h in args.horizons.split(",")):
         for label, amp in (("tracking", 1.5), ("saturated", args.saturated_amplitude)):
-            t, setup, fails, mpc, fs, ws = run_eelrom(rom, horizon, args.steps, u_max, weights, amp)
-            t_dense = run_eelrom(rom, horizon, args.steps, u_max, weights, amp, dense=True)[0]
+            t, setup, fails, mpc, fs, ws = run_eelrom(rom, horizon, args.steps, u_max, weights, amp, first=args.first)
+            t_dense = run_eelrom(rom, horizon, args.steps, u_max, weights, amp, dense=True, first=args.first)[0]
             td, gap = run_daqp_warm(mpc, fs, ws, u_max)
             at_bound = np.mean([np.mean(np.abs(w) >= u_max * (1 - 1e-9)) for w in ws])
             print(f"T = {horizon:3d} {label:9s} ({100 * at_bound:3.0f}% of inputs at a bound): eelrom median "
@@ -218,11 +230,12 @@ def main():
             if label == "tracking":
                 t_tracking = t
         # the same QPs through qpsolvers, each backend set up from scratch every step (no reuse)
-        for name, res in run_backends(rom, horizon, args.backend_steps, u_max, weights, args.backends.split(",")).items():
+        backends = [b for b in args.backends.split(",") if b]
+        for name, res in run_backends(rom, horizon, args.backend_steps, u_max, weights, backends).items():
             print(f"          qpsolvers/{name:9s} " + ("not installed" if res is None else
                   f"median {1e3 * res[0]:9.2f} ms, worst objective gap to eelrom {res[1]:.1e}"), flush=True)
         # OSQP at tight tolerances takes tens of seconds per solve already at T = 50; skip it beyond
-        for solver in ("CLARABEL", "OSQP") if horizon <= 100 else ("CLARABEL",):
+        for solver in (() if not args.cvxpy_steps else ("CLARABEL", "OSQP") if horizon <= 100 else ("CLARABEL",)):
             try:
                 tc = run_cvxpy(rom, horizon, args.cvxpy_steps, u_max, weights, solver)
             except Exception as exc:  # a missing solver is reported, not fatal

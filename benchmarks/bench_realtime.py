@@ -12,7 +12,8 @@ Printed per T: the controller's step time (median, p99) as the server measured i
 trip the plant saw (median, p99), missed deadlines (a reply later than dt after the
 measurement, or none), plant overruns (a cycle, FEM step included, that ended after the next
 tick was due), the FEM step itself, and e_r of both loops side by side (equal to within the
-solvers' tolerances when no deadline was missed).
+solvers' tolerances when no deadline was missed). Last, the time one full garbage collection
+of the plant process takes, which the loops avoid by freezing the collector's objects.
 
     python benchmarks/bench_realtime.py [--plan quick] [--store eelrom-store] [--seconds 10]
                                         [--horizons 499,50]
@@ -23,11 +24,13 @@ The store must hold the run's ROM and trials (`eelrom run quick --store S` makes
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import platform
 import socket
 import subprocess
 import sys
+import time
 
 import numpy as np
 
@@ -120,6 +123,11 @@ def main() -> None:
               f"{s['round_trip_ms_median']:6.2f} / {s['round_trip_ms_p99']:6.2f} | {s['missed']:6d} | "
               f"{s['overruns']:8d} | {s['plant_step_ms_median']:11.2f} | {e_in:14.6f} | {e_two:15.6f}", flush=True)
     print(f"{steps} steps of {1e3 * plan.simulate.integrator.dt:g} ms each; controller and round trip: median / p99")
+    gc.unfreeze()
+    t0 = time.perf_counter()
+    gc.collect()
+    print(f"one full garbage collection of the plant process: {1e3 * (time.perf_counter() - t0):.1f} ms over "
+          f"{len(gc.get_objects())} objects (eelrom serve and eelrom plant freeze them before their loops)")
 
 
 if __name__ == "__main__":
