@@ -256,9 +256,9 @@ class MPC:
     #: core's L2 cache is faster to multiply as it is (the size is read from the OS, 2 MiB if unknown)
     DENSE_H_BYTES = l2_cache_bytes()
     #: up to this many QP variables DAQP is the first QP method and the active-set method its
-    #: fallback; above it the reverse. On the tracking and the saturated QPs of
-    #: ``benchmarks/bench_mpc.py`` DAQP is faster on both at 150 variables (T = 50), the active-set
-    #: method on both at 450 (T = 150); at 300 each wins one
+    #: fallback; above it the reverse. On the QPs of ``benchmarks/bench_mpc.py --first active-set``
+    #: DAQP is faster on the saturated ones (the slow ones a period must hold) up to 300 variables
+    #: (T = 100 on three channels); at 450 the two are even, and above the active-set method wins
     DAQP_MAX_VARIABLES = 300
 
     def __init__(self, rom: LinearROM, *, horizon: int, output_weights, input_weight: float, rate_weight: float,
