@@ -84,6 +84,50 @@ def load_or_build(name: str, mesh_store: str | None):
     return load_mesh(store.open(job.ref)), time.perf_counter() - t0
 
 
+REVISION_STEPS = """
+import json, sys, time
+sys.path.insert(0, sys.argv[1] + "/benchmarks")
+from dataclasses import replace
+from bench_fom import load_or_build
+from eelrom.robot.params import Dataset, Integrator
+from eelrom.robot.trials import build_simulator, trial_inputs
+name, mesh_store, steps, a_high = sys.argv[2], sys.argv[3] or None, int(sys.argv[4]), float(sys.argv[5])
+mesh, _ = load_or_build(name, mesh_store)
+integ = Integrator()
+u = trial_inputs(40, a_high, Dataset(), steps + 1, integ.dt)
+sim = build_simulator(mesh, integrator=integ)
+sim.step(u[:, 0])
+t0 = time.perf_counter()
+for k in range(steps):
+    sim.step(u[:, k + 1])
+st = sim.solver.stats
+print(json.dumps({"ms": 1e3 * (time.perf_counter() - t0) / steps, "factorizations": st.factorizations,
+                  "cg_per_step": st.cg_iterations / st.solves}))
+"""
+
+
+def time_revision(rev: str, name: str, steps: int, a_high: float, mesh_store: str | None) -> dict:
+    """The default step of eelrom at git revision ``rev`` on the same mesh and inputs (the first step
+    untimed, as :func:`bench_mesh`): run from a temporary worktree in a child process, which
+    inherits this one's thread settings. Returns ms per step, factorizations, CG per step."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = os.path.join(tmp, "tree")
+        subprocess.run(["git", "-C", repo, "worktree", "add", "--detach", tree, rev], check=True, capture_output=True)
+        try:
+            out = subprocess.run([sys.executable, "-c", REVISION_STEPS, tree, name, mesh_store or "", str(steps),
+                                  str(a_high)], check=True, capture_output=True, text=True,
+                                 env={**os.environ, "PYTHONPATH": tree})
+        finally:
+            subprocess.run(["git", "-C", repo, "worktree", "remove", "--force", tree], capture_output=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store: str | None) -> dict:
     mesh, t_mesh = load_or_build(name, mesh_store)
     integ = Integrator()
@@ -135,6 +179,8 @@ def main() -> None:
                     choices=["double", "single"], help="factor precision at paper scale")
     ap.add_argument("--a-high", type=float, default=None,
                     help="A_H (kPa) of the trial-40 inputs (default: 10 on tiny's smooth chambers, else 80)")
+    ap.add_argument("--against", default=None, metavar="REV",
+                    help="also time the default step of eelrom at git revision REV on the same meshes and inputs")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")
@@ -153,6 +199,11 @@ def main() -> None:
         g = r["short_guess"]
         print(f"{'':8s} CG start over 2 velocities instead of 12: {g['ms']:.1f} ms ({g['factorizations']} "
               f"factorizations, CG {g['cg_per_step']:.1f}/step)", flush=True)
+        if args.against:
+            old = time_revision(args.against, name, n_e, args.a_high or a_high, args.mesh_store)
+            print(f"{'':8s} eelrom at {args.against}: {old['ms']:.1f} ms ({old['factorizations']} factorizations, CG "
+                  f"{old['cg_per_step']:.1f}/step) -> the default now {old['ms'] / r['eelrom_ms']:.2f}x faster",
+                  flush=True)
     if len(rows) >= 3:
         dof = np.log([r["dof"] for r in rows])
         ee = np.polyfit(dof, np.log([r["eelrom_ms"] for r in rows]), 1)[0]
