@@ -87,7 +87,8 @@ def load_or_build(name: str, mesh_store: str | None):
 REVISION_STEPS = """
 import json, sys, time
 sys.path.insert(0, sys.argv[1] + "/benchmarks")
-from dataclasses import replace
+import eelrom
+assert eelrom.__file__.startswith(sys.argv[1]), eelrom.__file__
 from bench_fom import load_or_build
 from eelrom.robot.params import Dataset, Integrator
 from eelrom.robot.trials import build_simulator, trial_inputs
@@ -108,8 +109,9 @@ print(json.dumps({"ms": 1e3 * (time.perf_counter() - t0) / steps, "factorization
 
 def time_revision(rev: str, name: str, steps: int, a_high: float, mesh_store: str | None) -> dict:
     """The default step of eelrom at git revision ``rev`` on the same mesh and inputs (the first step
-    untimed, as :func:`bench_mesh`): run from a temporary worktree in a child process, which
-    inherits this one's thread settings. Returns ms per step, factorizations, CG per step."""
+    untimed, as :func:`bench_mesh`): run from a temporary worktree (its working directory, so that
+    it imports that tree's eelrom) in a child process, which inherits this one's thread settings.
+    Returns ms per step, factorizations, CG per step."""
     import json
     import subprocess
     import sys
@@ -121,7 +123,7 @@ def time_revision(rev: str, name: str, steps: int, a_high: float, mesh_store: st
         subprocess.run(["git", "-C", repo, "worktree", "add", "--detach", tree, rev], check=True, capture_output=True)
         try:
             out = subprocess.run([sys.executable, "-c", REVISION_STEPS, tree, name, mesh_store or "", str(steps),
-                                  str(a_high)], check=True, capture_output=True, text=True,
+                                  str(a_high)], check=True, capture_output=True, text=True, cwd=tree,
                                  env={**os.environ, "PYTHONPATH": tree})
         finally:
             subprocess.run(["git", "-C", repo, "worktree", "remove", "--force", tree], capture_output=True)
