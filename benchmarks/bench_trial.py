@@ -24,7 +24,7 @@ from bench_fom import baseline_step, load_or_build, time_revision, time_steps
 from eelrom.robot.params import Dataset, Integrator
 from eelrom.robot.trials import build_simulator, trial_inputs
 
-ONE_THREAD = {"MKL_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+ONE_THREAD = {"MKL_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
 def main() -> None:

@@ -415,17 +415,14 @@ CpuOpt = Annotated[Optional[int], typer.Option("--cpu", help="run on this CPU co
 
 
 def _one_core(cpu: int | None) -> None:
-    """One BLAS/MKL/numba thread (a control period is too short to share), pinned to ``cpu`` if given."""
+    """One BLAS/MKL thread (a control period is too short to share), pinned to ``cpu`` if given."""
     import os
-    import sys
 
     from threadpoolctl import threadpool_limits
 
-    for k in ("MKL_NUM_THREADS", "OMP_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    for k in ("MKL_NUM_THREADS", "OMP_NUM_THREADS"):
         os.environ.setdefault(k, "1")
     threadpool_limits(1)
-    if "numba" in sys.modules:  # imported already: its thread count was read then
-        sys.modules["numba"].set_num_threads(1)
     if cpu is not None:
         try:
             os.sched_setaffinity(0, {cpu})

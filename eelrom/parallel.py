@@ -17,9 +17,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from .errors import EelromError
 
-#: environment of local Dask workers: one thread per BLAS/OpenMP library and numba (each worker is one
+#: environment of local Dask workers: one thread per BLAS/OpenMP library (each worker is one
 #: task at a time), glibc's malloc left to its defaults (see Executor._get_client)
-WORKER_ENVIRON = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1, "NUMBA_NUM_THREADS": 1}
+WORKER_ENVIRON = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}
 
 
 @contextmanager

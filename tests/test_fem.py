@@ -70,39 +70,6 @@ def test_kernel_matches_numpy_reference():
         assert abs(k - k_ref).max() <= 1e-10 * abs(k_ref).max()
 
 
-
-def test_threaded_pass_is_the_serial_pass_bit_for_bit():
-    """The slabs share no node, so the threads never add into one entry; with one thread or two,
-    every entry is summed in the same order: the same bits."""
-    import numba
-
-    from eelrom.robot.fem import PASS_SLABS, element_parts
-
-    model, _ = cantilever(24, 2, 2)
-    order, parts = element_parts(model.nodes, model.tets)
-    assert np.array_equal(np.sort(order), np.arange(len(model.tets))) and len(parts) == PASS_SLABS + 2
-    assert parts[-1] == len(model.tets) and (np.diff(parts)[:PASS_SLABS] > 0).all()
-    slab_nodes = [set(model.tets[order[parts[p]:parts[p + 1]]].ravel()) for p in range(PASS_SLABS)]
-    for p in range(PASS_SLABS):
-        for q in range(p + 1, PASS_SLABS):
-            assert not slab_nodes[p] & slab_nodes[q]
-    assert parts[-1] - parts[-2] < 0.5 * len(model.tets)  # the serial remainder is the slab boundaries
-    x = (model.nodes + 0.01 * np.random.default_rng(2).standard_normal(model.nodes.shape)).ravel()
-    assert model.min_volume_ratio(x) > 0
-    threads = numba.get_num_threads()
-    try:
-        out = {}
-        for n in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
-            numba.set_num_threads(n)
-            out[n] = model.force_and_tangent(x)
-    finally:
-        numba.set_num_threads(threads)
-    (f1, k1), (f2, k2) = out[1], out[max(out)]
-    assert np.array_equal(f1, f2) and np.array_equal(k1.data, k2.data)
-    f_ref, k_ref = reference_force(model, x)
-    assert np.allclose(f1, f_ref, rtol=1e-10, atol=1e-12 * np.abs(f_ref).max())
-    assert abs(k1 - k_ref).max() <= 1e-10 * abs(k_ref).max()
-
 def test_polar_rotations_match_the_svd_polar_factor():
     """Near rotations (Newton-Schulz), far from them (scaled Newton first), scaled, and inverted (identity)."""
     from eelrom.robot.kernels import B, polar_rotations

@@ -177,38 +177,6 @@ class Assembler:
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
 
-#: slabs of the parallel element pass: a fixed number, so that every sum runs in the same order
-#: whatever the thread count (more slabs than cores balance the threads; each slab boundary
-#: adds a layer of elements to the serial remainder)
-PASS_SLABS = 4
-
-
-def element_parts(nodes: np.ndarray, tets: np.ndarray, slabs: int = PASS_SLABS) -> tuple[np.ndarray, np.ndarray]:
-    """An element order for the threaded pass: ``slabs`` slabs of equal element count along the
-    body's longest principal axis, each without the elements that share a node with another
-    slab, then those shared elements; the mesh's order within each.
-
-    Returns
-    -------
-    order : (E,) element indices in pass order
-    parts : (slabs + 2,) ``order[parts[p]:parts[p + 1]]`` is slab p's interior, the last range the shared elements
-    """
-    c = nodes[tets].mean(axis=1)
-    c = c - c.mean(axis=0)
-    axis = np.linalg.svd(c, full_matrices=False)[2][0]
-    t = c @ axis
-    slab = np.minimum((np.argsort(np.argsort(t, kind="stable"), kind="stable") * slabs) // len(t), slabs - 1)
-    lo = np.full(len(nodes), slabs)
-    hi = np.full(len(nodes), -1)
-    np.minimum.at(lo, tets.ravel(), np.repeat(slab, 4))
-    np.maximum.at(hi, tets.ravel(), np.repeat(slab, 4))
-    shared = (lo != hi)[tets].any(axis=1)
-    part = np.where(shared, slabs, slab)
-    order = np.argsort(part, kind="stable")
-    parts = np.concatenate([[0], np.cumsum(np.bincount(part, minlength=slabs + 1))]).astype(np.int64)
-    return order, parts
-
-
 def _edge_matrices(x: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """Edge matrices (E, 3, 3) with columns x1 - x0, x2 - x0, x3 - x0 of each element."""
     p = x[tets]
@@ -257,18 +225,14 @@ class CorotationalModel:
         self.free = self.assembler.free
         self.mass_dof = np.repeat(self.mass, 3)
         self.dm_inv = np.linalg.inv(_edge_matrices(self.nodes, self.tets))  # (E, 3, 3) rest edges, inverted
-        order, self._parts = element_parts(self.nodes, self.tets)
-        self._pass_data = tuple(np.ascontiguousarray(a[order]) for a in (
-            self.tets, self.rest, self.grads, self.lam_v, self.mu_v, self.assembler.upper_slots))
 
     def force_and_tangent(self, x: np.ndarray, want_matrix: bool = True) -> tuple[np.ndarray, sp.csr_matrix | None]:
         """Elastic force (3N,) and corotational stiffness over the free DOFs at ``x`` (3N,)."""
         from .kernels import corotational_pass
 
-        tets, rest, grads, lam_v, mu_v, slots = self._pass_data  # elements in the threaded pass's order
-        f, data, ok = corotational_pass(x.reshape(-1, 3), tets, rest, self.rotation == "polar", grads, lam_v, mu_v,
-                                        self.nodes, slots, self.assembler.nnz, want_matrix,
-                                        self.tangent_kind == "projected", self._parts)
+        f, data, ok = corotational_pass(x.reshape(-1, 3), self.tets, self.rest, self.rotation == "polar",
+                                        self.grads, self.lam_v, self.mu_v, self.nodes, self.assembler.upper_slots,
+                                        self.assembler.nnz, want_matrix, self.tangent_kind == "projected")
         if not ok:
             f[:] = np.nan  # an element inverted: the caller's finiteness check reports it
         if not want_matrix:

@@ -17,16 +17,12 @@ fill the pipelines. Each element adds only its matrix's upper triangle (78 entri
 no mirrored writes), and :meth:`Assembler.symmetrize` completes the pattern. Quick
 mesh, same run: 16-18 ms per pass element by element, 5.6 ms in blocks of 32
 (forces alone: 7.0 -> 0.7 ms).
-
-The pass runs over element ranges that share no node (:func:`eelrom.robot.fem.element_parts`)
-on numba's threads, then over the elements between them, so no two threads add into one
-entry and every sum keeps its order whatever the thread count.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 #: elements per block: the lanes the compiled pass vectorizes over (wider blocks gain little past 32
 #: and cost registers; ``benchmarks/bench_fom.py`` times the pass)
@@ -240,8 +236,8 @@ def _rigid_terms(xs, rg, gg, lv, mv, d, jinv, gm, z, y, w, v):
                 v[3 * i + j, k] = w0 * z[j, k] + w1 * z[3 + j, k] + w2 * z[6 + j, k] - y[3 * i + j, k]
 
 
-@njit(cache=True, parallel=True)
-def corotational_pass(x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, nnz, want_matrix, project, parts):
+@njit(cache=True)
+def corotational_pass(x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, nnz, want_matrix, project):
     """Forces (3N,) and tangent CSR data (nnz,) at positions ``x`` (N, 3).
 
     Parameters
@@ -261,9 +257,6 @@ def corotational_pass(x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, n
         Tangent ``P^T R K0 R^T P`` with ``P`` the projector off the element's
         infinitesimal rigid motions at ``x`` (as in element-independent
         corotational formulations) instead of ``R K0 R^T``.
-    parts : (P + 2,) element ranges ``parts[p]:parts[p + 1]``: the first P share no node with
-        each other and run on numba's threads, the last runs after them (:func:`element_parts`);
-        every entry is summed in the same order whatever the thread count
 
     Returns
     -------
@@ -271,21 +264,9 @@ def corotational_pass(x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, n
     data : (nnz,)  each element entry summed into (i, j) or (j, i) (``Assembler.symmetrize`` completes it)
     ok : bool  (False if an element has a non-positive determinant; its force is then meaningless)
     """
+    n_el = tets.shape[0]
     force = np.zeros(x.shape[0] * 3)
     data = np.zeros(nnz if want_matrix else 1)
-    n_par = parts.shape[0] - 2
-    ok = np.ones(n_par + 1, dtype=np.bool_)
-    for p in prange(n_par):
-        ok[p] = _pass_range(parts[p], parts[p + 1], x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots,
-                            want_matrix, project, force, data)
-    ok[n_par] = _pass_range(parts[n_par], parts[n_par + 1], x, tets, rest, polar, grads, lam_v, mu_v, x_rest,
-                            slots, want_matrix, project, force, data)
-    return force, data, ok.all()
-
-
-@njit(cache=True)
-def _pass_range(lo, hi, x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, want_matrix, project, force, data):
-    """Adds elements ``lo:hi``'s forces into ``force`` and tangent entries into ``data``; False if one inverted."""
     ok = True
     xs, xr, gs = np.empty((12, B)), np.empty((12, B)), np.empty((12, B))  # lane k: node a, axis i at 3 a + i
     r, c, dist = np.empty((9, B)), np.empty((6, B)), np.empty(B)
@@ -293,8 +274,8 @@ def _pass_range(lo, hi, x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots,
     fo, rg, gg = np.empty((12, B)), np.empty((12, B)), np.empty((16, B))
     d, jinv, gm, z = np.empty((12, B)), np.empty((9, B)), np.empty((9, B)), np.empty((9, B))
     y, w, v, kv = np.empty((36, B)), np.empty((36, B)), np.empty((36, B)), np.empty((78, B))
-    for e0 in range(lo, hi, B):
-        nb = min(B, hi - e0)  # lanes past the range's last element repeat it and are not summed
+    for e0 in range(0, n_el, B):
+        nb = min(B, n_el - e0)  # lanes past the last element repeat it and are not summed
         for k in range(B):
             e = e0 + min(k, nb - 1)
             for a in range(4):
@@ -392,7 +373,7 @@ def _pass_range(lo, hi, x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots,
                 slot = slots[e, t]
                 if slot >= 0:
                     data[slot] += kv[t, k]
-    return ok
+    return force, data, ok
 
 
 @njit(cache=True)
