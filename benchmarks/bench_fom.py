@@ -107,27 +107,47 @@ print(json.dumps({"ms": 1e3 * (time.perf_counter() - t0) / steps, "factorization
 """
 
 
-def time_revision(rev: str, name: str, steps: int, a_high: float, mesh_store: str | None) -> dict:
-    """The default step of eelrom at git revision ``rev`` on the same mesh and inputs (the first step
-    untimed, as :func:`bench_mesh`): run from a temporary worktree (its working directory, so that
-    it imports that tree's eelrom) in a child process, which inherits this one's thread settings.
-    Returns ms per step, factorizations, CG per step."""
+def time_revision(rev: str | None, name: str, steps: int, a_high: float, mesh_store: str | None) -> dict:
+    """The default step of eelrom at git revision ``rev`` (None: this tree as it is) on the same mesh
+    and inputs (the first step untimed, as :func:`bench_mesh`), in a child process that inherits this
+    one's thread settings; a revision runs from a temporary worktree, its working directory, so that
+    it imports that tree's eelrom. Returns ms per step, factorizations, CG per step."""
     import json
     import subprocess
     import sys
     import tempfile
 
     repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+    def run(tree):
+        out = subprocess.run([sys.executable, "-c", REVISION_STEPS, tree, name, mesh_store or "", str(steps),
+                              str(a_high)], check=True, capture_output=True, text=True, cwd=tree,
+                             env={**os.environ, "PYTHONPATH": tree})
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    if rev is None:
+        return run(repo)
     with tempfile.TemporaryDirectory() as tmp:
         tree = os.path.join(tmp, "tree")
         subprocess.run(["git", "-C", repo, "worktree", "add", "--detach", tree, rev], check=True, capture_output=True)
         try:
-            out = subprocess.run([sys.executable, "-c", REVISION_STEPS, tree, name, mesh_store or "", str(steps),
-                                  str(a_high)], check=True, capture_output=True, text=True, cwd=tree,
-                                 env={**os.environ, "PYTHONPATH": tree})
+            return run(tree)
         finally:
             subprocess.run(["git", "-C", repo, "worktree", "remove", "--force", tree], capture_output=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def against(rev: str, name: str, steps: int, a_high: float, mesh_store: str | None, rounds: int = 2) -> str:
+    """This tree against revision ``rev``, each timed in its own child process, alternating for
+    ``rounds`` rounds (a child and this process differ by more than the changes measured, and the
+    machine drifts between runs); a line with every run and the ratio of the means."""
+    runs = {"now": [], rev: []}
+    for _ in range(rounds):
+        for label in runs:
+            runs[label].append(time_revision(None if label == "now" else rev, name, steps, a_high, mesh_store))
+    now, old = (np.mean([r["ms"] for r in runs[k]]) for k in ("now", rev))
+    detail = "; ".join(f"{k}: " + ", ".join(f"{r['ms']:.1f}" for r in v) + f" ms ({v[0]['factorizations']} "
+                       f"factorizations, CG {v[0]['cg_per_step']:.1f}/step)" for k, v in runs.items())
+    return f"each in a child process, alternating: {detail} -> this tree {old / now:.2f}x the speed of {rev}"
 
 
 def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store: str | None) -> dict:
@@ -182,7 +202,8 @@ def main() -> None:
     ap.add_argument("--a-high", type=float, default=None,
                     help="A_H (kPa) of the trial-40 inputs (default: 10 on tiny's smooth chambers, else 80)")
     ap.add_argument("--against", default=None, metavar="REV",
-                    help="also time the default step of eelrom at git revision REV on the same meshes and inputs")
+                    help="also time the default step of this tree and of git revision REV on the same meshes and "
+                         "inputs, each in child processes")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}")
@@ -202,10 +223,7 @@ def main() -> None:
         print(f"{'':8s} CG start over 2 velocities instead of 12: {g['ms']:.1f} ms ({g['factorizations']} "
               f"factorizations, CG {g['cg_per_step']:.1f}/step)", flush=True)
         if args.against:
-            old = time_revision(args.against, name, n_e, args.a_high or a_high, args.mesh_store)
-            print(f"{'':8s} eelrom at {args.against}: {old['ms']:.1f} ms ({old['factorizations']} factorizations, CG "
-                  f"{old['cg_per_step']:.1f}/step) -> the default now {old['ms'] / r['eelrom_ms']:.2f}x faster",
-                  flush=True)
+            print(f"{'':8s} {against(args.against, name, n_e, args.a_high or a_high, args.mesh_store)}", flush=True)
     if len(rows) >= 3:
         dof = np.log([r["dof"] for r in rows])
         ee = np.polyfit(dof, np.log([r["eelrom_ms"] for r in rows]), 1)[0]

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from bench_fom import baseline_step, load_or_build, time_revision, time_steps
+from bench_fom import against, baseline_step, load_or_build, time_steps
 from eelrom.robot.params import Dataset, Integrator
 from eelrom.robot.trials import build_simulator, trial_inputs
 
@@ -36,7 +36,7 @@ def main() -> None:
                     help="A_H (kPa) of trial 40's inputs (default: 10 on tiny's smooth chambers, else 80, as bench_fom)")
     ap.add_argument("--mesh-store", default=None, help="eelrom store to keep the mesh in between runs")
     ap.add_argument("--against", default=None, metavar="REV",
-                    help="also run the trial with eelrom at git revision REV (same mesh, inputs, one thread)")
+                    help="also run the trial with this tree and with git revision REV, each in a child process")
     args = ap.parse_args()
     if any(os.environ.get(k) != v for k, v in ONE_THREAD.items()):
         sys.exit(subprocess.call([sys.executable, *sys.argv], env={**os.environ, **ONE_THREAD}))
@@ -45,12 +45,10 @@ def main() -> None:
     u = trial_inputs(40, a_high, Dataset(), args.steps + 1, Integrator().dt)
     sim = build_simulator(mesh)
     t0 = time.perf_counter()
-    sim.step(u[:, 0])
-    first = time.perf_counter() - t0
-    for k in range(1, args.steps):
+    for k in range(args.steps):
         sim.step(u[:, k])
     trial = time.perf_counter() - t0
-    old = time_revision(args.against, args.mesh, args.steps - 1, a_high, args.mesh_store) if args.against else None
+    ab = against(args.against, args.mesh, args.steps - 1, a_high, args.mesh_store, rounds=1) if args.against else None
     base = build_simulator(mesh)
     base.step(u[:, 0])
     tb = time_steps(lambda k: baseline_step(base, u[:, k + 1]), args.baseline_steps)
@@ -61,10 +59,8 @@ def main() -> None:
           f"per step, {st.factorizations} factorizations, CG {st.cg_iterations / st.solves:.1f} per step); "
           f"baseline {1e3 * np.mean(tb):.1f} ms per step over {args.baseline_steps} steps "
           f"(ratio {np.mean(tb) * args.steps / trial:.1f}x)")
-    if old:
-        print(f"eelrom at {args.against}: {old['ms']:.1f} ms per step over steps 2-{args.steps} ({old['factorizations']} "
-              f"factorizations, CG {old['cg_per_step']:.1f} per step) -> now "
-              f"{old['ms'] / (1e3 * (trial - first) / (args.steps - 1)):.2f}x faster")
+    if ab:
+        print(f"steps 2-{args.steps} {ab}")
 
 
 if __name__ == "__main__":

@@ -427,17 +427,3 @@ def min_volume_ratio(x, tets, volumes):
             if not r > 0.0:
                 return r
     return out
-
-
-@njit(cache=True)
-def rotate_nodes(w, v, transpose):
-    """``v`` (3n,) node-major, each node's 3-vector multiplied by its ``w`` (n, 3, 3), or by its transpose."""
-    out = np.empty_like(v)
-    for n in range(w.shape[0]):
-        v0, v1, v2 = v[3 * n], v[3 * n + 1], v[3 * n + 2]
-        for i in range(3):
-            if transpose:
-                out[3 * n + i] = w[n, 0, i] * v0 + w[n, 1, i] * v1 + w[n, 2, i] * v2
-            else:
-                out[3 * n + i] = w[n, i, 0] * v0 + w[n, i, 1] * v1 + w[n, i, 2] * v2
-    return out

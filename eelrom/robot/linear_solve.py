@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import ConfigError, InvalidArgument, NumericalFailure
+from ..errors import ConfigError, NumericalFailure
 
 
 def factorize(a: sp.spmatrix):
@@ -210,8 +210,7 @@ class LinearSolver:
     average per solve since that factorization, counting the factorization (with
     the CG polish of its own solve) as ``refactor_cost`` iterations (default per
     backend, :data:`REFACTOR_COST`), or when CG needs more than ``refactor_iterations``.
-    With ``free`` (the free DOFs, whole nodes) and ``rotations`` (nodal rotations, (N, 3, 3))
-    given at each solve, the stored
+    With ``rotations`` (nodal rotations, (N, 3, 3)) given at each solve, the stored
     factor of ``A_f`` is rotated to the current frame, ``P^-1 = W A_f^-1 W^T`` with
     ``W = R R_f^T`` per node: a corotational ``A = (R K0 R^T)`` changes mostly by
     rotation, so the warped factor stays a good preconditioner under large motion;
@@ -230,9 +229,6 @@ class LinearSolver:
         self.refactor_cost = REFACTOR_COST[self.factorization] if refactor_cost is None else float(refactor_cost)
         self.refactor_iterations, self.cg_max_iterations = refactor_iterations, cg_max_iterations
         self.factor = None
-        if free is not None and not (len(free) % 3 == 0 and np.array_equal(
-                free, (3 * (free[::3] // 3)[:, None] + np.arange(3)).ravel())):
-            raise InvalidArgument("LinearSolver(free=...) must list whole nodes' DOFs (3 n, 3 n + 1, 3 n + 2)")
         self.free = free
         self._rot_f = None
         self._stale, self._since = False, [0, 0]
@@ -258,13 +254,18 @@ class LinearSolver:
     def _preconditioner(self, shape, rotations):
         if rotations is None or self._rot_f is None or self.free is None:
             return spla.LinearOperator(shape, matvec=self.factor.solve, dtype=float)
-        from .kernels import rotate_nodes
+        w = rotations @ np.transpose(self._rot_f, (0, 2, 1))  # (N, 3, 3)
+        n_dof, free, solve = 3 * len(w), self.free, self.factor.solve
 
-        nodes = self.free[::3] // 3  # free DOFs come in whole nodes (the model fixes nodes, not DOFs)
-        w = rotations[nodes] @ np.transpose(self._rot_f[nodes], (0, 2, 1))  # (n, 3, 3)
-        solve = self.factor.solve
-        return spla.LinearOperator(shape, matvec=lambda v: rotate_nodes(w, solve(rotate_nodes(w, v, True)), False),
-                                   dtype=float)
+        def apply(v):
+            t = np.zeros(n_dof)
+            t[free] = v
+            t = np.einsum("nji,nj->ni", w, t.reshape(-1, 3)).ravel()  # W^T
+            s = np.zeros(n_dof)
+            s[free] = solve(t[free])
+            return np.einsum("nij,nj->ni", w, s.reshape(-1, 3)).ravel()[free]  # W
+
+        return spla.LinearOperator(shape, matvec=apply, dtype=float)
 
     def solve(self, a: sp.csr_matrix, b: np.ndarray, guess: np.ndarray | None = None,
               rotations: np.ndarray | None = None) -> np.ndarray:

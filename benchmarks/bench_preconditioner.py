@@ -1,0 +1,107 @@
+"""How fast the time step's preconditioner goes stale: CG iterations against the factor's age.
+
+The step's CG is preconditioned by the Cholesky factor of an earlier step's matrix ``A_f``,
+rotated to the current nodal frames; it is refactored once a solve costs more than the
+average since the last factorization. This script integrates trial 40 to ``--steps``,
+factors that step's matrix (the default precision) and then, for each later step (the lag),
+counts the CG iterations the same solve takes to the default tolerance, from the default
+initial guess:
+
+    fresh       a factor of this step's own matrix
+    warped      the lag-old factor rotated to the current frames (eelrom's preconditioner)
+    unwarped    the lag-old factor as it is
+
+with ``|A - A_f| / |A|`` (Frobenius) and the initial guess's relative residual. The last
+line prints what a factorization costs in CG iterations on this machine at this thread
+count, the exchange rate of the refactoring rule.
+
+    python benchmarks/bench_preconditioner.py [--mesh quick] [--steps 100] [--lags 10] [--mesh-store S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from bench_fom import load_or_build
+from eelrom.robot.linear_solve import LinearSolver
+from eelrom.robot.params import Dataset, Integrator
+from eelrom.robot.trials import build_simulator, trial_inputs
+
+
+def step_system(sim, u):
+    """The matrix, right-hand side, CG start and nodal rotations of the simulator's next step
+    (its first linearized solve, as ``Simulator._advance``)."""
+    m, s, c = sim.model, sim.state, sim.integrator
+    h = c.dt
+    f_int, k = m.force_and_tangent(s.x)
+    f = (f_int + sim.external_force(s.x, u))[m.free]
+    lhs = sp.csr_matrix((k.data * (h * c.rayleigh_stiffness + h * h), k.indices, k.indptr), shape=k.shape)
+    lhs.data[m.assembler.diagonal_slots] += (1 + h * c.rayleigh_mass) * sim.mass_free
+    rhs = sim.mass_free * s.v[m.free] + h * f
+    return lhs, rhs, sim._initial_guess(lhs, rhs, s.v[m.free]), m.nodal_rotations(s.x)
+
+
+def iterations(sim, lhs, rhs, guess, factor_of, rot_f, rot) -> int:
+    """CG iterations to the integrator's tolerance with the factor of ``factor_of`` (warped when ``rot_f`` is given)."""
+    c = sim.integrator
+    solver = LinearSolver(tol=c.tol, free=sim.model.free, factorization=c.factorization,
+                          factor_precision=c.factor_precision)
+    solver._refactor(factor_of, rot_f)
+    _, ok = solver._cg(lhs, rhs, guess, solver._preconditioner(lhs.shape, rot if rot_f is not None else None), 500)
+    return solver.stats.cg_iterations if ok else -1
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--mesh", default="quick")
+    ap.add_argument("--steps", type=int, default=100, help="steps of trial 40 before the factored one")
+    ap.add_argument("--lags", type=int, default=10)
+    ap.add_argument("--a-high", type=float, default=None, help="A_H (kPa) of trial 40 (default: 10 on tiny, else 80)")
+    ap.add_argument("--mesh-store", default=None, help="eelrom store to keep the mesh in between runs")
+    args = ap.parse_args()
+    mesh, _ = load_or_build(args.mesh, args.mesh_store)
+    a_high = args.a_high or (10.0 if args.mesh == "tiny" else 80.0)
+    integ = Integrator()
+    u = trial_inputs(40, a_high, Dataset(), args.steps + args.lags + 1, integ.dt)
+    sim = build_simulator(mesh, integrator=integ)
+    for k in range(args.steps):
+        sim.step(u[:, k])
+    lhs_f, _, _, rot_f = step_system(sim, u[:, args.steps])
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}; {args.mesh} "
+          f"({mesh.n_dof} DOF), trial 40 at A_H = {a_high:g} kPa, factored at step {args.steps} "
+          f"({integ.factorization}, {integ.factor_precision}), tol {integ.tol:g}")
+    print("lag | fresh | warped | unwarped | |A - A_f|/|A| | guess residual")
+    for lag in range(1, args.lags + 1):
+        sim.step(u[:, args.steps + lag - 1])
+        lhs, rhs, guess, rot = step_system(sim, u[:, args.steps + lag])
+        counts = [iterations(sim, lhs, rhs, guess, lhs, None, None),
+                  iterations(sim, lhs, rhs, guess, lhs_f, rot_f, rot),
+                  iterations(sim, lhs, rhs, guess, lhs_f, None, None)]
+        change = spla.norm(lhs - lhs_f) / spla.norm(lhs)
+        r0 = np.linalg.norm(rhs - lhs @ guess) / np.linalg.norm(rhs)
+        print(f"{lag:3d} | {counts[0]:5d} | {counts[1]:6d} | {counts[2]:8d} | {change:13.2e} | {r0:14.1e}", flush=True)
+    solver = LinearSolver(tol=integ.tol, factorization=integ.factorization, factor_precision=integ.factor_precision)
+    solver._refactor(lhs)
+    t0 = time.perf_counter()
+    for _ in range(3):
+        solver._refactor(lhs)
+    t_fact = (time.perf_counter() - t0) / 3
+    m_op = solver._preconditioner(lhs.shape, None)
+    t0 = time.perf_counter()
+    for _ in range(10):
+        m_op.matvec(lhs @ rhs)
+    t_iter = (time.perf_counter() - t0) / 10
+    print(f"a factorization {1e3 * t_fact:.0f} ms, a CG iteration (product and preconditioner) {1e3 * t_iter:.1f} ms: "
+          f"a factorization costs {t_fact / t_iter:.1f} iterations (the refactoring rule counts "
+          f"{solver.refactor_cost:g}); MKL threads: {os.environ.get('MKL_NUM_THREADS', 'default')}")
+
+
+if __name__ == "__main__":
+    main()
