@@ -17,6 +17,7 @@ steps (refactorizations included), i.e. what a trial costs per step.
     python benchmarks/bench_fom.py                 # tiny, quick, desktop
     python benchmarks/bench_fom.py --paper         # also one step at paper scale (slow)
     python benchmarks/bench_fom.py --mesh-store S  # keep the meshes in an eelrom store S (desktop: 3 min)
+    python benchmarks/bench_fom.py --against REV   # also this tree against git revision REV, in child processes
 """
 
 from __future__ import annotations
