@@ -48,14 +48,20 @@ def step_system(sim, u):
     return lhs, rhs, sim._initial_guess(lhs, rhs, s.v[m.free]), m.nodal_rotations(s.x)
 
 
-def iterations(sim, lhs, rhs, guess, factor_of, rot_f, rot) -> int:
-    """CG iterations to the integrator's tolerance with the factor of ``factor_of`` (warped when ``rot_f`` is given)."""
+def factored(sim, a, rotations=None) -> LinearSolver:
+    """A solver of the integrator's settings holding the factor of ``a`` (taken at ``rotations``)."""
     c = sim.integrator
     solver = LinearSolver(tol=c.tol, free=sim.model.free, factorization=c.factorization,
                           factor_precision=c.factor_precision)
-    solver._refactor(factor_of, rot_f)
-    _, ok = solver._cg(lhs, rhs, guess, solver._preconditioner(lhs.shape, rot if rot_f is not None else None), 500)
-    return solver.stats.cg_iterations if ok else -1
+    solver._refactor(a, rotations)
+    return solver
+
+
+def iterations(solver, lhs, rhs, guess, rot) -> int:
+    """CG iterations to the tolerance with ``solver``'s factor, rotated to ``rot`` (None: as it is); -1 if CG fails."""
+    before = solver.stats.cg_iterations
+    _, ok = solver._cg(lhs, rhs, guess, solver._preconditioner(lhs.shape, rot), 500)
+    return solver.stats.cg_iterations - before if ok else -1
 
 
 def main() -> None:
@@ -74,6 +80,7 @@ def main() -> None:
     for k in range(args.steps):
         sim.step(u[:, k])
     lhs_f, _, _, rot_f = step_system(sim, u[:, args.steps])
+    old = factored(sim, lhs_f, rot_f)  # factored once, used at every lag
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}; {args.mesh} "
           f"({mesh.n_dof} DOF), trial 40 at A_H = {a_high:g} kPa, factored at step {args.steps} "
           f"({integ.factorization}, {integ.factor_precision}), tol {integ.tol:g}")
@@ -81,14 +88,12 @@ def main() -> None:
     for lag in range(1, args.lags + 1):
         sim.step(u[:, args.steps + lag - 1])
         lhs, rhs, guess, rot = step_system(sim, u[:, args.steps + lag])
-        counts = [iterations(sim, lhs, rhs, guess, lhs, None, None),
-                  iterations(sim, lhs, rhs, guess, lhs_f, rot_f, rot),
-                  iterations(sim, lhs, rhs, guess, lhs_f, None, None)]
+        counts = [iterations(factored(sim, lhs), lhs, rhs, guess, None), iterations(old, lhs, rhs, guess, rot),
+                  iterations(old, lhs, rhs, guess, None)]
         change = spla.norm(lhs - lhs_f) / spla.norm(lhs)
         r0 = np.linalg.norm(rhs - lhs @ guess) / np.linalg.norm(rhs)
         print(f"{lag:3d} | {counts[0]:5d} | {counts[1]:6d} | {counts[2]:8d} | {change:13.2e} | {r0:14.1e}", flush=True)
-    solver = LinearSolver(tol=integ.tol, factorization=integ.factorization, factor_precision=integ.factor_precision)
-    solver._refactor(lhs)
+    solver = factored(sim, lhs)
     t0 = time.perf_counter()
     for _ in range(3):
         solver._refactor(lhs)
