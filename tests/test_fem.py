@@ -368,6 +368,33 @@ def test_refactor_rule_compares_each_solve_with_its_cycle_average_factorization_
     assert solver._stale
 
 
+def test_a_factor_that_fails_at_its_first_reuse_is_not_tried_at_every_solve():
+    """Matrices that change beyond what one step-old factor preconditions: each attempt with it runs
+    into ``refactor_iterations``. The solver then refactors outright for 1, 2, 4, 8 solves between
+    attempts instead of paying a failed attempt at every solve."""
+    from eelrom.robot.linear_solve import LinearSolver
+
+    n, cap = 400, 25
+    rng = np.random.default_rng(3)
+    lap = sp.diags([-np.ones(n - 1), 2 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1])
+    mats = [(lap + sp.diags(10.0 ** rng.uniform(0, 4, n))).tocsr() for _ in range(20)]
+    b = rng.standard_normal(n)
+    solver = LinearSolver("pcg", tol=1e-10, refactor_iterations=cap, factorization="superlu")
+    for a in mats:
+        x = solver.solve(a, b)
+        assert np.linalg.norm(a @ x - b) <= 1.01e-10 * np.linalg.norm(b)
+    # attempts at solves 2, 4, 7 and 12 fail (4 x 25 iterations); the other 15 refactor at once
+    assert solver.stats.factorizations == 20
+    assert 4 * cap <= solver.stats.cg_iterations < 4 * cap + 20 * 3, solver.stats.cg_iterations
+    # slowly changing matrices from then on: within MAX_SKIP solves an attempt succeeds, and the
+    # factor is reused from there
+    for k in range(2 * solver.MAX_SKIP + 4):
+        if k == solver.MAX_SKIP + 2:
+            before = solver.stats.factorizations
+        solver.solve(mats[0] * (1 + 1e-4 * k), b)
+    assert solver.stats.factorizations == before, solver.stats
+
+
 def test_initial_guess_is_the_galerkin_solution_over_the_recent_velocities():
 
     model, _ = cantilever(4, 2, 2, density=1e-3)

@@ -210,6 +210,11 @@ class LinearSolver:
     average per solve since that factorization, counting the factorization (with
     the CG polish of its own solve) as ``refactor_cost`` iterations (default per
     backend, :data:`REFACTOR_COST`), or when CG needs more than ``refactor_iterations``.
+    A factor that fails at its first reuse (the matrix changes faster than one solve
+    can follow, as in the first steps from rest on a fine mesh) is not tried again at
+    once: the next 1, 2, 4, ... up to :attr:`MAX_SKIP` solves refactor straight away,
+    then one tries the previous factor again, so a failed attempt's
+    ``refactor_iterations`` are not paid on every solve.
     With ``rotations`` (nodal rotations, (N, 3, 3)) given at each solve, the stored
     factor of ``A_f`` is rotated to the current frame, ``P^-1 = W A_f^-1 W^T`` with
     ``W = R R_f^T`` per node: a corotational ``A = (R K0 R^T)`` changes mostly by
@@ -219,6 +224,9 @@ class LinearSolver:
     factor in float32 (PARDISO only; the simulator passes ``integrator.factor_precision``,
     whose default is single).
     """
+
+    #: the most solves refactored outright after a factor failed at its first reuse
+    MAX_SKIP = 8
 
     def __init__(self, kind: str = "pcg", tol: float = 1e-8, refactor_iterations: int = 25,
                  cg_max_iterations: int = 25, free: np.ndarray | None = None, factorization: str = "auto",
@@ -232,6 +240,7 @@ class LinearSolver:
         self.free = free
         self._rot_f = None
         self._stale, self._since = False, [0, 0]
+        self._skip, self._backoff = 0, 0  # solves left to refactor without trying; the current run length
         self.stats = SolverStats()
 
     def _refactor(self, a, rotations=None):
@@ -281,12 +290,18 @@ class LinearSolver:
             x, _ = self._cg(a, b, guess, None, self.cg_max_iterations)
         else:
             x = None
-            if self.factor is not None and not self._stale:
+            if self.factor is not None and not self._stale and self._skip:
+                self._skip -= 1
+            elif self.factor is not None and not self._stale:
                 before = self.stats.cg_iterations
                 x, ok = self._cg(a, b, guess, self._preconditioner(a.shape, rotations), self.refactor_iterations)
                 if not ok:
                     x = None
+                    if self._since[1] == 1:  # failed at its first reuse: refactor the next solves outright
+                        self._backoff = min(2 * self._backoff or 1, self.MAX_SKIP)
+                        self._skip = self._backoff
                 else:
+                    self._backoff = 0
                     # refactor once a solve costs more than the average solve of this factor's cycle
                     # (costs in CG iterations; the cycle's first solve counts its factorization as
                     # refactor_cost): from then on a fresh factor lowers the average. Deterministic.
