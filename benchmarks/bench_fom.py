@@ -18,6 +18,11 @@ steps (refactorizations included), i.e. what a trial costs per step.
     python benchmarks/bench_fom.py --paper         # also one step at paper scale (slow)
     python benchmarks/bench_fom.py --mesh-store S  # keep the meshes in an eelrom store S (desktop: 3 min)
     python benchmarks/bench_fom.py --against REV   # also this tree against git revision REV, in child processes
+    python benchmarks/bench_fom.py --shared        # also the quick step beside a process that holds one core
+
+``--shared`` times the default step on the quick mesh alone with PARDISO on every core, then
+beside a busy process, with PARDISO on every core and with the threads eelrom chooses from
+the cores free (``eelrom.robot.linear_solve.step_mkl_threads``).
 """
 
 from __future__ import annotations
@@ -151,6 +156,39 @@ def against(rev: str, name: str, steps: int, a_high: float, mesh_store: str | No
     return f"each in a child process, alternating: {detail} -> this tree {old / now:.2f}x the speed of {rev}"
 
 
+def shared(name: str, steps: int, a_high: float, mesh_store: str | None) -> str:
+    """The default step alone on every core, then beside a process spinning on one core with PARDISO
+    on every core and on the threads chosen from the free cores; one line."""
+    import subprocess
+    import sys
+
+    mesh, _ = load_or_build(name, mesh_store)
+    integ = Integrator()
+    u = trial_inputs(40, a_high, Dataset(), steps + 1, integ.dt)
+    cores = os.cpu_count() or 1
+
+    def ms_per_step(threads):
+        sim = build_simulator(mesh, integrator=integ)
+        chosen = sim.mkl_threads
+        if threads is not None:
+            sim.mkl_threads = threads
+        sim.step(u[:, 0])
+        return 1e3 * time_steps(lambda k: sim.step(u[:, k + 1]), steps).mean(), chosen
+
+    alone, _ = ms_per_step(cores)
+    spin = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(1.0)
+        every, _ = ms_per_step(cores)
+        free, chosen = ms_per_step(None)
+    finally:
+        spin.kill()
+    return (f"{name}, {steps} steps: alone, PARDISO on {cores} threads {alone:.1f} ms/step; beside a process holding "
+            f"one core: {cores} threads {every:.1f} ms/step ({every / alone:.1f}x alone), threads from the free "
+            f"cores ({chosen}) {free:.1f} ms/step ({free / alone:.1f}x alone, {every / free:.2f}x the speed of "
+            f"{cores} threads)")
+
+
 def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store: str | None) -> dict:
     mesh, t_mesh = load_or_build(name, mesh_store)
     integ = Integrator()
@@ -202,6 +240,8 @@ def main() -> None:
                     choices=["double", "single"], help="factor precision at paper scale")
     ap.add_argument("--a-high", type=float, default=None,
                     help="A_H (kPa) of the trial-40 inputs (default: 10 on tiny's smooth chambers, else 80)")
+    ap.add_argument("--shared", action="store_true",
+                    help="also the quick step beside a process that holds one core (needs MKL_NUM_THREADS unset)")
     ap.add_argument("--against", default=None, metavar="REV",
                     help="also time the default step of this tree and of git revision REV on the same meshes and "
                          "inputs, each in child processes")
@@ -230,6 +270,8 @@ def main() -> None:
         ee = np.polyfit(dof, np.log([r["eelrom_ms"] for r in rows]), 1)[0]
         bb = np.polyfit(dof, np.log([r["baseline_ms"] for r in rows]), 1)[0]
         print(f"time-per-step scaling exponent (vs DOF): eelrom {ee:.2f}, baseline {bb:.2f}")
+    if args.shared:
+        print(shared("quick", 200, args.a_high or 80.0, args.mesh_store), flush=True)
     if args.paper:
         mesh, t_mesh = load_or_build("paper", args.mesh_store)
         print(f"paper mesh: {mesh.n_dof} DOF, {len(mesh.tets)} tets, meshed or loaded in {t_mesh:.0f} s", flush=True)

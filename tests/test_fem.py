@@ -417,3 +417,28 @@ def test_initial_guess_is_the_galerkin_solution_over_the_recent_velocities():
         return (y - target) @ (a @ (y - target))
 
     assert err(g) <= err(2 * hist[2] - hist[1]) and err(g) <= err(hist[2])
+
+
+def test_free_cores_leaves_out_a_core_another_process_holds(monkeypatch):
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from eelrom.robot.linear_solve import free_cores, step_mkl_threads
+
+    cpus = sorted(os.sched_getaffinity(0))
+    assert 1 <= free_cores() <= len(cpus)
+    if len(cpus) < 2:
+        pytest.skip("needs two cores")
+    spin = subprocess.Popen([sys.executable, "-c", f"import os; os.sched_setaffinity(0, {{{cpus[0]}}})\nwhile True: pass"])
+    try:
+        time.sleep(0.5)
+        assert free_cores(sample=0.3) <= len(cpus) - 1
+    finally:
+        spin.kill()
+    monkeypatch.setenv("MKL_NUM_THREADS", "1")  # a thread count set by the user or a pipeline worker is kept
+    assert step_mkl_threads() is None
+    monkeypatch.delenv("MKL_NUM_THREADS")
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    assert 1 <= step_mkl_threads() <= len(cpus)

@@ -1,5 +1,7 @@
 """The eel testbench: mesh artifact contents, chamber bending, calibration, trial inputs."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -106,6 +108,8 @@ def test_tiny_trial_writes_a_complete_artifact(tmp_path, tiny_mesh_store):
     assert art.attrs["trial"] == 40 and art.attrs["amplitude_high"] == 10.0
     assert art.attrs["solver"]["max_relative_residual"] <= 1e-8
     assert np.abs(art.load("outputs")[1::2, -1]).max() > 0  # it moved laterally
+    threads = art.attrs["meta"]["mkl_threads"]  # PARDISO's threads, chosen from the free cores (None: superlu)
+    assert threads is None or 1 <= threads <= os.cpu_count()
 
 
 @pytest.mark.parametrize("override, fragment", [

@@ -161,12 +161,53 @@ class PardisoCholesky:
             pass
 
 
-def openblas_controller():
-    """threadpoolctl's controller of numpy's OpenBLAS alone (MKL excluded), or None if there is none."""
+def blas_controller(api: str):
+    """threadpoolctl's controller of one loaded BLAS ('openblas': numpy's; 'mkl': PARDISO's), or None."""
     from threadpoolctl import ThreadpoolController
 
-    ctl = ThreadpoolController().select(internal_api="openblas")
+    ctl = ThreadpoolController().select(internal_api=api)
     return ctl if ctl.lib_controllers else None
+
+
+def free_cores(sample: float = 0.1) -> int:
+    """How many CPUs of this process's affinity set were at least half idle over ``sample`` seconds.
+
+    Read from two snapshots of ``/proc/stat`` (idle and iowait against all jiffies per CPU); at
+    least 1, and every CPU of the set where ``/proc/stat`` cannot be read (not Linux).
+    """
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else list(range(os.cpu_count() or 1))
+
+    def snapshot():
+        out = {}
+        with open("/proc/stat") as f:
+            for line in f:
+                name, *fields = line.split()
+                if name.startswith("cpu") and name[3:].isdigit():
+                    v = [int(x) for x in fields]
+                    out[int(name[3:])] = (v[3] + v[4], sum(v[:8]))
+        return out
+
+    try:
+        a = snapshot()
+        time.sleep(sample)
+        b = snapshot()
+    except (OSError, ValueError, IndexError):
+        return len(cpus)
+    idle = 0
+    for c in cpus:
+        if c in a and c in b and b[c][1] > a[c][1]:
+            idle += (b[c][0] - a[c][0]) / (b[c][1] - a[c][1]) >= 0.5
+    return max(idle, 1)
+
+
+def step_mkl_threads() -> int | None:
+    """MKL threads for the time step's PARDISO calls: the free cores now (:func:`free_cores`), or
+    None (MKL's own choice) when ``MKL_NUM_THREADS`` or ``OMP_NUM_THREADS`` is set, as in the
+    pipeline's one-thread workers. With another process on one of two cores, two PARDISO
+    threads wait on each other at every solve (``benchmarks/bench_fom.py --shared`` times it)."""
+    if os.environ.get("MKL_NUM_THREADS") or os.environ.get("OMP_NUM_THREADS"):
+        return None
+    return free_cores()
 
 
 @dataclass

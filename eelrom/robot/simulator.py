@@ -14,6 +14,7 @@ zero velocity. Linear systems are solved to a relative residual ``tol``
 
 from __future__ import annotations
 
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,7 +23,7 @@ import scipy.sparse as sp
 
 from ..errors import SimulationDiverged
 from .fem import CorotationalModel
-from .linear_solve import GeneralLU, LinearSolver, openblas_controller
+from .linear_solve import GeneralLU, LinearSolver, blas_controller, step_mkl_threads
 from .params import Integrator
 from .pressure import pressure_force
 
@@ -48,6 +49,12 @@ class Simulator:
     tri_chamber : (T,) chamber index of each triangle
     integrator : Integrator
     chamber_inputs : (C, m) chamber pressures per unit input; None: one input per chamber
+
+    Attributes
+    ----------
+    mkl_threads : int or None
+        PARDISO's threads in :meth:`step` (:func:`~eelrom.robot.linear_solve.step_mkl_threads`;
+        None: MKL's own setting)
     """
 
     model: CorotationalModel
@@ -67,7 +74,12 @@ class Simulator:
         self.gravity_force = (m.mass[:, None] * np.asarray(c.gravity)[None, :]).ravel()
         self.state = State(x=m.nodes.ravel().copy(), v=np.zeros(m.n_dof))
         self._history, self._next, self._filled = None, 0, 0
-        self._blas = openblas_controller() if self.solver.factorization == "pardiso" else None
+        self._blas, self._mkl, self.mkl_threads = None, None, None
+        if self.solver.factorization == "pardiso":
+            self._blas, self._mkl = blas_controller("openblas"), blas_controller("mkl")
+            # PARDISO's threads, chosen once per simulator (a trial, a control run) from the cores
+            # free now and recorded in the artifact's meta: the count changes PARDISO's rounding
+            self.mkl_threads = step_mkl_threads()
 
     def tri_pressure(self, u: np.ndarray) -> np.ndarray:
         """Pressure (kPa) on each wall triangle, (T,), under inputs ``u`` (m,)."""
@@ -109,11 +121,15 @@ class Simulator:
 
     def step(self, u: np.ndarray) -> State:
         """Advance one time step with input ``u`` (m,) held over the step."""
-        if self._blas is None:
+        if self._blas is None and (self._mkl is None or self.mkl_threads is None):
             return self._advance(u)
         # numpy's OpenBLAS on one thread meanwhile: its threads spin after each call and took the
         # cores from PARDISO's (quick mesh: 34.7 against 24.6 ms per step)
-        with self._blas.limit(limits=1):
+        with ExitStack() as limits:
+            if self._blas is not None:
+                limits.enter_context(self._blas.limit(limits=1))
+            if self._mkl is not None and self.mkl_threads is not None:
+                limits.enter_context(self._mkl.limit(limits=self.mkl_threads))
             return self._advance(u)
 
     def _advance(self, u: np.ndarray) -> State:

@@ -295,4 +295,4 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
                         "weights_scale": scale,
                         "meta": {"mpc_setup_seconds": setup, "loop_seconds": time.perf_counter() - t0,
                                  "qp_iterations": mpc.qp.iterations, "qp_fallbacks": mpc.qp.fallbacks,
-                                 "plant_solver": sim.solver.stats.as_dict()}})
+                                 "plant_solver": sim.solver.stats.as_dict(), "mkl_threads": sim.mkl_threads}})

@@ -183,7 +183,7 @@ def make_trial(store: ArtifactStore, job: Job, force: bool, log: Callable[[str],
             "trial": trial, "frequency": f, "pattern": [str(p) for p in pattern],
             "amplitude_high": a_high, "amplitude_high_source": source, "u_max": u_max,
             "solver": sim.solver.stats.as_dict(),
-            "meta": {"simulate_seconds": time.perf_counter() - t0, "n_dof": n},
+            "meta": {"simulate_seconds": time.perf_counter() - t0, "n_dof": n, "mkl_threads": sim.mkl_threads},
         })
 
 
