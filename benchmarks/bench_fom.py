@@ -287,7 +287,9 @@ def main() -> None:
         print(f"paper scale ({sim.solver.factorization}, {args.paper_precision} factor): first step (ordering + factorization) {first:.1f} s; "
               f"next {n} steps mean {ts.mean():.2f} s, median {np.median(ts):.2f} s "
               f"({st.factorizations} factorizations, CG {st.cg_iterations / st.solves:.1f}/step); "
-              f"peak RSS {peak:.2f} GiB (goal: <= 3 s per step)")
+              f"peak RSS {peak:.2f} GiB (goal: <= 1.5 s per step)", flush=True)
+        if args.against:
+            print(f"paper scale, steps 2-{n + 1} {against(args.against, 'paper', n, args.a_high or 80.0, args.mesh_store)}")
 
 
 if __name__ == "__main__":
