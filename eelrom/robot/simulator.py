@@ -121,8 +121,6 @@ class Simulator:
 
     def step(self, u: np.ndarray) -> State:
         """Advance one time step with input ``u`` (m,) held over the step."""
-        if self._blas is None and (self._mkl is None or self.mkl_threads is None):
-            return self._advance(u)
         # numpy's OpenBLAS on one thread meanwhile: its threads spin after each call and took the
         # cores from PARDISO's (quick mesh: 34.7 against 24.6 ms per step)
         with ExitStack() as limits:
