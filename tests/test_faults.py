@@ -237,3 +237,28 @@ def test_a_store_that_cannot_rename_names_the_artifact_and_leaves_no_temporary(t
     monkeypatch.undo()
     assert sorted(map(str, store.complete_refs())) == before
     assert not any(p.name.startswith(".tmp-") for d in root.iterdir() for p in d.iterdir())
+
+
+def test_ctrl_c_inside_a_compiled_kernels_callback_is_still_ctrl_c(tmp_path, monkeypatch):
+    """numba turns a KeyboardInterrupt raised while it calls back into Python into a SystemError
+    caused by it; a job reports that as Ctrl-C, and any other SystemError as itself."""
+    from eelrom.stages import execute
+    from eelrom.stages.jobs import Job
+    from eelrom.store import ArtifactRef
+
+    def interrupted_kernel(*_):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise SystemError("returned a result with an exception set") from exc
+
+    def broken_kernel(*_):
+        raise SystemError("a real interpreter fault")
+
+    job = Job(ArtifactRef("simulate", "0" * 16), {}, {})
+    monkeypatch.setitem(execute.RUNNERS, "simulate", interrupted_kernel)
+    with pytest.raises(KeyboardInterrupt):
+        execute.execute_job(str(tmp_path), job, False)
+    monkeypatch.setitem(execute.RUNNERS, "simulate", broken_kernel)
+    with pytest.raises(SystemError, match="real interpreter fault"):
+        execute.execute_job(str(tmp_path), job, False)

@@ -46,11 +46,28 @@ def execute_job(store_root: str, job: Job, force: bool, quiet: bool = True) -> s
         RUNNERS[job.ref.stage](store, job, force, (lambda s: None) if quiet else print)
     except InterruptedError:  # Ctrl-C inside a system call some library does not retry: still Ctrl-C
         raise KeyboardInterrupt from None
+    except SystemError as exc:
+        # Ctrl-C inside a compiled kernel's call back into Python (numba unpickling a constant)
+        # comes out as a SystemError caused by the KeyboardInterrupt: still Ctrl-C
+        if _caused_by_interrupt(exc):
+            raise KeyboardInterrupt from None
+        raise
     except OSError as exc:
         raise StoreIOError(f"writing {job.ref.stage} artifact {job.ref.key} failed: {describe_os_error(exc)}; "
                            f"the complete artifacts in {store.root} are kept and the partial one was "
                            f"removed") from None
     return "computed"
+
+
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """True if a KeyboardInterrupt is among ``exc``'s causes or contexts."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def run_jobs(store: ArtifactStore, jobs: list[Job], executor: Executor, force: bool, description: str,
