@@ -4,14 +4,14 @@ Two parts, each timed against reading the same artifact's arrays (the work a sta
 
 The checksums are BLAKE3; SHA-256 over the same files is timed beside them as the baseline.
 
-1. a desktop-sized trial artifact (45,258 DOF x 1001 samples of float64 states, chunked by 50
+1. a desktop-sized trial artifact (44,436 DOF x 1001 samples of float64 states, chunked by 50
    time steps as the simulate stage writes them; the values are random, which zarr's compressor
    cannot shrink, so the files are as large as a real trial's or larger): the time to write the
    manifest, to check the sizes, to check the checksums, and to load every array;
 2. every complete artifact of a store (default: the quick plan's ``eelrom-store``), the same but
    the manifest write (the store is only read).
 
-    python benchmarks/bench_verify.py [--store eelrom-store] [--dof 45258] [--samples 1001]
+    python benchmarks/bench_verify.py [--store eelrom-store] [--dof 44436] [--samples 1001]
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def row(label: str, store: ArtifactStore, refs: list[ArtifactRef], write: bool) 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--store", default="eelrom-store")
-    ap.add_argument("--dof", type=int, default=45258)
+    ap.add_argument("--dof", type=int, default=44436)
     ap.add_argument("--samples", type=int, default=1001)
     args = ap.parse_args()
     print(f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}")

@@ -1,5 +1,5 @@
 # The whole study on the quick mesh: the paper plan's 40 trials, 81 ROMs, 80 estimates and
-# 241 closed loops with the study's controller settings, on the ribbed 6,372-DOF mesh of the
+# 241 closed loops with the study's controller settings, on the ribbed 6,330-DOF mesh of the
 # default plan instead of the desktop one. Every figure of the report, in about an hour or two.
 name: paper-quick
 description: the study on the quick mesh

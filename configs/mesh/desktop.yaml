@@ -1,4 +1,4 @@
-# desktop scale: 45,258 DOF, 56,029 tets measured with the ribbed chambers
+# desktop scale: 44,436 DOF, 54,201 tets measured with the ribbed chambers
 name: desktop
 size: 18.0
 size_chamber: 9.0

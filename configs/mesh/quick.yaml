@@ -1,4 +1,4 @@
-# the default plan's mesh: ribbed chambers (3 ribs of 15 mm), 6,372 DOF (measured)
+# the default plan's mesh: ribbed chambers (3 ribs of 15 mm), 6,330 DOF (measured)
 name: quick
 size: 75.0
 size_chamber: 30.0

@@ -31,7 +31,8 @@ def gmsh_model(name: str, verbose: bool = False):
 
 def set_sizes(gmsh, wall_surfaces: list[int], size: float, size_chamber: float, refine_distance: float,
               optimize: bool) -> None:
-    """Elements of ``size_chamber`` on the walls growing to ``size`` over ``refine_distance``."""
+    """Elements of ``size_chamber`` on the walls growing to ``size`` over ``refine_distance``; spline
+    faces meshed by MeshAdapt."""
     fd = gmsh.model.mesh.field
     f_dist = fd.add("Distance")
     fd.setNumbers(f_dist, "SurfacesList", list(wall_surfaces))
@@ -47,6 +48,12 @@ def set_sizes(gmsh, wall_surfaces: list[int], size: float, size_chamber: float, 
     gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
     gmsh.option.setNumber("Mesh.MeshSizeMax", size)
     gmsh.option.setNumber("Mesh.Optimize", 1 if optimize else 0)
+    # gmsh's default surface algorithm can leave a flat spline face (a lofted taper) without
+    # interior nodes: its triangles then span the face and the tetrahedra on them are needles.
+    # MeshAdapt follows the size field on such faces.
+    for _, s in gmsh.model.getEntities(2):
+        if gmsh.model.getType(2, s) == "BSpline surface":
+            gmsh.model.mesh.setAlgorithm(2, s, 1)
 
 
 def read_mesh(gmsh, vol_region: dict[int, int], surf_chamber: dict[int, int]):

@@ -17,8 +17,8 @@ from ..store import ArtifactRef
 from ..rom.methods import METHODS
 
 # A stage's number goes up when its results change for the same config, so older artifacts are not reused.
-# mesh 2: the general robot (fixed set, output axes, chamber inputs). control 2: u_T (ROMs with D != 0) is penalized like every input. estimate 2: records input_outside.
-SCHEMA = {"mesh": 2, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 2, "estimate_table": 1,
+# mesh 2: the general robot (fixed set, output axes, chamber inputs). mesh 3: spline faces by MeshAdapt. control 2: u_T (ROMs with D != 0) is penalized like every input. estimate 2: records input_outside.
+SCHEMA = {"mesh": 3, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 2, "estimate_table": 1,
           "control": 2}
 STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
 
