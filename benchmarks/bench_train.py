@@ -15,7 +15,7 @@ baseline: ``np.linalg.svd`` of the concatenated snapshot matrix held in memory (
           the snapshots alone would exceed ``--baseline-max-gib``.
 
     python benchmarks/bench_train.py --dof 35469 --trials 1,3,10,37
-    python benchmarks/bench_train.py --dof 223392 --trials 3,10 --baseline-max-gib 6
+    python benchmarks/bench_train.py --dof 223638 --trials 3,10 --baseline-max-gib 6
 
 docs/benchmarks.md describes it.
 """

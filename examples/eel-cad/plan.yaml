@@ -8,7 +8,7 @@ mesh:
   robot: robot.yaml
 simulate:
   base: sim/quick
-  trials: {amplitude_high: 83.45}   # the quick mesh's calibrated A_H (kPa): the robot file has no target
+  trials: {amplitude_high: 83.47}   # the quick mesh's calibrated A_H (kPa): the robot file has no target
 train: {base: rom/quick}
 control:
   reference: feasible
