@@ -54,7 +54,7 @@ def e_r(plan, store) -> dict:
 
 
 def moved(va: float, vb: float, floor: float = 0.0) -> float:
-    """|va - vb| in units of vb's allowance, at least ``floor`` (inf where only one is finite)."""
+    """|va - vb| over vb's allowance, widened to ``floor`` (inf where only one of them is finite)."""
     if not (np.isfinite(va) and np.isfinite(vb)):
         return 0.0 if (np.isnan(va) and np.isnan(vb)) or va == vb else np.inf
     return abs(va - vb) / max(REL * abs(vb), ABS, floor)
