@@ -222,10 +222,9 @@ def test_mesh_preset_and_export_write_a_mesh_meshio_reads(tmp_path):
 
 def test_the_quick_mesh_has_no_needle_elements_in_the_tapered_tail():
     """The taper's flat spline faces get interior nodes, so no element spans the tail."""
-    from eelrom.config import MeshConfig, load_yaml, package_data_dir
     from eelrom.robot.geometry import build_mesh
 
-    cfg = MeshConfig.model_validate(load_yaml(package_data_dir("configs") / "mesh" / "quick.yaml"))
+    cfg = load_plan(None, ["mesh.base=mesh/quick"]).mesh
     mesh = build_mesh(cfg.geometry.params(), cfg.params())
     p = mesh.nodes[mesh.tets]
     longest = max(np.linalg.norm(p[:, a] - p[:, b], axis=1).max() for a in range(4) for b in range(a))
