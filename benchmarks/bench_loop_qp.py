@@ -1,11 +1,13 @@
-"""Replay the MPC QPs of finished closed loops, with eelrom's solver and with its earlier settings.
+"""Replay the MPC QPs of finished closed loops, with eelrom's solver and with other settings.
 
 A control artifact records the observer's estimates and the applied inputs, so its QP
 stream (x^_k, the reference window, u_{k-1}) can be solved again without the FEM
-plant. Each run is replayed three ways in one process: the current solver, the
-solver with dense products ``H v`` and ``H^-1 f``, and with ``max_iter`` 30. It prints the QP seconds, active-set iterations, DAQP
-fallbacks and the largest deviation of the first planned input from the recorded
-one (the loop's inputs; rounding-level where the solver changed nothing but speed).
+plant. Each run is replayed four ways in one process: the current solver, the solver
+with dense products ``H v`` and ``H^-1 f``, with ``max_iter`` 30, and without the cold
+restart of a warm start that does not converge. It prints the QP seconds, active-set
+iterations, cold restarts, DAQP fallbacks and the largest deviation of the first
+planned input from the recorded one (the loop's inputs; rounding-level where the solver
+changed nothing but speed).
 
     python benchmarks/bench_loop_qp.py --plan paper-quick --store STORE [--runs 3] [--steps 300] [--method era]
         [--keys KEY,KEY]
@@ -28,23 +30,26 @@ from eelrom.config import load_plan
 from eelrom.stages.closed_loop import control_problem
 from eelrom.store import ArtifactStore
 
-VARIANTS = {"eelrom": {}, "dense H, H^-1": {"dense": True}, "max_iter 30": {"max_iter": 30}}
+VARIANTS = {"eelrom": {}, "dense H, H^-1": {"dense": True}, "max_iter 30": {"max_iter": 30},
+            "no cold restart": {"restart": False}}
 
 
-def replay(problem, mpc_cfg, xh, u, steps, dense=False, max_iter=None):
-    """Solve the recorded loop's first ``steps`` QPs; (seconds, iterations, fallbacks, max |u_0 - u_recorded|)."""
+def replay(problem, mpc_cfg, xh, u, steps, dense=False, max_iter=None, restart=True):
+    """Solve the recorded loop's first ``steps`` QPs; (seconds, iterations, restarts, fallbacks,
+    max |u_0 - u_recorded|)."""
     _, mpc = problem.controller(mpc_cfg)
     if dense:
         mpc.qp.use_dense_products()
     if max_iter is not None:
         mpc.qp.max_iter = max_iter
+    mpc.qp.restart = restart
     horizon, dev = mpc_cfg["horizon"], 0.0
     t0 = time.perf_counter()
     for k in range(steps):
         u_prev = u[:, k - 1] if k else np.zeros(u.shape[0])
         plan = mpc.solve(xh[:, k], problem.reference[:, k + 1:k + 1 + horizon], u_prev)
         dev = max(dev, float(np.abs(plan[:, 0] - u[:, k]).max()))
-    return time.perf_counter() - t0, mpc.qp.iterations, mpc.qp.fallbacks, dev
+    return time.perf_counter() - t0, mpc.qp.iterations, mpc.qp.restarts, mpc.qp.fallbacks, dev
 
 
 def main():
@@ -79,10 +84,10 @@ def main():
             problem = control_problem(store, job)
             base = None
             for name, opts in VARIANTS.items():
-                secs, iters, falls, dev = replay(problem, job.config["mpc"], xh, u, steps, **opts)
+                secs, iters, restarts, falls, dev = replay(problem, job.config["mpc"], xh, u, steps, **opts)
                 base = base or secs
-                print(f"    {name:14s} {secs:7.2f} s ({secs / base:4.2f}x eelrom), {iters} iterations, "
-                      f"{falls} DAQP fallbacks, max |u_0 - recorded| {dev:.1e}", flush=True)
+                print(f"    {name:15s} {secs:7.2f} s ({secs / base:4.2f}x eelrom), {iters} iterations, "
+                      f"{restarts} cold restarts, {falls} DAQP fallbacks, max |u_0 - recorded| {dev:.1e}", flush=True)
 
 
 if __name__ == "__main__":

@@ -66,6 +66,22 @@ def test_falls_back_to_daqp_when_the_active_set_method_does_not_converge():
     assert np.allclose(x, ref, atol=1e-9)
 
 
+def test_a_warm_start_that_does_not_converge_is_retried_cold_before_daqp():
+    # diagonal H: the cold guess (the unconstrained optimum's violated bounds) is the optimum's
+    # active set, found in one iteration; a guess of every bound at hi needs two
+    rng = np.random.default_rng(5)
+    d, f = rng.uniform(0.5, 2.0, 40), 3.0 * rng.standard_normal(40)
+    lo, hi = -np.ones(40), np.ones(40)
+    qp = BoxQP(np.diag(d), lo, hi, max_iter=1)
+    x, s = qp.solve(f, np.ones(40, np.int8))
+    assert qp.restarts == 1 and qp.fallbacks == 0 and qp.iterations == 2
+    assert np.allclose(x, np.clip(-f / d, lo, hi), rtol=0, atol=1e-14)
+    qp.restart = False
+    x, _ = qp.solve(f, np.ones(40, np.int8))
+    assert qp.restarts == 1 and qp.fallbacks == 1
+    assert np.allclose(x, np.clip(-f / d, lo, hi), rtol=0, atol=1e-9)
+
+
 def test_with_daqp_first_a_daqp_failure_goes_to_the_active_set_method(monkeypatch):
     h, f, lo, hi = problem(seed=3)
     x_ref, s_ref = BoxQP(h, lo, hi).solve(f)

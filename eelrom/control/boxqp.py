@@ -16,12 +16,16 @@ by many bounds at once, converges in a few iterations where DAQP, which adds or
 drops one constraint per iteration, needs one per change (``benchmarks/bench_mpc.py``
 prints both on the same QPs).
 
-The method can cycle on Hessians that are not M-matrices; after
-``max_iter`` iterations (or if the answer fails its KKT check) the solve is
-handed to DAQP, set up on first use, and counted in ``fallbacks``. Some QPs of
-an unstable ROM oscillate for dozens of iterations before they settle, and DAQP
-is slow on them, so ``max_iter`` is 100 rather than a few tens
-(``benchmarks/bench_loop_qp.py`` replays a stored loop's QPs with either).
+The method can cycle on Hessians that are not M-matrices. When a warm-started
+solve has not converged after ``max_iter`` iterations (or its answer fails the
+KKT check), it starts once more from the unconstrained optimum's violated bounds
+(counted in ``restarts``): a saturated plan's shifted sets can be a worse start
+than that. Only when this fails too is the solve handed to DAQP, set up on first
+use, and counted in ``fallbacks``; on the MPC's large QPs DAQP is far slower than
+the iterations. Some QPs of an unstable ROM oscillate for dozens of iterations
+before they settle, so ``max_iter`` is 100 rather than a few tens
+(``benchmarks/bench_loop_qp.py`` replays a stored loop's QPs with and without the
+restart, and with a lower ``max_iter``).
 
 On small QPs (a few hundred variables) DAQP, warm-started by its own working set, is
 faster than this method's factorizations and Python steps; ``method="daqp"`` makes it the
@@ -81,7 +85,9 @@ class BoxQP:
         self.xtol = 1e-10 * (self.hi - self.lo)
         self._hi_inner, self._lo_inner = self.hi - self.xtol, self.lo + self.xtol
         self.iterations = 0  # over all solves
+        self.restarts = 0  # warm starts that did not converge and were retried cold
         self.fallbacks = 0
+        self.restart = True  # retry a failed warm start from the cold guess before DAQP
         self._daqp = None
 
     def solve(self, f: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -108,7 +114,17 @@ class BoxQP:
         self._daqp = None
 
     def _active_set(self, f: np.ndarray, active: np.ndarray | None):
-        """The primal-dual active-set iteration; ``(x, s)``, or None when it did not converge."""
+        """The primal-dual active-set iteration from ``active`` and, if that fails, once from the cold
+        guess; ``(x, s)``, or None when neither converged."""
+        out = self._iterate(f, active)
+        if out is None and active is not None and self.restart:
+            self.restarts += 1
+            out = self._iterate(f, None)
+        return out
+
+    def _iterate(self, f: np.ndarray, active: np.ndarray | None):
+        """The primal-dual active-set iteration from ``active`` (None: the unconstrained optimum's
+        violated bounds); ``(x, s)``, or None when it did not converge in ``max_iter`` iterations."""
         x_unc = functools.cache(lambda: self.unconstrained(f))  # made only if an iteration needs it
         if active is None:
             s = np.zeros(len(f), np.int8)

@@ -294,5 +294,6 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
                         "controller": cfg["controller"], "reference_spec": spec, "u_max": u_max,
                         "weights_scale": scale,
                         "meta": {"mpc_setup_seconds": setup, "loop_seconds": time.perf_counter() - t0,
-                                 "qp_iterations": mpc.qp.iterations, "qp_fallbacks": mpc.qp.fallbacks,
+                                 "qp_iterations": mpc.qp.iterations, "qp_restarts": mpc.qp.restarts,
+                                 "qp_fallbacks": mpc.qp.fallbacks,
                                  "plant_solver": sim.solver.stats.as_dict(), "mkl_threads": sim.mkl_threads}})
