@@ -45,6 +45,10 @@ from eelrom.robot.linear_solve import pardiso_available, resolve_factorization
 from eelrom.robot.params import Dataset, Integrator, Material
 from eelrom.robot.trials import build_simulator, trial_inputs
 
+#: A_H (kPa) of the paper-scale step: the quick mesh's 80 kPa inverts an element of the paper
+#: mesh's finer chamber walls at step 9; 57.39 kPa is near the desktop mesh's calibrated A_H
+PAPER_A_HIGH = 57.39
+
 
 def preset(name: str) -> MeshConfig:
     return MeshConfig.model_validate(load_yaml(package_data_dir("configs") / "mesh" / f"{name}.yaml"))
@@ -189,6 +193,27 @@ def shared(name: str, steps: int, a_high: float, mesh_store: str | None) -> str:
             f"{cores} threads)")
 
 
+def element_pass(sim, repeats: int = 10) -> dict:
+    """The element pass at the simulator's state: best of ``repeats`` (ms) of the compiled pass with
+    the default projected tangent, with the plain corotational one, forces alone, and numpy's
+    batched reference (:func:`eelrom.robot.fem.reference_force`, which the baseline step runs)."""
+    m, x = sim.model, sim.state.x
+
+    def best(fn, n):
+        fn()
+        return 1e3 * min(time_steps(lambda _: fn(), n))
+
+    out = {"projected": best(lambda: m.force_and_tangent(x), repeats),
+           "forces": best(lambda: m.force_and_tangent(x, want_matrix=False), repeats),
+           "numpy": best(lambda: reference_force(m, x), 2)}
+    kind, m.tangent_kind = m.tangent_kind, "corotational"
+    try:
+        out["corotational"] = best(lambda: m.force_and_tangent(x), repeats)
+    finally:
+        m.tangent_kind = kind
+    return out
+
+
 def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store: str | None) -> dict:
     mesh, t_mesh = load_or_build(name, mesh_store)
     integ = Integrator()
@@ -211,6 +236,7 @@ def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store:
     if chosen == "pardiso" and integ.factor_precision == "single":
         chosen = "pardiso-f32"
     sim, ts = runs[chosen]
+    passes = element_pass(sim)
     base = build_simulator(mesh)
     base.step(u[:, 0])
     tb = time_steps(lambda k: baseline_step(base, u[:, k + 1]), n_base)
@@ -225,7 +251,7 @@ def bench_mesh(name: str, n_eelrom: int, n_base: int, a_high: float, mesh_store:
                    for b, (sm, t) in runs.items()}
     return {"mesh": name, "dof": mesh.n_dof, "tets": len(mesh.tets), "mesh_s": t_mesh, "factorization": chosen,
             "eelrom_ms": 1e3 * np.mean(ts), "baseline_ms": 1e3 * np.mean(tb), "backends": per_backend,
-            "steps": n_eelrom, "rel_diff": err,
+            "steps": n_eelrom, "rel_diff": err, "pass": passes,
             "short_guess": {"ms": 1e3 * np.mean(t_short), "factorizations": short.solver.stats.factorizations,
                             "cg_per_step": short.solver.stats.cg_iterations / short.solver.stats.solves}, "moved_mm": float(np.abs(sim.state.x - mesh.nodes.ravel()).max())}
 
@@ -239,7 +265,8 @@ def main() -> None:
     ap.add_argument("--paper-precision", default=Integrator().factor_precision,
                     choices=["double", "single"], help="factor precision at paper scale")
     ap.add_argument("--a-high", type=float, default=None,
-                    help="A_H (kPa) of the trial-40 inputs (default: 10 on tiny's smooth chambers, else 80)")
+                    help="A_H (kPa) of the trial-40 inputs (default: 10 on tiny's smooth chambers, "
+                         f"{PAPER_A_HIGH} at paper scale, else 80)")
     ap.add_argument("--shared", action="store_true",
                     help="also the quick step beside a process that holds one core (needs MKL_NUM_THREADS unset)")
     ap.add_argument("--against", default=None, metavar="REV",
@@ -263,6 +290,10 @@ def main() -> None:
         g = r["short_guess"]
         print(f"{'':8s} CG start over 2 velocities instead of 12: {g['ms']:.1f} ms ({g['factorizations']} "
               f"factorizations, CG {g['cg_per_step']:.1f}/step)", flush=True)
+        p = r["pass"]
+        print(f"{'':8s} element pass (best of 10, after the timed steps): {p['projected']:.1f} ms with the projected "
+              f"tangent (default), {p['corotational']:.1f} ms with the corotational one, {p['forces']:.1f} ms forces "
+              f"alone; numpy reference {p['numpy']:.1f} ms ({p['numpy'] / p['projected']:.0f}x)", flush=True)
         if args.against:
             print(f"{'':8s} {against(args.against, name, n_e, args.a_high or a_high, args.mesh_store)}", flush=True)
     if len(rows) >= 3:
@@ -277,7 +308,7 @@ def main() -> None:
         print(f"paper mesh: {mesh.n_dof} DOF, {len(mesh.tets)} tets, meshed or loaded in {t_mesh:.0f} s", flush=True)
         sim = build_simulator(mesh, Material(), Integrator(factor_precision=args.paper_precision))
         n = args.paper_steps
-        u = trial_inputs(40, args.a_high or 80.0, Dataset(), n + 1, Integrator().dt)
+        u = trial_inputs(40, args.a_high or PAPER_A_HIGH, Dataset(), n + 1, Integrator().dt)
         t0 = time.perf_counter()
         sim.step(u[:, 0])
         first = time.perf_counter() - t0
@@ -288,8 +319,14 @@ def main() -> None:
               f"next {n} steps mean {ts.mean():.2f} s, median {np.median(ts):.2f} s "
               f"({st.factorizations} factorizations, CG {st.cg_iterations / st.solves:.1f}/step); "
               f"peak RSS {peak:.2f} GiB (goal: <= 1.5 s per step)", flush=True)
+        if rows:
+            names = ", ".join(r["mesh"] for r in rows) + ", paper"
+            dof = np.log([r["dof"] for r in rows] + [mesh.n_dof])
+            ee = np.polyfit(dof, np.log([r["eelrom_ms"] for r in rows] + [1e3 * ts.mean()]), 1)[0]
+            print(f"time-per-step scaling exponent (vs DOF) over {names}: eelrom {ee:.2f} (mean steps; the "
+                  f"paper-scale steps are its first from rest)", flush=True)
         if args.against:
-            print(f"paper scale, steps 2-{n + 1} {against(args.against, 'paper', n, args.a_high or 80.0, args.mesh_store)}")
+            print(f"paper scale, steps 2-{n + 1} {against(args.against, 'paper', n, args.a_high or PAPER_A_HIGH, args.mesh_store)}")
 
 
 if __name__ == "__main__":

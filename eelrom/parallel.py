@@ -101,7 +101,7 @@ class Executor:
 
                 # Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 in its workers, which fixes glibc's
                 # mmap threshold at 128 KiB: every FEM step's large arrays then come fresh from the
-                # kernel (quick mesh: 19x the page faults, 31.6 instead of 25 ms per step)
+                # kernel, page-faulting on every step
                 with dask.config.set({"distributed.nanny.pre-spawn-environ": WORKER_ENVIRON}):
                     # ":0": a free port for the scheduler's HTTP server, which it starts even without a
                     # dashboard (None means 8787, and a warning when another run holds that port)

@@ -11,12 +11,12 @@ the pass to about 100 bytes of element data instead of K0's 1,152.
 
 Elements go through in blocks of :data:`B`: each quantity is a row of a (n, B)
 scratch array and every formula a loop over the block's lanes, which the compiler
-turns into vector instructions. Element by element, the pass was bound by the
+turns into vector instructions. Element by element, the pass would be bound by the
 latency of dependent arithmetic (the polar iteration above all); independent lanes
 fill the pipelines. Each element adds only its matrix's upper triangle (78 entries,
-no mirrored writes), and :meth:`Assembler.symmetrize` completes the pattern. Quick
-mesh, same run: 16-18 ms per pass element by element, 5.6 ms in blocks of 32
-(forces alone: 7.0 -> 0.7 ms).
+no mirrored writes), and :meth:`Assembler.symmetrize` completes the pattern.
+``benchmarks/bench_fom.py`` prints the pass's time per mesh (projected and plain
+corotational tangent, forces alone) beside numpy's batched reference.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-#: elements per block: the lanes the compiled pass vectorizes over (wider blocks gain little past 32
-#: and cost registers; ``benchmarks/bench_fom.py`` times the pass)
+#: elements per block: the lanes the compiled pass vectorizes over (``benchmarks/bench_fom.py``
+#: times the pass)
 B = 32
 
 #: local (row, column) pairs of the element matrix's upper triangle, row <= column (78)

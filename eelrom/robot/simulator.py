@@ -121,8 +121,8 @@ class Simulator:
 
     def step(self, u: np.ndarray) -> State:
         """Advance one time step with input ``u`` (m,) held over the step."""
-        # numpy's OpenBLAS on one thread meanwhile: its threads spin after each call and took the
-        # cores from PARDISO's (quick mesh: 34.7 against 24.6 ms per step)
+        # numpy's OpenBLAS on one thread meanwhile: its threads spin after each call and would take
+        # the cores from PARDISO's
         with ExitStack() as limits:
             if self._blas is not None:
                 limits.enter_context(self._blas.limit(limits=1))
