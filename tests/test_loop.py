@@ -4,7 +4,7 @@ import numpy as np
 
 from eelrom.control import MPC, antagonistic_map
 from eelrom.control.loop import LinearPlant, run_closed_loop
-from eelrom.control.metrics import tracking_error
+from eelrom.control.metrics import bound_share, tracking_error
 from eelrom.estimation import luenberger_gain
 from eelrom.rom import LinearROM
 
@@ -38,6 +38,12 @@ def test_do_nothing_scores_one():
     log = run_closed_loop(LinearPlant(rom), mpc, luenberger_gain(rom), ref, steps)
     assert np.abs(log.inputs).max() == 0.0
     assert tracking_error(ref[:, : steps + 1], log.outputs) == 1.0
+
+
+def test_bound_share_counts_the_inputs_at_either_bound():
+    u = np.array([[80.0, -80.0, 79.9, 0.0], [80.0, 80.0, -80.0, -80.0 * (1 - 1e-12)]])
+    assert bound_share(u, 80.0) == 6 / 8
+    assert bound_share(np.zeros((3, 5)), 80.0) == 0.0
 
 
 def test_a_diverging_plant_ends_the_run_as_a_result():

@@ -52,3 +52,15 @@ def pointwise_rms_error(reference: np.ndarray, outputs: np.ndarray, window=None,
 def last_seconds(n_steps: int, dt: float, seconds: float = 5.0) -> slice:
     """Column window of the last ``seconds`` of a run of ``n_steps`` samples."""
     return slice(max(0, n_steps - int(round(seconds / dt))), n_steps)
+
+
+def bound_share(inputs: np.ndarray, u_max: float) -> float:
+    """Share of the applied inputs (m, K) at ``±u_max``.
+
+    Returns
+    -------
+    float in [0, 1] (NaN for no inputs); near 1 the controller is saturated throughout (a
+    chattering or overdriven loop), whatever its e_r
+    """
+    u = np.abs(np.asarray(inputs, float))
+    return float(np.mean(u >= u_max * (1 - 1e-9))) if u.size else float("nan")

@@ -14,6 +14,7 @@ import numpy as np
 
 from .. import __version__, stages
 from ..config import Plan
+from ..control.metrics import bound_share
 from ..store import ArtifactStore
 from .build import PAPER, _label, _paper_control_numbers
 
@@ -33,7 +34,8 @@ def _fmt(values: list[float]) -> str:
 
 
 def control_table(plan: Plan, store: ArtifactStore) -> str:
-    """Mean ± std of e_r per (experiment, controller) over the experiment's complete runs.
+    """Mean ± std of e_r per (experiment, controller) over the experiment's complete runs, and the
+    share of their applied inputs at ``±u_max``.
 
     Returns
     -------
@@ -42,17 +44,23 @@ def control_table(plan: Plan, store: ArtifactStore) -> str:
     rows = []
     for name, jobs in stages.control_experiments(plan):
         by_ctrl: dict[str, list] = {}
+        at_bound: dict[str, list] = {}
         planned: dict[str, int] = {}
         for job in jobs:
             label = _label(job.config["controller"])
             planned[label] = planned.get(label, 0) + 1
             if store.exists(job.ref):
-                by_ctrl.setdefault(label, []).append(store.open(job.ref).attrs["e_r"])
+                art = store.open(job.ref)
+                by_ctrl.setdefault(label, []).append(art.attrs["e_r"])
+                if "inputs" in art:  # a run whose ROM gave no controller has none
+                    at_bound.setdefault(label, []).append(bound_share(art.load("inputs"), art.attrs["u_max"]))
         kind = jobs[0].config["reference"]["kind"] if jobs else ""
         for label, n in planned.items():
-            vals = by_ctrl.get(label, [])
-            rows.append([name, kind, label, f"{len(vals)} of {n}", _fmt(vals)])
-    return _md_table(["experiment", "references", "controller", "runs complete", "e_r mean ± std"], rows)
+            vals, share = by_ctrl.get(label, []), at_bound.get(label)
+            rows.append([name, kind, label, f"{len(vals)} of {n}", _fmt(vals),
+                         f"{100 * np.mean(share):.0f}%" if share else ""])
+    return _md_table(["experiment", "references", "controller", "runs complete", "e_r mean ± std",
+                      "inputs at ±u_max"], rows)
 
 
 def estimation_table(plan: Plan, store: ArtifactStore) -> str:
@@ -92,7 +100,9 @@ def results_markdown(plan: Plan, store: ArtifactStore) -> str:
         "## Closed-loop tracking error e_r per experiment",
         "",
         "e_r = ‖Y* − Y‖_F / ‖Y*‖_F on z (1: the do-nothing policy); feasible references over the run, bio and "
-        "physical over the last 5 s (physical without the two clamped head points).",
+        "physical over the last 5 s (physical without the two clamped head points). The last column is the "
+        "share of the applied inputs at a pressure bound over the whole run: near 100%, the controller is "
+        "saturated throughout, and its e_r hardly depends on the reference.",
         "",
         control_table(plan, store),
         "",
