@@ -70,6 +70,29 @@ def test_a_report_of_a_partly_run_plan_says_how_much_of_each_experiment_it_cover
     assert "1 of 2 planned runs complete (the figures and numbers cover these only)" in page
 
 
+def test_the_markdown_page_gives_each_run_its_e_r_and_its_share_of_inputs_at_a_bound(tiny_run, tmp_path):
+    from eelrom.config import load_plan
+    from eelrom.control.metrics import bound_share
+    from eelrom.stages.jobs import control_jobs
+    from eelrom.store import ArtifactStore
+
+    store, _ = tiny_run
+    page = tmp_path / "results.md"
+    r = run_cli("report", "-c", str(ROOT / "pipelines" / "tiny.yaml"), "--store", str(store), "--out",
+                str(tmp_path / "report"), "--markdown", str(page), "--quiet")
+    assert r.returncode == 0, r.stderr
+    text = page.read_text()
+    assert "| experiment | references | controller | runs complete | e_r mean ± std | inputs at ±u_max |" in text
+    arts = ArtifactStore(store)
+    runs = [arts.open(j.ref) for j in control_jobs(load_plan(ROOT / "pipelines" / "tiny.yaml"))[2]]
+    runs = [a for a in runs if "inputs" in a]
+    assert runs
+    for a in runs:  # tiny's experiment has one run per controller: its row shows that run's numbers
+        share = bound_share(a.load("inputs"), a.attrs["u_max"])
+        assert 0.0 <= share <= 1.0
+        assert f"| {a.attrs['e_r']:.3f} | {100 * share:.0f}% |" in text
+
+
 def test_estimate_prints_e_y_inside_and_outside_the_training_span(tiny_run):
     store, _ = tiny_run
     r = run_cli("estimate", "-c", str(ROOT / "pipelines" / "tiny.yaml"), "--store", str(store), "--executor",
