@@ -51,6 +51,31 @@ def test_luenberger_with_rank_deficient_c_and_unplaceable_poles():
         luenberger_gain(blind, poles=[0.1, 0.2])
 
 
+def test_a_placed_gain_is_remembered_bit_for_bit_and_handed_out_as_a_copy(monkeypatch):
+    from eelrom.estimation import observer
+
+    calls = []
+    place = observer.place_poles
+    monkeypatch.setattr(observer, "place_poles", lambda *a, **k: calls.append(1) or place(*a, **k))
+    monkeypatch.setattr(observer, "_GAINS", {})
+    rom = position_observed_model(seed=4)
+    expected = observer._place_observer_poles(rom.A, rom.C, default_poles(10), 1e-6)
+    first = luenberger_gain(rom)
+    first[:] = 0.0  # the caller's copy, not the remembered gain
+    again = luenberger_gain(LinearROM(rom.A.copy(), rom.B, rom.C.copy(), rom.D, rom.dt))
+    assert len(calls) == 2
+    assert np.array_equal(again, expected)
+    other = luenberger_gain(rom, default_poles(10, -0.4, 0.4))  # other poles: placed anew
+    assert len(calls) == 3
+    assert np.allclose(np.sort(np.linalg.eigvals(rom.A - other @ rom.C).real), default_poles(10, -0.4, 0.4),
+                       atol=1e-6)
+    monkeypatch.setattr(observer, "REMEMBERED_GAINS", 1)
+    luenberger_gain(rom, default_poles(10, -0.3, 0.3))  # the two remembered make room
+    assert len(observer._GAINS) == 1 and len(calls) == 4
+    luenberger_gain(rom)  # forgotten: placed again
+    assert len(calls) == 5
+
+
 def test_kalman_gain_equals_python_controls_dlqe():
     """The steady-state predictor gain equals python-control's dlqe (same Q, R, G = I) to 1e-8, and
     so do the estimator poles; the gain is not zero (the model is stable, so a zero gain would also

@@ -1,5 +1,6 @@
 """Corotational FEM against closed-form answers: beam theory, rigid motions, vibration, cavities."""
 
+import os
 import sys
 
 import numpy as np
@@ -294,6 +295,21 @@ def test_pardiso_cholesky_matches_superlu_and_reuses_its_analysis():
     x1 = chol.solve(rhs)
     assert np.linalg.norm(a1 @ x1 - rhs) <= 1e-10 * np.linalg.norm(rhs)
     assert chol._iparm[6] == 0  # no iterative refinement steps were taken (PARDISO's default does two)
+
+
+def test_pardiso_solvers_after_the_first_do_not_search_for_mkl(monkeypatch):
+    needs_pardiso()
+    import glob
+
+    from eelrom.robot.linear_solve import pardiso_solver
+
+    monkeypatch.delenv("PYPARDISO_MKL_RT", raising=False)
+    pardiso_solver(2)
+    assert os.path.isfile(os.environ["PYPARDISO_MKL_RT"])
+    searched = []
+    monkeypatch.setattr(glob, "glob", lambda *a, **k: searched.append(a) or [])
+    pardiso_solver(2)
+    assert searched == []
 
 
 def test_single_precision_factor_preconditions_cg_to_the_double_tolerance():

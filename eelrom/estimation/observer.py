@@ -7,6 +7,8 @@ Both give ``L`` (r, p) for the predictor-form observer
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 from scipy.linalg import solve_discrete_are
 from scipy.signal import place_poles
@@ -38,6 +40,11 @@ def luenberger_gain(rom: LinearROM, poles=None, tol: float = 1e-6) -> np.ndarray
     orthonormal basis of C's row space (``C = U_k S_k V_k^T``), and
     ``L = L_k U_k^T``, so ``L C = L_k S_k V_k^T``.
 
+    A process remembers the gains it placed (the last :data:`REMEMBERED_GAINS`), keyed by
+    the exact bytes of A, C, the poles and ``tol``: YT's robustness iteration takes seconds
+    for a 36-state ROM, and a plan's closed loops and estimates use each ROM many times.
+    A remembered gain is returned as a copy, equal to the first to the last bit.
+
     Raises
     ------
     InvalidArgument
@@ -58,11 +65,27 @@ def luenberger_gain(rom: LinearROM, poles=None, tol: float = 1e-6) -> np.ndarray
     >>> np.sort(np.linalg.eigvals(rom.A - gain @ rom.C)).round(12)
     array([0.1, 0.2])
     """
-    a, c = rom.A, rom.C
+    a, c = np.ascontiguousarray(rom.A, float), np.ascontiguousarray(rom.C, float)
     r = a.shape[0]
     poles = default_poles(r) if poles is None else np.asarray(poles)
     if len(poles) != r:
         raise InvalidArgument(f"{len(poles)} poles given for a ROM of dimension {r}")
+    key = hashlib.blake2b(repr((a.shape, c.shape, poles.dtype.str, float(tol))).encode()
+                          + a.tobytes() + c.tobytes() + np.ascontiguousarray(poles).tobytes()).digest()
+    if key not in _GAINS:
+        while _GAINS and len(_GAINS) >= REMEMBERED_GAINS:
+            del _GAINS[next(iter(_GAINS))]  # the oldest
+        _GAINS[key] = _place_observer_poles(a, c, poles, tol)
+    return _GAINS[key].copy()
+
+
+#: how many observer gains a process remembers (:func:`luenberger_gain`)
+REMEMBERED_GAINS = 64
+_GAINS: dict[bytes, np.ndarray] = {}
+
+
+def _place_observer_poles(a: np.ndarray, c: np.ndarray, poles: np.ndarray, tol: float) -> np.ndarray:
+    """:func:`luenberger_gain`'s placement, (r, p), without the memory."""
     u, s, vt = np.linalg.svd(c, full_matrices=False)
     k = numerical_rank(s, 1e-10)
     if k == 0:

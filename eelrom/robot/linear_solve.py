@@ -38,10 +38,7 @@ class GeneralLU:
     def __init__(self, a: sp.spmatrix):
         self._a = sp.csr_matrix(a)
         if a.shape[0] > self.SUPERLU_MAX and pardiso_available():
-            import pypardiso
-
-            configure_mkl_threads()
-            self._pardiso = pypardiso.PyPardisoSolver(mtype=11)
+            self._pardiso = pardiso_solver(mtype=11)
             self._pardiso.factorize(self._a)
         else:
             self._pardiso, self._lu = None, spla.splu(self._a.tocsc(), permc_spec="MMD_AT_PLUS_A")
@@ -76,6 +73,22 @@ def pardiso_available() -> bool:
     return True
 
 
+def pardiso_solver(mtype: int):
+    """A new ``pypardiso.PyPardisoSolver`` of matrix type ``mtype``, MKL's threads configured.
+
+    pypardiso looks for MKL by a recursive glob of the Python environment at every solver it
+    makes (about 2 s in a full environment), unless ``PYPARDISO_MKL_RT`` names the library;
+    the library the import found is put there, so a process looks once.
+    """
+    import pypardiso
+
+    configure_mkl_threads()
+    name = getattr(pypardiso.ps.libmkl, "_name", None)
+    if name and os.path.exists(name):
+        os.environ.setdefault("PYPARDISO_MKL_RT", name)
+    return pypardiso.PyPardisoSolver(mtype=mtype)
+
+
 class PardisoCholesky:
     """Cholesky of SPD matrices of one sparsity pattern by MKL PARDISO (MKL located by pypardiso).
 
@@ -90,10 +103,7 @@ class PardisoCholesky:
     """
 
     def __init__(self, a: sp.spmatrix, single: bool = False):
-        import pypardiso
-
-        configure_mkl_threads()
-        self._lib = pypardiso.PyPardisoSolver(mtype=2)  # finds mkl_rt; owns the handle pt
+        self._lib = pardiso_solver(mtype=2)  # finds mkl_rt; owns the handle pt
         self._dtype = np.float32 if single else np.float64
         iparm = np.zeros(64, dtype=np.int32)
         iparm[0] = 1  # iparm given, not defaults
