@@ -77,7 +77,7 @@ def pardiso_solver(mtype: int):
     """A new ``pypardiso.PyPardisoSolver`` of matrix type ``mtype``, MKL's threads configured.
 
     pypardiso looks for MKL by a recursive glob of the Python environment at every solver it
-    makes (about 2 s in a full environment), unless ``PYPARDISO_MKL_RT`` names the library;
+    makes (``benchmarks/bench_setup.py`` times it), unless ``PYPARDISO_MKL_RT`` names the library;
     the library the import found is put there, so a process looks once.
     """
     import pypardiso
