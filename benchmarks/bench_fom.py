@@ -119,9 +119,16 @@ print(json.dumps({"ms": 1e3 * (time.perf_counter() - t0) / steps, "factorization
 
 def time_revision(rev: str | None, name: str, steps: int, a_high: float, mesh_store: str | None) -> dict:
     """The default step of eelrom at git revision ``rev`` (None: this tree as it is) on the same mesh
-    and inputs (the first step untimed, as :func:`bench_mesh`), in a child process that inherits this
-    one's thread settings; a revision runs from a temporary worktree, its working directory, so that
-    it imports that tree's eelrom. Returns ms per step, factorizations, CG per step."""
+    and inputs (the first step untimed, as :func:`bench_mesh`), in a child process (:func:`run_in_tree`).
+    Returns ms per step, factorizations, CG per step."""
+    return run_in_tree(rev, REVISION_STEPS, [name, mesh_store or "", str(steps), str(a_high)])
+
+
+def run_in_tree(rev: str | None, script: str, args: list[str]) -> dict:
+    """Run ``script`` (Python source; ``sys.argv[1]`` is the tree, then ``args``) with eelrom at git
+    revision ``rev`` (None: this tree as it is) in a child process that inherits this one's thread
+    settings; a revision runs from a temporary worktree, its working directory, so that it imports
+    that tree's eelrom. Returns the JSON object the script prints last."""
     import json
     import subprocess
     import sys
@@ -130,9 +137,8 @@ def time_revision(rev: str | None, name: str, steps: int, a_high: float, mesh_st
     repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
     def run(tree):
-        out = subprocess.run([sys.executable, "-c", REVISION_STEPS, tree, name, mesh_store or "", str(steps),
-                              str(a_high)], check=True, capture_output=True, text=True, cwd=tree,
-                             env={**os.environ, "PYTHONPATH": tree})
+        out = subprocess.run([sys.executable, "-c", script, tree, *args], check=True, capture_output=True, text=True,
+                             cwd=tree, env={**os.environ, "PYTHONPATH": tree})
         return json.loads(out.stdout.strip().splitlines()[-1])
 
     if rev is None:

@@ -72,9 +72,8 @@ def amg_iterations(sim, m_op, lhs, rhs, guess) -> int:
 
 def iterations(solver, lhs, rhs, guess, rot) -> int:
     """CG iterations to the tolerance with ``solver``'s factor, rotated to ``rot`` (None: as it is); -1 if CG fails."""
-    before = solver.stats.cg_iterations
-    _, ok = solver._cg(lhs, rhs, guess, solver._preconditioner(lhs.shape, rot), 500)
-    return solver.stats.cg_iterations - before if ok else -1
+    _, ok, count = solver._cg(lhs, rhs, guess, solver._preconditioner(rot), 500)
+    return count if ok else -1
 
 
 def rigid_body_modes(x: np.ndarray, free: np.ndarray) -> np.ndarray:

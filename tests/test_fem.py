@@ -384,9 +384,52 @@ def test_refactor_rule_compares_each_solve_with_its_cycle_average_factorization_
     assert solver._stale
 
 
+def _spd_system(n=30, seed=0):
+    """A 2-D Laplacian (n^2 unknowns) plus a positive diagonal spread over two decades, and a right-hand side."""
+    rng = np.random.default_rng(seed)
+    lap1 = sp.diags([-np.ones(n - 1), 2 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1])
+    a = (sp.kronsum(lap1, lap1) + sp.diags(10.0 ** rng.uniform(-2, 0, n * n))).tocsr()
+    return a, rng.standard_normal(n * n)
+
+
+def test_pcg_takes_scipys_cg_iterates_with_a_preconditioner_and_a_start():
+    import scipy.sparse.linalg as spla
+
+    from eelrom.robot.linear_solve import pcg
+
+    a, b = _spd_system()
+    jacobi = 1.0 / a.diagonal()
+    x0 = np.random.default_rng(1).standard_normal(len(b))
+    trail = []
+    ref, info = spla.cg(a, b, x0=x0.copy(), rtol=1e-10, atol=0.0, maxiter=500, M=sp.diags(jacobi),
+                        callback=lambda xk: trail.append(xk.copy()))
+    x, iterations, ok = pcg(a, b, x0, lambda r: jacobi * r, 1e-10, 500)
+    assert info == 0 and ok and iterations == len(trail) > 20
+    assert np.linalg.norm(a @ x - b) <= 1.01e-10 * np.linalg.norm(b)
+    assert np.abs(x - ref).max() <= 1e-9 * np.abs(ref).max()
+    few, k, ok = pcg(a, b, x0, lambda r: jacobi * r, 1e-10, 7)  # capped: the 7th iterate, not converged
+    assert not ok and k == 7 and np.abs(few - trail[6]).max() <= 1e-12 * np.abs(trail[6]).max()
+
+
+def test_pcg_gives_up_once_its_rate_predicts_more_iterations_than_the_budget():
+    from eelrom.robot.linear_solve import factorize, pcg
+
+    a, b = _spd_system()  # unpreconditioned CG needs 68 iterations to 1e-10
+    _, full, ok = pcg(a, b, None, None, 1e-10, 500)
+    assert ok and full == 68
+    x, k, ok = pcg(a, b, None, None, 1e-10, 500, budget=30)
+    assert not ok and k == 3  # at its first check, three iterations predict more than 30 to go
+    assert np.linalg.norm(a @ x - b) < 0.5 * np.linalg.norm(b)  # it hands back its progress
+    _, k, ok = pcg(a, b, None, None, 1e-10, 500, budget=80)  # enough: CG runs to the end as without one
+    assert ok and k == full
+    _, k, ok = pcg(a, b, None, factorize(a).solve, 1e-10, 500, budget=1)  # an exact preconditioner
+    assert ok and k == 1
+
+
 def test_a_factor_that_fails_at_its_first_reuse_is_not_tried_at_every_solve():
-    """Matrices that change beyond what one step-old factor preconditions: each attempt with it runs
-    into ``refactor_iterations``. The solver then refactors outright for 1, 2, 4, 8 solves between
+    """Matrices that change beyond what one step-old factor preconditions: each attempt with it gives
+    up after three CG iterations (its rate predicts more than a factorization costs), far short of
+    ``refactor_iterations``. The solver then refactors outright for 1, 2, 4, 8 solves between
     attempts instead of paying a failed attempt at every solve."""
     from eelrom.robot.linear_solve import LinearSolver
 
@@ -399,9 +442,10 @@ def test_a_factor_that_fails_at_its_first_reuse_is_not_tried_at_every_solve():
     for a in mats:
         x = solver.solve(a, b)
         assert np.linalg.norm(a @ x - b) <= 1.01e-10 * np.linalg.norm(b)
-    # attempts at solves 2, 4, 7 and 12 fail (4 x 25 iterations); the other 15 refactor at once
+    # attempts at solves 2, 4, 7 and 12 give up (4 x 3 iterations, then one with the new, exact
+    # factor from where each stopped); the other 16 solves are the exact factor's, with no CG
     assert solver.stats.factorizations == 20
-    assert 4 * cap <= solver.stats.cg_iterations < 4 * cap + 20 * 3, solver.stats.cg_iterations
+    assert solver.stats.cg_iterations == 4 * (3 + 1), solver.stats.cg_iterations
     # slowly changing matrices from then on: within MAX_SKIP solves an attempt succeeds, and the
     # factor is reused from there
     for k in range(2 * solver.MAX_SKIP + 4):

@@ -253,6 +253,58 @@ def resolve_factorization(factorization: str) -> str:
     return factorization
 
 
+def pcg(a: sp.spmatrix, b: np.ndarray, x0: np.ndarray | None, precondition, tol: float, maxiter: int,
+        budget: float | None = None) -> tuple[np.ndarray, int, bool]:
+    """Preconditioned conjugate gradients for a symmetric positive definite ``a``, stopped at
+    ``||b - a x|| <= tol ||b||`` (the recursively updated residual, as SciPy's ``cg``).
+
+    With ``budget``, CG gives up from its third iteration on once the rate so far,
+    ``(min_i ||r_i|| / ||r_0||)^(1/j)``, predicts more than ``budget`` further iterations:
+    a preconditioner that slow is not worth finishing with when a new one costs ``budget``. (The residual of CG need not fall at every iteration,
+    hence the smallest so far and at least three iterations.)
+
+    Parameters
+    ----------
+    a : (n, n) sparse matrix
+    b : (n,) right-hand side
+    x0 : (n,) start, or None for zero
+    precondition : callable (n,) -> (n,) applying the preconditioner, or None
+    tol, maxiter : relative residual and iteration cap
+    budget : iterations left worth spending, or None
+
+    Returns
+    -------
+    x : (n,) the last iterate (not finite if the iteration broke down)
+    iterations : int
+    converged : bool
+    """
+    x = np.zeros_like(b) if x0 is None else np.array(x0, float)
+    r = b - a @ x
+    target = tol * np.linalg.norm(b)
+    r0 = best = rn = np.linalg.norm(r)
+    if rn <= target:
+        return x, 0, True
+    z = r if precondition is None else precondition(r)
+    p, rz = z.copy(), r @ z
+    for j in range(1, maxiter + 1):
+        ap = a @ p
+        alpha = rz / (p @ ap)
+        x += alpha * p
+        r -= alpha * ap
+        rn = np.linalg.norm(r)
+        if not np.isfinite(rn):
+            return x, j, False
+        if rn <= target:
+            return x, j, True
+        best = min(best, rn)
+        if budget is not None and j >= 3 and (best >= r0 or np.log(target / best) * j / np.log(best / r0) > budget):
+            return x, j, False
+        z = r if precondition is None else precondition(r)
+        rz, rz_old = r @ z, rz
+        p = z + (rz / rz_old) * p
+    return x, maxiter, False
+
+
 class LinearSolver:
     """Solves ``A v = b`` for a slowly changing SPD ``A``.
 
@@ -265,7 +317,13 @@ class LinearSolver:
     can follow, as in the first steps from rest on a fine mesh) is not tried again at
     once: the next 1, 2, 4, ... up to :attr:`MAX_SKIP` solves refactor straight away,
     then one tries the previous factor again, so a failed attempt's
-    ``refactor_iterations`` are not paid on every solve.
+    ``refactor_iterations`` are not paid on every solve. CG with an old factor gives up
+    as soon as its rate predicts more iterations than a new factor would cost
+    (``refactor_cost`` plus the mean polish of recent factors; :func:`pcg`'s ``budget``),
+    and the new factor's CG starts from where it stopped (else from ``guess``): under
+    inputs that jump between bounds at every step the matrix changes beyond what an old
+    factor preconditions, and a reuse that would run into ``refactor_iterations`` is
+    stopped after a few.
     With ``rotations`` (nodal rotations, (N, 3, 3)) given at each solve, the stored
     factor of ``A_f`` is rotated to the current frame, ``P^-1 = W A_f^-1 W^T`` with
     ``W = R R_f^T`` per node: a corotational ``A = (R K0 R^T)`` changes mostly by
@@ -292,6 +350,7 @@ class LinearSolver:
         self._rot_f = None
         self._stale, self._since = False, [0, 0]
         self._skip, self._backoff = 0, 0  # solves left to refactor without trying; the current run length
+        self._polish = 2.0  # CG iterations of a new factor's solve, a running mean
         self.stats = SolverStats()
 
     def _refactor(self, a, rotations=None):
@@ -311,9 +370,10 @@ class LinearSolver:
         self._rot_f = rotations
         self.stats.factorizations += 1
 
-    def _preconditioner(self, shape, rotations):
+    def _preconditioner(self, rotations):
+        """``v -> P^-1 v`` of the stored factor, warped to ``rotations`` (N, 3, 3) if given."""
         if rotations is None or self._rot_f is None or self.free is None:
-            return spla.LinearOperator(shape, matvec=self.factor.solve, dtype=float)
+            return self.factor.solve
         w = rotations @ np.transpose(self._rot_f, (0, 2, 1))  # (N, 3, 3)
         n_dof, free, solve = 3 * len(w), self.free, self.factor.solve
 
@@ -325,10 +385,19 @@ class LinearSolver:
             s[free] = solve(t[free])
             return np.einsum("nij,nj->ni", w, s.reshape(-1, 3)).ravel()[free]  # W
 
-        return spla.LinearOperator(shape, matvec=apply, dtype=float)
+        return apply
 
     def solve(self, a: sp.csr_matrix, b: np.ndarray, guess: np.ndarray | None = None,
               rotations: np.ndarray | None = None) -> np.ndarray:
+        """``A^-1 b`` (n,) to the relative residual ``tol`` (``sofa_cg``: at most ``cg_max_iterations``).
+
+        Parameters
+        ----------
+        a : (n, n) CSR matrix
+        b : (n,) right-hand side
+        guess : (n,) CG's start, or None
+        rotations : (N, 3, 3) nodal rotations now, for the warped preconditioner, or None
+        """
         t0 = time.perf_counter()
         self.stats.solves += 1
         nb = np.linalg.norm(b)
@@ -338,16 +407,16 @@ class LinearSolver:
             self._refactor(a)
             x = self.factor.solve(b)
         elif self.kind == "sofa_cg":
-            x, _ = self._cg(a, b, guess, None, self.cg_max_iterations)
+            x, _, _ = self._cg(a, b, guess, None, self.cg_max_iterations)
         else:
-            x = None
+            x, start = None, guess
             if self.factor is not None and not self._stale and self._skip:
                 self._skip -= 1
             elif self.factor is not None and not self._stale:
-                before = self.stats.cg_iterations
-                x, ok = self._cg(a, b, guess, self._preconditioner(a.shape, rotations), self.refactor_iterations)
+                x, ok, cost = self._cg(a, b, guess, self._preconditioner(rotations), self.refactor_iterations,
+                                       budget=self.refactor_cost + self._polish)
                 if not ok:
-                    x = None
+                    start, x = (x if np.isfinite(x).all() else guess), None
                     if self._since[1] == 1:  # failed at its first reuse: refactor the next solves outright
                         self._backoff = min(2 * self._backoff or 1, self.MAX_SKIP)
                         self._skip = self._backoff
@@ -356,14 +425,16 @@ class LinearSolver:
                     # refactor once a solve costs more than the average solve of this factor's cycle
                     # (costs in CG iterations; the cycle's first solve counts its factorization as
                     # refactor_cost): from then on a fresh factor lowers the average. Deterministic.
-                    self._record_cg_cost(self.stats.cg_iterations - before)
+                    self._record_cg_cost(cost)
             if x is None:
                 self._refactor(a, rotations)
-                before = self.stats.cg_iterations
-                x = self.factor.solve(b)
-                # polish with a few CG steps so the residual meets tol even for ill-conditioned A
-                x, _ = self._cg(a, b, x, self._preconditioner(a.shape, None), self.refactor_iterations)
-                self._start_cycle(self.stats.cg_iterations - before)
+                if start is None:
+                    start = self.factor.solve(b)
+                # CG with the new factor from the best start at hand: it polishes the residual to tol
+                # even for an ill-conditioned A (or a float32 factor)
+                x, _, polish = self._cg(a, b, start, self.factor.solve, self.refactor_iterations)
+                self._start_cycle(polish)
+                self._polish += (polish - self._polish) / 4
         res = np.linalg.norm(a @ x - b) / nb
         self.stats.max_relative_residual = max(self.stats.max_relative_residual, float(res))
         self.stats.seconds += time.perf_counter() - t0
@@ -379,15 +450,8 @@ class LinearSolver:
         self._since[1] += 1
         self._stale = cost * self._since[1] > self._since[0]
 
-    def _cg(self, a, b, guess, m, maxiter):
-        """CG with preconditioner ``m`` (a LinearOperator, or None)."""
-        count = [0]
-
-        def cb(_):
-            count[0] += 1
-
-        with np.errstate(all="ignore"):
-            x, info = spla.cg(a, b, x0=guess, rtol=self.tol, atol=0.0, maxiter=maxiter, M=m, callback=cb)
-        self.stats.cg_iterations += count[0]
-        ok = info == 0 and bool(np.isfinite(x).all())
-        return (x if ok or m is None else guess), ok
+    def _cg(self, a, b, start, precondition, maxiter, budget=None):
+        """:func:`pcg` at this solver's ``tol``, counted in its stats; (x, converged, iterations)."""
+        x, iterations, ok = pcg(a, b, start, precondition, self.tol, maxiter, budget)
+        self.stats.cg_iterations += iterations
+        return x, ok, iterations
