@@ -190,7 +190,8 @@ class IntegratorConfig(Strict):
     refactor_cost: float | None = Field(
         Integrator.refactor_cost, gt=0, description="pcg: a factorization's cost in CG iterations; "
         "refactor once a solve costs more than the average since the last "
-        "factorization (null: the backend's default)")
+        "factorization, and stop CG with an old factor once it predicts more than twice this "
+        "(null: the backend's default)")
     warp_preconditioner: bool = Field(
         Integrator.warp_preconditioner, description="pcg: rotate the stored factor to the current "
         "nodal frames (fewer refactorizations under large motion)")

@@ -260,8 +260,9 @@ def pcg(a: sp.spmatrix, b: np.ndarray, x0: np.ndarray | None, precondition, tol:
 
     With ``budget``, CG gives up from its third iteration on once the rate so far,
     ``(min_i ||r_i|| / ||r_0||)^(1/j)``, predicts more than ``budget`` further iterations:
-    a preconditioner that slow is not worth finishing with when a new one costs ``budget``. (The residual of CG need not fall at every iteration,
-    hence the smallest so far and at least three iterations.)
+    a preconditioner that slow is not worth finishing with when a new one costs ``budget``.
+    (The residual of CG need not fall at every iteration, hence the smallest so far and at
+    least three iterations.)
 
     Parameters
     ----------
@@ -318,9 +319,11 @@ class LinearSolver:
     once: the next 1, 2, 4, ... up to :attr:`MAX_SKIP` solves refactor straight away,
     then one tries the previous factor again, so a failed attempt's
     ``refactor_iterations`` are not paid on every solve. CG with an old factor gives up
-    as soon as its rate predicts more iterations than a new factor would cost
-    (``refactor_cost`` plus the mean polish of recent factors; :func:`pcg`'s ``budget``),
-    and the new factor's CG starts from where it stopped (else from ``guess``): under
+    as soon as its rate predicts more iterations than a new factor would cost (twice
+    ``refactor_cost`` plus the mean polish of recent factors; :func:`pcg`'s ``budget``:
+    the rule above counts a factorization low on purpose, as a new factor also speeds the
+    solves after it, while ``benchmarks/bench_preconditioner.py`` prices one at 8.6 CG
+    iterations on the quick mesh and 11.8 on the desktop mesh), and the new factor's CG starts from where it stopped (else from ``guess``): under
     inputs that jump between bounds at every step the matrix changes beyond what an old
     factor preconditions, and a reuse that would run into ``refactor_iterations`` is
     stopped after a few.
@@ -414,7 +417,7 @@ class LinearSolver:
                 self._skip -= 1
             elif self.factor is not None and not self._stale:
                 x, ok, cost = self._cg(a, b, guess, self._preconditioner(rotations), self.refactor_iterations,
-                                       budget=self.refactor_cost + self._polish)
+                                       budget=2 * self.refactor_cost + self._polish)
                 if not ok:
                     start, x = (x if np.isfinite(x).all() else guess), None
                     if self._since[1] == 1:  # failed at its first reuse: refactor the next solves outright
