@@ -323,10 +323,10 @@ class LinearSolver:
     ``refactor_cost`` plus the mean polish of recent factors; :func:`pcg`'s ``budget``:
     the rule above counts a factorization low on purpose, as a new factor also speeds the
     solves after it, while ``benchmarks/bench_preconditioner.py`` prices one at 8.6 CG
-    iterations on the quick mesh and 11.8 on the desktop mesh), and the new factor's CG starts from where it stopped (else from ``guess``): under
-    inputs that jump between bounds at every step the matrix changes beyond what an old
-    factor preconditions, and a reuse that would run into ``refactor_iterations`` is
-    stopped after a few.
+    iterations on the quick mesh and 11.8 on the desktop mesh), and the new factor's CG
+    starts from where it stopped (else from ``guess``): under inputs that jump between
+    bounds at every step the matrix changes beyond what an old factor preconditions, and
+    a reuse that would run into ``refactor_iterations`` is stopped after a few.
     With ``rotations`` (nodal rotations, (N, 3, 3)) given at each solve, the stored
     factor of ``A_f`` is rotated to the current frame, ``P^-1 = W A_f^-1 W^T`` with
     ``W = R R_f^T`` per node: a corotational ``A = (R K0 R^T)`` changes mostly by
@@ -455,6 +455,7 @@ class LinearSolver:
 
     def _cg(self, a, b, start, precondition, maxiter, budget=None):
         """:func:`pcg` at this solver's ``tol``, counted in its stats; (x, converged, iterations)."""
-        x, iterations, ok = pcg(a, b, start, precondition, self.tol, maxiter, budget)
+        with np.errstate(all="ignore"):  # a breakdown (NaN, inf) is reported as not converged
+            x, iterations, ok = pcg(a, b, start, precondition, self.tol, maxiter, budget)
         self.stats.cg_iterations += iterations
         return x, ok, iterations
