@@ -201,15 +201,17 @@ def shared(name: str, steps: int, a_high: float, mesh_store: str | None) -> str:
 
 def element_pass(sim, repeats: int = 10) -> dict:
     """The element pass at the simulator's state: best of ``repeats`` (ms) of the compiled pass with
-    the default projected tangent, with the plain corotational one, forces alone, and numpy's
-    batched reference (:func:`eelrom.robot.fem.reference_force`, which the baseline step runs)."""
+    the default projected tangent on one thread and on the step's threads (``sim.pass_threads``),
+    with the plain corotational one, forces alone, and numpy's batched reference
+    (:func:`eelrom.robot.fem.reference_force`, which the baseline step runs)."""
     m, x = sim.model, sim.state.x
 
     def best(fn, n):
         fn()
         return 1e3 * min(time_steps(lambda _: fn(), n))
 
-    out = {"projected": best(lambda: m.force_and_tangent(x), repeats),
+    out = {"projected": best(lambda: m.force_and_tangent(x), repeats), "threads": sim.pass_threads,
+           "projected_threads": best(lambda: m.force_and_tangent(x, threads=sim.pass_threads), repeats),
            "forces": best(lambda: m.force_and_tangent(x, want_matrix=False), repeats),
            "numpy": best(lambda: reference_force(m, x), 2)}
     kind, m.tangent_kind = m.tangent_kind, "corotational"
@@ -297,9 +299,10 @@ def main() -> None:
         print(f"{'':8s} CG start over 2 velocities instead of 12: {g['ms']:.1f} ms ({g['factorizations']} "
               f"factorizations, CG {g['cg_per_step']:.1f}/step)", flush=True)
         p = r["pass"]
-        print(f"{'':8s} element pass (best of 10, after the timed steps): {p['projected']:.1f} ms with the projected "
-              f"tangent (default), {p['corotational']:.1f} ms with the corotational one, {p['forces']:.1f} ms forces "
-              f"alone; numpy reference {p['numpy']:.1f} ms ({p['numpy'] / p['projected']:.0f}x)", flush=True)
+        print(f"{'':8s} element pass (best of 10, after the timed steps, one thread): {p['projected']:.1f} ms with the "
+              f"projected tangent (default; {p['projected_threads']:.1f} ms on the step's {p['threads']} threads), "
+              f"{p['corotational']:.1f} ms with the corotational one, {p['forces']:.1f} ms forces alone; numpy "
+              f"reference {p['numpy']:.1f} ms ({p['numpy'] / p['projected']:.0f}x)", flush=True)
         if args.against:
             print(f"{'':8s} {against(args.against, name, n_e, args.a_high or a_high, args.mesh_store)}", flush=True)
     if len(rows) >= 3:

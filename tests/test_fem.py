@@ -71,6 +71,44 @@ def test_kernel_matches_numpy_reference():
         assert abs(k - k_ref).max() <= 1e-10 * abs(k_ref).max()
 
 
+def test_threaded_element_pass_matches_one_thread_and_reports_an_inverted_element(monkeypatch):
+    from eelrom.robot import simulator as simulator_module
+    from eelrom.robot.kernels import B
+
+    model, _ = cantilever(8, 2, 2)
+    assert len(model.tets) > 3 * B  # every range of the three holds elements
+    rng = np.random.default_rng(2)
+    x = (model.nodes + 0.01 * rng.standard_normal(model.nodes.shape)).ravel()
+    f1, k1 = model.force_and_tangent(x)
+    f_ref, k_ref = reference_force(model, x)
+    for threads in (2, 3, 7):  # 7: more ranges than the machine's threads, some of them short
+        f, k = model.force_and_tangent(x, threads=threads)
+        assert np.allclose(f, f_ref, rtol=1e-10, atol=1e-12 * np.abs(f_ref).max())
+        assert abs(k - k_ref).max() <= 1e-10 * abs(k_ref).max()
+        assert np.abs(f - f1).max() <= 1e-13 * np.abs(f1).max()  # only the order of the sums differs
+        assert abs(k - k1).max() <= 1e-13 * abs(k1).max()
+        assert np.array_equal(f, model.force_and_tangent(x, threads=threads)[0])  # the same bits every call
+    # the last element turned inside out, in the last range: the force is NaN, as with one thread
+    p = x.reshape(-1, 3).copy()
+    a, b, c, d = model.tets[-1]
+    n = np.cross(p[c] - p[b], p[d] - p[b])
+    n /= np.linalg.norm(n)
+    p[a] -= 2 * ((p[a] - p[b]) @ n) * n
+    assert np.isnan(model.force_and_tangent(p.ravel(), threads=3)[0]).all()
+    assert np.isnan(model.force_and_tangent(p.ravel())[0]).all()
+    # the simulator's pass threads follow PARDISO's: one where a thread count is set (pipeline workers)
+    import numba
+
+    from eelrom.robot.linear_solve import pardiso_available
+
+    tris, tri_chamber = np.zeros((0, 3), int), np.zeros(0, int)
+    monkeypatch.setattr(simulator_module, "step_mkl_threads", lambda: 2)
+    expected = min(2, numba.config.NUMBA_NUM_THREADS) if pardiso_available() else 1  # SuperLU: no MKL threads
+    assert Simulator(model, tris, tri_chamber).pass_threads == expected
+    monkeypatch.setattr(simulator_module, "step_mkl_threads", lambda: None)
+    assert Simulator(model, tris, tri_chamber).pass_threads == 1
+
+
 def test_polar_rotations_match_the_svd_polar_factor():
     """Near rotations (Newton-Schulz), far from them (scaled Newton first), scaled, and inverted (identity)."""
     from eelrom.robot.kernels import B, polar_rotations

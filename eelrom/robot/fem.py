@@ -226,13 +226,23 @@ class CorotationalModel:
         self.mass_dof = np.repeat(self.mass, 3)
         self.dm_inv = np.linalg.inv(_edge_matrices(self.nodes, self.tets))  # (E, 3, 3) rest edges, inverted
 
-    def force_and_tangent(self, x: np.ndarray, want_matrix: bool = True) -> tuple[np.ndarray, sp.csr_matrix | None]:
-        """Elastic force (3N,) and corotational stiffness over the free DOFs at ``x`` (3N,)."""
-        from .kernels import corotational_pass
+    def force_and_tangent(self, x: np.ndarray, want_matrix: bool = True,
+                          threads: int = 1) -> tuple[np.ndarray, sp.csr_matrix | None]:
+        """Elastic force (3N,) and corotational stiffness over the free DOFs at ``x`` (3N,).
 
-        f, data, ok = corotational_pass(x.reshape(-1, 3), self.tets, self.rest, self.rotation == "polar",
-                                        self.grads, self.lam_v, self.mu_v, self.nodes, self.assembler.upper_slots,
-                                        self.assembler.nnz, want_matrix, self.tangent_kind == "projected")
+        ``threads`` > 1 splits the element pass into that many ranges run in parallel
+        (:func:`~eelrom.robot.kernels.corotational_pass_threads`); the sums then differ from
+        one thread's at round-off.
+        """
+        from .kernels import corotational_pass, corotational_pass_threads
+
+        args = (x.reshape(-1, 3), self.tets, self.rest, self.rotation == "polar", self.grads, self.lam_v, self.mu_v,
+                self.nodes, self.assembler.upper_slots, self.assembler.nnz, want_matrix,
+                self.tangent_kind == "projected")
+        if threads > 1:
+            f, data, ok = corotational_pass_threads(*args, threads)
+        else:
+            f, data, ok = corotational_pass(*args)
         if not ok:
             f[:] = np.nan  # an element inverted: the caller's finiteness check reports it
         if not want_matrix:

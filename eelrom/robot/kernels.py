@@ -15,6 +15,8 @@ turns into vector instructions. Element by element, the pass would be bound by t
 latency of dependent arithmetic (the polar iteration above all); independent lanes
 fill the pipelines. Each element adds only its matrix's upper triangle (78 entries,
 no mirrored writes), and :meth:`Assembler.symmetrize` completes the pattern.
+:func:`corotational_pass_threads` runs the same pass over contiguous element ranges
+on numba's threads, each range summing into arrays of its own.
 ``benchmarks/bench_fom.py`` prints the pass's time per mesh (projected and plain
 corotational tangent, forces alone) beside numpy's batched reference.
 """
@@ -22,7 +24,7 @@ corotational tangent, forces alone) beside numpy's batched reference.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 #: elements per block: the lanes the compiled pass vectorizes over (``benchmarks/bench_fom.py``
 #: times the pass)
@@ -264,9 +266,49 @@ def corotational_pass(x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, n
     data : (nnz,)  each element entry summed into (i, j) or (j, i) (``Assembler.symmetrize`` completes it)
     ok : bool  (False if an element has a non-positive determinant; its force is then meaningless)
     """
-    n_el = tets.shape[0]
     force = np.zeros(x.shape[0] * 3)
     data = np.zeros(nnz if want_matrix else 1)
+    ok = _pass_range(x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, want_matrix, project,
+                     0, tets.shape[0], force, data)
+    return force, data, ok
+
+
+@njit(cache=True, parallel=True)
+def corotational_pass_threads(x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, nnz, want_matrix, project,
+                              chunks):
+    """:func:`corotational_pass` over ``chunks`` contiguous ranges of elements, one per thread.
+
+    Each range sums into arrays of its own, added in range order afterwards, so the result
+    depends on ``chunks`` (at round-off: the order of the sums) and not on the threads that ran.
+
+    Returns
+    -------
+    force : (3N,)
+    data : (nnz,)
+    ok : bool
+    """
+    n_el, n_blocks = tets.shape[0], (tets.shape[0] + B - 1) // B
+    forces = np.zeros((chunks, x.shape[0] * 3))
+    datas = np.zeros((chunks, nnz if want_matrix else 1))
+    oks = np.ones(chunks, dtype=np.bool_)
+    for c in prange(chunks):
+        lo, hi = min(B * (c * n_blocks // chunks), n_el), min(B * ((c + 1) * n_blocks // chunks), n_el)
+        oks[c] = _pass_range(x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, want_matrix, project,
+                             lo, hi, forces[c], datas[c])
+    force, data = forces[0], datas[0]
+    for p in prange(data.shape[0]):
+        for c in range(1, chunks):
+            data[p] += datas[c, p]
+    for p in prange(force.shape[0]):
+        for c in range(1, chunks):
+            force[p] += forces[c, p]
+    return force, data, oks.all()
+
+
+@njit(cache=True)
+def _pass_range(x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, want_matrix, project, e_lo, e_hi,
+                force, data):
+    """The pass over elements ``e_lo:e_hi``, summed into ``force`` (3N,) and ``data`` (nnz,); False if one inverted."""
     ok = True
     xs, xr, gs = np.empty((12, B)), np.empty((12, B)), np.empty((12, B))  # lane k: node a, axis i at 3 a + i
     r, c, dist = np.empty((9, B)), np.empty((6, B)), np.empty(B)
@@ -274,8 +316,8 @@ def corotational_pass(x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, n
     fo, rg, gg = np.empty((12, B)), np.empty((12, B)), np.empty((16, B))
     d, jinv, gm, z = np.empty((12, B)), np.empty((9, B)), np.empty((9, B)), np.empty((9, B))
     y, w, v, kv = np.empty((36, B)), np.empty((36, B)), np.empty((36, B)), np.empty((78, B))
-    for e0 in range(0, n_el, B):
-        nb = min(B, n_el - e0)  # lanes past the last element repeat it and are not summed
+    for e0 in range(e_lo, e_hi, B):
+        nb = min(B, e_hi - e0)  # lanes past the last element repeat it and are not summed
         for k in range(B):
             e = e0 + min(k, nb - 1)
             for a in range(4):
@@ -373,7 +415,7 @@ def corotational_pass(x, tets, rest, polar, grads, lam_v, mu_v, x_rest, slots, n
                 slot = slots[e, t]
                 if slot >= 0:
                     data[slot] += kv[t, k]
-    return force, data, ok
+    return ok
 
 
 @njit(cache=True)

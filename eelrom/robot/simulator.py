@@ -17,6 +17,7 @@ from __future__ import annotations
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
@@ -26,6 +27,10 @@ from .fem import CorotationalModel
 from .linear_solve import GeneralLU, LinearSolver, blas_controller, step_mkl_threads
 from .params import Integrator
 from .pressure import pressure_force
+
+#: the most threads of the time step's element pass; each holds a force vector and tangent
+#: data of its own (8 bytes per nonzero)
+PASS_MAX_THREADS = 8
 
 
 @dataclass
@@ -55,6 +60,9 @@ class Simulator:
     mkl_threads : int or None
         PARDISO's threads in :meth:`step` (:func:`~eelrom.robot.linear_solve.step_mkl_threads`;
         None: MKL's own setting)
+    pass_threads : int
+        the element pass's threads in :meth:`step`: ``mkl_threads`` (at most
+        :data:`PASS_MAX_THREADS`), 1 where that is None
     """
 
     model: CorotationalModel
@@ -80,6 +88,7 @@ class Simulator:
             # PARDISO's threads, chosen once per simulator (a trial, a control run) from the cores
             # free now and recorded in the artifact's meta: the count changes PARDISO's rounding
             self.mkl_threads = step_mkl_threads()
+        self.pass_threads = min(self.mkl_threads or 1, PASS_MAX_THREADS, numba.config.NUMBA_NUM_THREADS)
 
     def tri_pressure(self, u: np.ndarray) -> np.ndarray:
         """Pressure (kPa) on each wall triangle, (T,), under inputs ``u`` (m,)."""
@@ -138,7 +147,7 @@ class Simulator:
         v_new = s.v.copy()
         x_lin = s.x
         for it in range(c.newton_iterations):
-            f_int, k = m.force_and_tangent(x_lin)
+            f_int, k = m.force_and_tangent(x_lin, threads=self.pass_threads)
             f = (f_int + self.external_force(x_lin, u))[free]
             # (1 + h a) M + (h b + h^2) K on K's own pattern: no sparse addition in the step loop
             lhs = sp.csr_matrix((k.data * (h * b + h * h), k.indices, k.indptr), shape=k.shape)
