@@ -41,7 +41,7 @@ import scipy.sparse.linalg as spla
 from eelrom.config import MeshConfig, load_yaml, package_data_dir
 from eelrom.robot.fem import reference_force
 from eelrom.robot.geometry import build_mesh
-from eelrom.robot.linear_solve import pardiso_available, resolve_factorization
+from eelrom.robot.linear_solve import OPENMP_SET, pardiso_available, resolve_factorization
 from eelrom.robot.params import Dataset, Integrator, Material
 from eelrom.robot.trials import build_simulator, trial_inputs
 
@@ -127,18 +127,20 @@ def time_revision(rev: str | None, name: str, steps: int, a_high: float, mesh_st
 def run_in_tree(rev: str | None, script: str, args: list[str]) -> dict:
     """Run ``script`` (Python source; ``sys.argv[1]`` is the tree, then ``args``) with eelrom at git
     revision ``rev`` (None: this tree as it is) in a child process that inherits this one's thread
-    settings; a revision runs from a temporary worktree, its working directory, so that it imports
-    that tree's eelrom. Returns the JSON object the script prints last."""
+    settings (less the OpenMP ones this tree's eelrom set, :data:`~eelrom.robot.linear_solve.OPENMP_SET`,
+    so that a revision gets its own); a revision runs from a temporary worktree, its working
+    directory, so that it imports that tree's eelrom. Returns the JSON object the script prints last."""
     import json
     import subprocess
     import sys
     import tempfile
 
     repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    environ = {k: v for k, v in os.environ.items() if k not in OPENMP_SET}
 
     def run(tree):
         out = subprocess.run([sys.executable, "-c", script, tree, *args], check=True, capture_output=True, text=True,
-                             cwd=tree, env={**os.environ, "PYTHONPATH": tree})
+                             cwd=tree, env={**environ, "PYTHONPATH": tree})
         return json.loads(out.stdout.strip().splitlines()[-1])
 
     if rev is None:

@@ -517,6 +517,20 @@ def test_initial_guess_is_the_galerkin_solution_over_the_recent_velocities():
     assert err(g) <= err(2 * hist[2] - hist[1]) and err(g) <= err(hist[2])
 
 
+def test_mkl_openmp_threads_sleep_at_once_even_when_threadpoolctl_starts_them():
+    """threadpoolctl's look at MKL starts its OpenMP before any PARDISO call; the blocktime must already be 0."""
+    import subprocess
+
+    needs_pardiso()
+    script = ("import ctypes\nimport eelrom.robot.linear_solve as ls\nls.pardiso_available()\n"
+              "ls.blas_controller('mkl')\n"
+              "path = next(l.split()[-1] for l in open('/proc/self/maps') if 'libiomp5' in l)\n"
+              "print(ctypes.CDLL(path).kmp_get_blocktime())")
+    env = {k: v for k, v in os.environ.items() if k not in ("KMP_BLOCKTIME", "OMP_WAIT_POLICY")}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split()[-1] == "0"  # Intel's default is 200 (ms of spinning after each parallel region)
+
+
 def test_free_cores_leaves_out_a_core_another_process_holds(monkeypatch):
     import os
     import subprocess

@@ -57,11 +57,24 @@ class GeneralLU:
                 pass
 
 
-def configure_mkl_threads() -> None:
-    """MKL's OpenMP threads spin 200 ms after each parallel region by default, which on a busy
-    machine takes the cores from the other work of a step; 0 makes them sleep at once. Must run
-    before MKL starts (the first PARDISO call); a value the user set is kept."""
-    os.environ.setdefault("KMP_BLOCKTIME", "0")
+def quiet_openmp() -> None:
+    """Make idle OpenMP threads sleep at once instead of spinning (a value the user set is kept).
+
+    After each parallel region Intel's OpenMP (MKL's PARDISO) spins 200 ms by default and GNU's
+    (numba's threaded element pass) for a while too; spinning, they take a core from the
+    step's other work or from each other, and the free-core count a new simulator reads
+    (:func:`free_cores`) sees the core as busy. ``KMP_BLOCKTIME=0`` and
+    ``OMP_WAIT_POLICY=PASSIVE`` are read when each runtime starts, which can be before the
+    first PARDISO call (threadpoolctl's look at MKL starts it), so this runs at import.
+    """
+    for name, value in (("KMP_BLOCKTIME", "0"), ("OMP_WAIT_POLICY", "PASSIVE")):
+        if name not in os.environ:
+            os.environ[name] = OPENMP_SET[name] = value
+
+
+#: the variables :func:`quiet_openmp` set, the user not having set them
+OPENMP_SET: dict[str, str] = {}
+quiet_openmp()
 
 
 def pardiso_available() -> bool:
@@ -74,7 +87,7 @@ def pardiso_available() -> bool:
 
 
 def pardiso_solver(mtype: int):
-    """A new ``pypardiso.PyPardisoSolver`` of matrix type ``mtype``, MKL's threads configured.
+    """A new ``pypardiso.PyPardisoSolver`` of matrix type ``mtype``.
 
     pypardiso looks for MKL by a recursive glob of the Python environment at every solver it
     makes (``benchmarks/bench_setup.py`` times it), unless ``PYPARDISO_MKL_RT`` names the library;
@@ -82,7 +95,6 @@ def pardiso_solver(mtype: int):
     """
     import pypardiso
 
-    configure_mkl_threads()
     name = getattr(pypardiso.ps.libmkl, "_name", None)
     if name and os.path.exists(name):
         os.environ.setdefault("PYPARDISO_MKL_RT", name)
