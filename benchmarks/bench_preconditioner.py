@@ -142,12 +142,16 @@ def main() -> None:
     for _ in range(3):
         solver._refactor(lhs)
     t_fact = (time.perf_counter() - t0) / 3
-    m_op = solver._preconditioner(lhs.shape, None)
+    precondition = solver._preconditioner(None)
     t0 = time.perf_counter()
     for _ in range(10):
-        m_op.matvec(lhs @ rhs)
+        precondition(lhs @ rhs)
     t_iter = (time.perf_counter() - t0) / 10
-    print(f"a factorization {1e3 * t_fact:.0f} ms, a CG iteration (product and preconditioner) {1e3 * t_iter:.1f} ms: "
+    size = ""
+    if hasattr(solver.factor, "factor_size"):  # PARDISO's own count of the factor
+        nnz, mflop = solver.factor.factor_size
+        size = f" ({nnz / 1e6:.2f}M nonzeros in the factor, {mflop / 1e3:.2f} Gflop: {mflop / 1e3 / t_fact:.1f} Gflop/s)"
+    print(f"a factorization {1e3 * t_fact:.0f} ms{size}, a CG iteration (product and preconditioner) {1e3 * t_iter:.1f} ms: "
           f"a factorization costs {t_fact / t_iter:.1f} iterations (the refactoring rule counts "
           f"{solver.refactor_cost:g}); MKL threads: {os.environ.get('MKL_NUM_THREADS', 'default')}")
     if args.amg:

@@ -22,7 +22,7 @@ from . import __version__
 from .config import ConfigError, Plan, load_plan, package_data_dir
 from .errors import EelromError
 from .parallel import Executor, format_duration
-from .store import ArtifactStore
+from .store import ArtifactRef, ArtifactStore
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="eelrom: FEM testbench, data-driven ROMs and reduced-order MPC for an eel-inspired soft robot.")
@@ -308,11 +308,13 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
     colors = {"complete": "green", "partial": "yellow", "missing": "red"}
     title = f"plan '{plan.name}' in {Path(store).resolve()}"
     if artifacts:
-        table = Table(title=title)
-        for col in ("stage", "key", "state"):
+        table = Table(title=title, caption="took: the job's wall time in one worker")
+        for col in ("stage", "key", "state", "took"):
             table.add_column(col)
         for stage, key, state in rows:
-            table.add_row(stage, key, f"[{colors.get(state, 'magenta')}]{escape(state)}[/]")
+            took = format_duration(stages.job_seconds(st.open(ArtifactRef(stage, key), verify=False))) \
+                if state == "complete" else ""
+            table.add_row(stage, key, f"[{colors.get(state, 'magenta')}]{escape(state)}[/]", took)
         out.print(table)
     elif progress is not None:
         workers = plan.execution.workers if plan.execution.executor == "local" else 1

@@ -1,5 +1,6 @@
-# The full study (`make reproduce`): desktop mesh, all 40 trials. On two cores the trials are
-# about 4.6 h of worker time (`eelrom status`) and the 241 closed loops several times that.
+# The full study (`make reproduce`): desktop mesh, all 40 trials. On two cores a trial takes
+# about 2 min in a worker and a closed loop of 501 steps 1.5 to 3 min (`eelrom status`), so
+# the 241 closed loops are most of the study's time.
 name: paper
 description: the study on the desktop mesh
 execution: {executor: local, workers: 2}

@@ -2,6 +2,7 @@
 
 import os
 import platform
+import re
 import shutil
 import signal
 import socket
@@ -173,6 +174,8 @@ def test_status_lists_every_artifact(tmp_path, tiny_mesh_store):
     assert "mesh" in r.stdout and "complete" in r.stdout and "missing" in r.stdout
     mesh_key = stages.mesh_jobs(_plan())[0].ref.key
     assert mesh_key in r.stdout
+    mesh_row = next(line for line in r.stdout.splitlines() if mesh_key in line)
+    assert re.search(r"\d+(\.\d+)? (s|min|h)", mesh_row)  # the complete mesh's job time
 
 
 def test_status_summarizes_each_stage(tmp_path, tiny_mesh_store):

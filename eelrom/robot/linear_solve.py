@@ -122,6 +122,7 @@ class PardisoCholesky:
         iparm[1] = 2  # nested dissection (METIS) ordering
         iparm[7] = 0  # no iterative refinement: CG around the factor takes care of the residual
         iparm[9] = 8  # pivot perturbation 1e-8 (unused for SPD)
+        iparm[17] = iparm[18] = -1  # report the factor's nonzeros and its factorization's Mflop
         iparm[27] = 1 if single else 0
         iparm[34] = 1  # zero-based indices
         self._iparm = iparm
@@ -171,6 +172,11 @@ class PardisoCholesky:
         if not same:
             self._call(11, zero)
         self._call(22, zero)
+
+    @property
+    def factor_size(self) -> tuple[int, int]:
+        """(nonzeros of the factor, Mflop of one numerical factorization), as PARDISO's analysis counted them."""
+        return int(self._iparm[17]), int(self._iparm[18])
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         """``A^-1 b`` for b (n,), float64 in and out."""
