@@ -302,7 +302,7 @@ def main() -> None:
               f"factorizations, CG {g['cg_per_step']:.1f}/step)", flush=True)
         p = r["pass"]
         print(f"{'':8s} element pass (best of 10, after the timed steps, one thread): {p['projected']:.1f} ms with the "
-              f"projected tangent (default; {p['projected_threads']:.1f} ms on the step's {p['threads']} threads), "
+              f"projected tangent (default; {p['projected_threads']:.1f} ms on the step's thread count, {p['threads']}), "
               f"{p['corotational']:.1f} ms with the corotational one, {p['forces']:.1f} ms forces alone; numpy "
               f"reference {p['numpy']:.1f} ms ({p['numpy'] / p['projected']:.0f}x)", flush=True)
         if args.against:

@@ -96,13 +96,17 @@ def test_threaded_element_pass_matches_one_thread_and_reports_an_inverted_elemen
     p[a] -= 2 * ((p[a] - p[b]) @ n) * n
     assert np.isnan(model.force_and_tangent(p.ravel(), threads=3)[0]).all()
     assert np.isnan(model.force_and_tangent(p.ravel())[0]).all()
-    # the simulator's pass threads follow PARDISO's: one where a thread count is set (pipeline workers)
+    # the simulator's pass threads follow PARDISO's, one per PASS_MIN_ELEMENTS elements at most,
+    # and one where a thread count is set (pipeline workers)
     import numba
 
     from eelrom.robot.linear_solve import pardiso_available
 
     tris, tri_chamber = np.zeros((0, 3), int), np.zeros(0, int)
     monkeypatch.setattr(simulator_module, "step_mkl_threads", lambda: 2)
+    assert len(model.tets) < simulator_module.PASS_MIN_ELEMENTS
+    assert Simulator(model, tris, tri_chamber).pass_threads == 1  # too few elements to share
+    monkeypatch.setattr(simulator_module, "PASS_MIN_ELEMENTS", len(model.tets) // 2)
     expected = min(2, numba.config.NUMBA_NUM_THREADS) if pardiso_available() else 1  # SuperLU: no MKL threads
     assert Simulator(model, tris, tri_chamber).pass_threads == expected
     monkeypatch.setattr(simulator_module, "step_mkl_threads", lambda: None)

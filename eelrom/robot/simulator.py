@@ -31,6 +31,9 @@ from .pressure import pressure_force
 #: the most threads of the time step's element pass; each holds a force vector and tangent
 #: data of its own (8 bytes per nonzero)
 PASS_MAX_THREADS = 8
+#: elements per thread of the element pass, at least: below, starting the threads costs more
+#: than they save (bench_fom prints the pass on one thread and on the step's threads per mesh)
+PASS_MIN_ELEMENTS = 4000
 
 
 @dataclass
@@ -62,7 +65,8 @@ class Simulator:
         None: MKL's own setting)
     pass_threads : int
         the element pass's threads in :meth:`step`: ``mkl_threads`` (at most
-        :data:`PASS_MAX_THREADS`), 1 where that is None
+        :data:`PASS_MAX_THREADS`, and one per :data:`PASS_MIN_ELEMENTS` elements), 1 where
+        that is None
     """
 
     model: CorotationalModel
@@ -88,7 +92,8 @@ class Simulator:
             # PARDISO's threads, chosen once per simulator (a trial, a control run) from the cores
             # free now and recorded in the artifact's meta: the count changes PARDISO's rounding
             self.mkl_threads = step_mkl_threads()
-        self.pass_threads = min(self.mkl_threads or 1, PASS_MAX_THREADS, numba.config.NUMBA_NUM_THREADS)
+        self.pass_threads = max(1, min(self.mkl_threads or 1, PASS_MAX_THREADS, numba.config.NUMBA_NUM_THREADS,
+                                       len(m.tets) // PASS_MIN_ELEMENTS))
 
     def tri_pressure(self, u: np.ndarray) -> np.ndarray:
         """Pressure (kPa) on each wall triangle, (T,), under inputs ``u`` (m,)."""
