@@ -92,8 +92,12 @@ class Simulator:
             # PARDISO's threads, chosen once per simulator (a trial, a control run) from the cores
             # free now and recorded in the artifact's meta: the count changes PARDISO's rounding
             self.mkl_threads = step_mkl_threads()
-        self.pass_threads = max(1, min(self.mkl_threads or 1, PASS_MAX_THREADS, numba.config.NUMBA_NUM_THREADS,
-                                       len(m.tets) // PASS_MIN_ELEMENTS))
+
+    @property
+    def pass_threads(self) -> int:
+        """The element pass's threads in :meth:`step` (see the class docstring)."""
+        return max(1, min(self.mkl_threads or 1, PASS_MAX_THREADS, numba.config.NUMBA_NUM_THREADS,
+                          len(self.model.tets) // PASS_MIN_ELEMENTS))
 
     def tri_pressure(self, u: np.ndarray) -> np.ndarray:
         """Pressure (kPa) on each wall triangle, (T,), under inputs ``u`` (m,)."""
