@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError
 from .robot import params
@@ -474,6 +474,80 @@ class PhysicalGrid(Strict):
     marker_csv: list[str] = Field(default=[], description="real tracking files (time, 3 markers x/y) to use instead")
 
 
+class PlantConfig(Strict):
+    """The robot as built: how a control run's FEM robot differs from the one its ROM was fitted to.
+
+    Only the loop's plant changes: the ROM, the observer and the MPC are designed on the nominal
+    model whatever this says (:mod:`eelrom.control.rig` gives the input and measurement chain).
+    """
+
+    name: str = Field("nominal", pattern=r"^[A-Za-z0-9_.+-]+$", description="a label for the report")
+    moduli_scale: float | dict[str, float] = Field(
+        1.0, description="factor on Young's moduli: one for every region, or one per region name "
+        "(the eel's silicone, layer, couple; a robot file's regions); regions not named keep 1")
+    mass_scale: float = Field(1.0, gt=0, description="factor on the robot's mass")
+    input_gain: float | list[float] = Field(1.0, description="applied per commanded pressure: one factor, "
+                                            "or one per input (a regulator's calibration)")
+    regulator_lag: float = Field(0.0, ge=0, description="time constant of the pressure regulator's "
+                                 "first-order lag (s)")
+    input_delay: int = Field(0, ge=0, description="steps between a command and the regulator")
+    measurement_delay: int = Field(0, ge=0, description="steps between a measurement and the controller")
+    noise_std: float = Field(0.0, ge=0, description="standard deviation of the noise on every measured output (mm)")
+    noise_seed: int = Field(0, ge=0)
+    measurement_period: int = Field(1, ge=1, description="steps between measurements, held in between "
+                                    "(8 at dt = 10 ms: a 12.5 Hz motion capture)")
+
+    @field_validator("moduli_scale", "input_gain")
+    @classmethod
+    def _positive(cls, v: Any) -> Any:
+        values = list(v.values()) if isinstance(v, dict) else v if isinstance(v, list) else [v]
+        if not values or min(values) <= 0:
+            raise ValueError("scales and gains must be positive")
+        return v
+
+    def perturbation(self) -> dict:
+        """The settings that differ from the nominal robot (JSON values; empty for the nominal one)."""
+        nominal = PlantConfig().model_dump(mode="json")
+        mine = self.model_dump(mode="json")
+        out = {k: v for k, v in mine.items() if k not in ("name", "noise_seed") and v != nominal[k]}
+        if out.get("noise_std"):
+            out["noise_seed"] = self.noise_seed
+        return out
+
+    def region_scale(self, region_names) -> tuple[float, ...]:
+        """The moduli factor of each of ``region_names``; a name the robot lacks is an error."""
+        if not isinstance(self.moduli_scale, dict):
+            return tuple(float(self.moduli_scale) for _ in region_names)
+        unknown = sorted(set(self.moduli_scale) - set(region_names))
+        if unknown:
+            raise ConfigError(f"plant '{self.name}': moduli_scale names region(s) {unknown}; the robot's regions "
+                              f"are {list(region_names)}")
+        return tuple(float(self.moduli_scale.get(n, 1.0)) for n in region_names)
+
+    def rig(self):
+        """The input and measurement chain as :class:`eelrom.control.rig.RigModel`."""
+        from .control.rig import RigModel
+
+        gain = self.input_gain if isinstance(self.input_gain, float) else tuple(self.input_gain)
+        return RigModel(input_gain=gain, regulator_lag=self.regulator_lag, input_delay=self.input_delay,
+                        measurement_delay=self.measurement_delay, noise_std=self.noise_std,
+                        noise_seed=self.noise_seed, measurement_period=self.measurement_period)
+
+
+def _plant_set(v: Any) -> Any:
+    """A list of plants as given, or the name of a bundled set (``configs/plants/<name>.yaml``)."""
+    if not isinstance(v, str):
+        return v
+    path = package_data_dir("configs") / "plants" / f"{v}.yaml"
+    if not path.is_file():
+        sets = sorted(q.stem for q in path.parent.glob("*.yaml"))
+        raise ValueError(f"no plant set named '{v}' (bundled: {', '.join(sets)})")
+    return yaml.safe_load(path.read_text())
+
+
+PlantSet = Annotated[list[PlantConfig], BeforeValidator(_plant_set)]
+
+
 class ControlExperiment(Strict):
     """One experiment of the control section: its settings with some of them replaced."""
 
@@ -483,6 +557,19 @@ class ControlExperiment(Strict):
     weighting: Literal["equal", "posterior"] | None = None
     feasible_trials: list[int] | None = None
     bio: BioGrid | None = None
+    plants: PlantSet | None = Field(None, description="the experiment's robots: a list, or a bundled set's name")
+
+
+class KalmanNoise(Strict):
+    """Noise levels of the joint Kalman predictor; only their ratios matter."""
+
+    input_noise: float = Field(0.02, ge=0, description="process noise entering through the inputs (std, as a "
+                               "fraction of u_max)")
+    disturbance_noise: float = Field(0.1, ge=0, description="step of the output disturbance's random walk (std, mm); "
+                                     "0: no disturbance estimate")
+    measurement_noise: float = Field(1.0, gt=0, description="measurement noise on every output (std, mm)")
+    decay: float = Field(0.995, gt=0, le=1, description="factor per step on the disturbance model: below 1 it "
+                         "stays apart from a ROM mode at 1 (a body free to pivot about its fixed line)")
 
 
 class ControlConfig(Strict):
@@ -504,6 +591,15 @@ class ControlConfig(Strict):
     observer_timing: Literal["predictor", "current"] = Field(
         "predictor", description="predictor: the estimate seeding step k uses outputs up to k-1; current: "
         "x_k = A x_{k-1} + B u_{k-1} + L (y_k - C x_{k-1} - D u_{k-1}), the study's loop")
+    weights: Literal["relative", "study"] = Field(
+        "relative", description="relative: c_z = output_weight_relative / sigma^2 (sigma: RMS of the tracked "
+        "coordinate over the ROM's training trials), c_u and c_du the relative weights over u_max^2, the same "
+        "rule for any robot; study: output_weight and the study's input weights rescaled by study_input_scale")
+    output_weight_relative: float = Field(130.0, ge=0, description="relative weights: c_z sigma^2 (the eel's "
+                                          "training trials give c_z = 0.6, the study's)")
+    input_weight_relative: float = Field(15.0, ge=0, description="relative weights: c_u u_max^2 (the study's "
+                                         "c_u = 1500 on inputs of bound 0.1)")
+    rate_weight_relative: float = Field(16.0, ge=0, description="relative weights: c_du u_max^2 (the study's 1600)")
     input_weight: float = Field(1500.0, ge=0, description="c_u on the study's input scale")
     rate_weight: float = Field(1600.0, ge=0, description="c_du on the study's input scale")
     tracked_axis: Literal["x", "y", "z"] = Field("z", description="the output coordinate the MPC tracks "
@@ -515,8 +611,32 @@ class ControlConfig(Strict):
                                      "c on that scale become c (scale / A_H)^2 on kPa")
     poles: Poles = Field(
         (-0.5, 0.5), description="observer poles: r real poles evenly in this range (the study's)")
-    disturbance_gain: float = Field(0.0, ge=0, lt=1, description="offset-free MPC: gain of a constant "
-                                    "output-disturbance estimate (0: the study's loop)")
+    disturbance_gain: float = Field(0.0, ge=0, lt=1, description="offset-free MPC: how fast the "
+                                    "output-disturbance estimate follows the residual (its error poles at "
+                                    "1 - gain; 0: none, the study's loop)")
+    observer: Literal["luenberger", "kalman"] = Field(
+        "kalman", description="luenberger: poles placed in `poles` (the study's), with the disturbance "
+        "estimate's own gain `disturbance_gain`; kalman: the ROM and the disturbance model estimated together by "
+        "one steady-state Kalman predictor (`kalman`)")
+    kalman: "KalmanNoise" = Field(default_factory=lambda: KalmanNoise(), description="the joint Kalman "
+                                  "predictor's noise levels")
+    disturbance_model: Literal["constant", "periodic"] = Field(
+        "periodic", description="constant: a constant output disturbance; periodic: a constant and a sinusoid "
+        "at the reference's dominant frequency (a constant where the reference has none)")
+    max_spectral_radius: float | None = Field(
+        0.999, gt=0, le=1, description="a controller's ROM with an eigenvalue outside the unit circle is "
+        "stabilized first: its spectrum projected into the disc of this radius and its B, D refitted on the "
+        "training trials (eelrom.rom.stabilize); null: the fit as trained (an unstable ROM gives no controller)")
+    back_off: bool = Field(True, description="on a feasible reference, raise the input and rate weights "
+                           "tenfold (at most four times) while the controller's own closed-loop prediction, its ROM "
+                           "as the plant with its inputs 0, 1 or 2 steps late, tracks with e_r >= back_off_threshold "
+                           "in any; the run records the factor")
+    back_off_threshold: float = Field(0.5, gt=0, description="the predicted e_r that makes a controller back off "
+                                      "(1: no better than zero input)")
+    plants: PlantSet = Field(
+        default=[PlantConfig()], description="the robots every controller runs against: the nominal one, "
+        "or robots as built, as a list or a bundled set's name (robustness, rig, tuning); each run designs "
+        "its controller on the nominal model")
     experiments: list[ControlExperiment] = Field(
         default=[], description="the study's sweeps, each the settings above with some replaced; "
         "empty: one experiment with the settings above")
@@ -535,13 +655,22 @@ class ControlConfig(Strict):
             raise ValueError(f"experiment names must be unique, got {names}")
         return v
 
+    @field_validator("plants")
+    @classmethod
+    def _unique_plants(cls, v: list[PlantConfig]) -> list[PlantConfig]:
+        names = [p.name for p in v]
+        if not v or len(set(names)) != len(names):
+            raise ValueError(f"plants must be at least one, with unique names; got {names}")
+        return v
+
     def experiment_configs(self) -> list[tuple[str, "ControlConfig"]]:
         """(name, settings) of each experiment; one named after the reference if none are listed."""
         if not self.experiments:
             return [(self.reference, self)]
-        return [(e.name, self.model_copy(update={**e.model_dump(exclude={"name", "bio"}, exclude_none=True),
+        return [(e.name, self.model_copy(update={**e.model_dump(exclude={"name", "bio", "plants"}, exclude_none=True),
                                                  "controllers": e.controllers or self.controllers,
-                                                 "bio": e.bio or self.bio, "experiments": []}))
+                                                 "bio": e.bio or self.bio, "plants": e.plants or self.plants,
+                                                 "experiments": []}))
                 for e in self.experiments]
 
 

@@ -68,15 +68,20 @@ def test_experiments_share_identical_runs_and_differ_where_their_settings_do():
     assert {j.config["reference"]["trial"] for j in paper["best_training"]} == {40, 17, 36}
     assert len(paper["best_training"]) == 9 and len(paper["span_completed"]) == 8
     assert {tuple(j.config["controller"]["trials"]) for j in paper["span_completed"]} == {(40, 17, 36, 5)}
+    # the robot as built: 17 robots x 3 controllers x 8 references, the nominal ones best_feasible's runs,
+    # and the physical references on the rig
+    assert len(paper["robustness"]) == 17 * 3 * 8 and len(paper["rig_physical"]) == 3 * 20
+    nominal = {j.ref.key for j in paper["robustness"] if "plant" not in j.config}
+    assert nominal == {j.ref.key for j in paper["best_feasible"]}
     all_runs = stages.control_jobs(load_plan(ROOT / "pipelines" / "paper.yaml"))[2]
-    assert len(all_runs) == 241 and len({j.ref.key for j in all_runs}) == 241
+    assert len(all_runs) == 241 + 16 * 3 * 8 + 60 and len({j.ref.key for j in all_runs}) == len(all_runs)
     # interleaved: the first nine runs start every experiment (r_sweep and data_sweep begin with runs of
     # best_feasible, which come first and are not repeated)
     first = {name for name, jobs in paper.items() for j in jobs if j.ref.key in {r.ref.key for r in all_runs[:9]}}
     assert {"bio", "bio_paper_grid", "physical", "posterior_weighting", "best_training", "span_completed"} <= first
     # within an experiment, the controllers take each reference in turn: the physical experiment's first
     # three runs are its three controllers on its first reference
-    phys = [j for j in all_runs if j.config["reference"]["kind"] == "physical"]
+    phys = [j for j in all_runs if j.config["reference"]["kind"] == "physical" and "plant" not in j.config]
     assert len(phys) == len(paper["physical"]) == 60
     assert len({str(j.config["reference"]) for j in phys[:3]}) == 1
     assert {j.config["controller"]["method"] for j in phys[:3]} == {"era", "dmdc", "lopinf"}
@@ -104,7 +109,8 @@ def test_output_weights_weigh_z_only_posterior_points_and_not_the_clamped_head()
 
 
 def test_feasible_loop_applies_the_mpcs_plans_from_the_observers_estimates(trained):
-    """The best-case LOpInf controller of the tiny plan on a reference from its own training trial.
+    """The best-case LOpInf controller of the tiny plan on a reference from its own training trial, as the
+    study designs it (its observer, its weights, no disturbance model) in the paper's loop timing.
     The study's weights act on inputs where A_H = 0.08, so for the tiny plan (A_H = 10 kPa) they are scaled by
     (0.08 / 10)^2. Each recorded estimate follows the observer's recursion on the recorded outputs, and
     each applied input is the first input the MPC plans from it, both recomputed; the loop does
@@ -113,14 +119,16 @@ def test_feasible_loop_applies_the_mpcs_plans_from_the_observers_estimates(train
 
     plan0, store = trained
     plan = load_plan(TINY, ["simulate.steps=40", "simulate.run_trials=[40,17,36]", "control.experiments=[]",
-                            "control.steps=30", "control.horizon=8"])
+                            "control.steps=30", "control.horizon=8", "control.observer=luenberger",
+                            "control.weights=study", "control.back_off=false"])
     with Executor(quiet=True) as ex:
         stages.run_stage("control", plan, store, ex, quiet=True)
     job = stages.stage_jobs(plan, "control")["control"][0]
     assert job.config["mpc"]["steps"] == 30  # 40-step trial, T = 8: the run stays inside the reference
     problem = control_problem(store, job)
-    assert problem.input_scale == pytest.approx((0.08 / 10.0) ** 2, rel=1e-12)
-    gain, mpc = problem.controller(job.config["mpc"])
+    assert problem.input_weight == pytest.approx(1500 * (0.08 / 10.0) ** 2, rel=1e-12)
+    ctl = problem.controller(job.config["mpc"])
+    gain, mpc = ctl.gain, ctl.mpc
     rom = problem.rom
     art = store.open(job.ref)
     y, u, xh = art.load("outputs"), art.load("inputs"), art.load("estimates")
@@ -148,3 +156,33 @@ def test_physical_runs_score_the_last_five_seconds_without_the_clamped_points(tr
     assert art.attrs["e_r"] == pytest.approx(tracking_error(ref, y, points=range(2, 20), window=last5), rel=1e-12)
     assert art.attrs["e_r"] != pytest.approx(tracking_error(ref, y, points=range(2, 20)), rel=1e-6)
     assert np.isnan(art.attrs["e_r_point"][:2]).all()  # the clamped head asks no motion: undefined
+
+
+def test_a_robot_as_built_changes_the_plant_and_never_the_controller(trained):
+    """Two runs of one controller and reference, on the nominal robot and on one as built: the deployed
+    controllers are the same object to the last bit, the perturbed run's plant differs (softer, lagging,
+    noisy), and its artifact keeps what the controller measured beside the robot's true outputs."""
+    from eelrom.stages.closed_loop import deployed_controller
+
+    plan0, store = trained
+    plan = load_plan(TINY, ["simulate.steps=40", "simulate.run_trials=[40,17,36]", "control.experiments=[]",
+                            "control.steps=30", "control.horizon=8",
+                            "control.plants=[{name: nominal}, {name: rig, moduli_scale: 0.8, regulator_lag: 0.05,"
+                            " input_delay: 1, noise_std: 0.5, measurement_period: 2}]"])
+    runs = stages.stage_jobs(plan, "control")["control"]
+    assert [j.config.get("plant", {}).get("name") for j in runs] == [None, "rig"]
+    nominal_key = stages.stage_jobs(load_plan(TINY, ["simulate.steps=40", "simulate.run_trials=[40,17,36]",
+                                                     "control.experiments=[]", "control.steps=30",
+                                                     "control.horizon=8"]), "control")["control"][0].ref.key
+    assert runs[0].ref.key == nominal_key  # a nominal robot's run is the run without a plant section
+    with Executor(quiet=True) as ex:
+        stages.run_stage("control", plan, store, ex, quiet=True)
+    a, b = (deployed_controller(store, j) for j in runs)
+    assert np.array_equal(a.mpc.H, b.mpc.H) and np.array_equal(a.gain, b.gain)
+    assert np.array_equal(a.disturbance.K, b.disturbance.K) and np.array_equal(a.reference, b.reference)
+    nominal, rig = (store.open(j.ref) for j in runs)
+    assert "measurements" not in nominal and "measurements" in rig
+    y, m = rig.load("outputs"), rig.load("measurements")
+    assert np.abs(m - y).max() > 0.5  # noise, hold and delay
+    assert np.abs(rig.load("outputs") - nominal.load("outputs")).max() > 1e-3
+    assert rig.attrs["plant"]["moduli_scale"] == 0.8 and nominal.attrs["plant"] == {"name": "nominal"}

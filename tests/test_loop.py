@@ -1,9 +1,12 @@
 """The closed loop on a linear plant equal to the ROM."""
 
 import numpy as np
+import pytest
 
-from eelrom.control import MPC, antagonistic_map
+from eelrom.control import MPC, Controller, antagonistic_map
+from eelrom.control.disturbance import OutputDisturbance, joint_error_radius, joint_kalman_gains
 from eelrom.control.loop import LinearPlant, run_closed_loop
+from eelrom.errors import InvalidArgument
 from eelrom.control.metrics import bound_share, tracking_error
 from eelrom.estimation import luenberger_gain
 from eelrom.rom import LinearROM
@@ -23,7 +26,7 @@ def test_closed_loop_tracks_a_feasible_reference_without_model_error():
     reference = rom.simulate(antagonistic_map(6) @ w)  # realized by the plant: feasible
     mpc = MPC(rom, horizon=horizon, output_weights=np.tile([0.0, 1.0], 20), input_weight=1e-6, rate_weight=1e-6,
               u_max=1.0)
-    log = run_closed_loop(LinearPlant(rom), mpc, luenberger_gain(rom), reference, steps)
+    log = run_closed_loop(LinearPlant(rom), Controller(mpc, luenberger_gain(rom), reference), steps)
     e_r = tracking_error(reference[:, : steps + 1], log.outputs)
     assert e_r < 0.05, e_r
     assert log.status.all() and np.abs(log.inputs).max() <= 1.0
@@ -35,7 +38,7 @@ def test_do_nothing_scores_one():
     steps, horizon = 100, 10
     ref = rom.simulate(antagonistic_map(6) @ np.random.default_rng(0).uniform(-1, 1, (3, steps + horizon + 1)))
     mpc = MPC(rom, horizon=horizon, output_weights=np.zeros(40), input_weight=1.0, rate_weight=1.0, u_max=1.0)
-    log = run_closed_loop(LinearPlant(rom), mpc, luenberger_gain(rom), ref, steps)
+    log = run_closed_loop(LinearPlant(rom), Controller(mpc, luenberger_gain(rom), ref), steps)
     assert np.abs(log.inputs).max() == 0.0
     assert tracking_error(ref[:, : steps + 1], log.outputs) == 1.0
 
@@ -62,16 +65,18 @@ def test_a_diverging_plant_ends_the_run_as_a_result():
     plant.n = 0
     mpc = MPC(rom, horizon=5, output_weights=np.ones(40), input_weight=1.0, rate_weight=1.0, u_max=1.0)
     ref = np.ones((40, 20))
-    log = run_closed_loop(plant, mpc, luenberger_gain(rom), ref, 10)
+    log = run_closed_loop(plant, Controller(mpc, luenberger_gain(rom), ref), 10)
     assert log.diverged_at == 5 and "inverted" in log.divergence
     assert np.isfinite(log.outputs[:, :6]).all() and np.isnan(log.outputs[:, 6:]).all()
     assert np.isnan(tracking_error(ref[:, :11], log.outputs))
 
 
-def test_disturbance_estimate_removes_the_offset_of_a_wrong_steady_state_gain():
+@pytest.mark.parametrize("design", ["own", "kalman"])
+def test_disturbance_estimate_removes_the_offset_of_a_wrong_steady_state_gain(design):
     # the plant's input gain is 30% above the ROM's; the reference is the plant's own response to a
     # constant input (feasible for the plant). The study's loop keeps a steady error; the offset-free
-    # loop (output-disturbance estimate) drives it towards zero.
+    # loop (output-disturbance estimate) drives it towards zero, with the disturbance's own gain beside
+    # the Luenberger observer or with both designed as one Kalman predictor
     rom = plant_rom(3)
     plant_model = LinearROM(rom.A, 1.3 * rom.B, rom.C, rom.D, rom.dt)
     steps, horizon = 400, 20
@@ -79,12 +84,25 @@ def test_disturbance_estimate_removes_the_offset_of_a_wrong_steady_state_gain():
     reference = plant_model.simulate(antagonistic_map(6) @ w)
     late = slice(300, steps + 1)
     errors = {}
-    for g in (0.0, 0.2):
+    for on in (False, True):
         mpc = MPC(rom, horizon=horizon, output_weights=np.ones(40), input_weight=1e-3, rate_weight=1e-3, u_max=5.0)
-        log = run_closed_loop(LinearPlant(plant_model), mpc, luenberger_gain(rom), reference, steps,
-                              disturbance_gain=g)
-        errors[g] = tracking_error(reference[:, late], log.outputs[:, late])
-    assert errors[0.2] < 0.1 * errors[0.0] and errors[0.2] < 0.01, errors
+        gain, dist = luenberger_gain(rom), OutputDisturbance(40, 0.2 if on and design == "own" else 0.0)
+        if on and design == "kalman":
+            gain = joint_kalman_gains(rom, dist, 0.1, 0.1, 1.0)[0]
+        assert not on or joint_error_radius(rom, gain, dist) < 1
+        log = run_closed_loop(LinearPlant(plant_model), Controller(mpc, gain, reference, disturbance=dist), steps)
+        errors[on] = tracking_error(reference[:, late], log.outputs[:, late])
+    assert errors[True] < 0.1 * errors[False] and errors[True] < 0.01, errors
+
+
+def test_an_estimator_pair_that_is_unstable_together_is_refused():
+    rom = plant_rom(3)
+    mpc = MPC(rom, horizon=5, output_weights=np.ones(40), input_weight=1.0, rate_weight=1.0, u_max=1.0)
+    gain = luenberger_gain(rom, np.full(6, -0.9))
+    dist = OutputDisturbance(40, 0.95)
+    assert joint_error_radius(rom, gain, dist) > 1
+    with pytest.raises(InvalidArgument, match="unstable together"):
+        Controller(mpc, gain, np.zeros((40, 10)), disturbance=dist)
 
 
 def test_study_code_loop_timing_follows_its_recursions():
@@ -101,8 +119,8 @@ def test_study_code_loop_timing_follows_its_recursions():
         return MPC(rom, horizon=horizon, output_weights=np.tile([0.0, 1.0], 20), input_weight=1e-3,
                    rate_weight=1.0, u_max=0.5)
 
-    log = run_closed_loop(LinearPlant(rom, x0=0.1 * np.ones(6)), controller(), gain, ref, steps,
-                          previous_input="zero", observer_timing="current")
+    log = run_closed_loop(LinearPlant(rom, x0=0.1 * np.ones(6)),
+                          Controller(controller(), gain, ref, previous_input="zero", observer_timing="current"), steps)
     a_lc, b_ld = rom.A - gain @ rom.C, rom.B - gain @ rom.D
     x = np.zeros(6)
     check = controller()
@@ -112,6 +130,6 @@ def test_study_code_loop_timing_follows_its_recursions():
         u0 = check.solve(x, ref[:, k + 1:k + 1 + horizon], np.zeros(6))[:, 0]
         assert np.allclose(log.inputs[:, k], u0, atol=1e-8)
     # the rate penalty against zero is not the one against the applied input: the two loops differ
-    applied = run_closed_loop(LinearPlant(rom, x0=0.1 * np.ones(6)), controller(), gain, ref, steps,
-                              observer_timing="current")
+    applied = run_closed_loop(LinearPlant(rom, x0=0.1 * np.ones(6)),
+                              Controller(controller(), gain, ref, observer_timing="current"), steps)
     assert np.abs(applied.inputs - log.inputs).max() > 1e-3

@@ -47,3 +47,12 @@ experiments:
   # physical-robot references, synthetic from the recipe (Fig. 7-8)
   - name: physical
     reference: physical
+  # beyond the paper: the robot as built. The best-case controllers, designed on the nominal model,
+  # against FEM robots that differ from it one way at a time, at two sizes (configs/plants/robustness.yaml)
+  - name: robustness
+    plants: robustness
+  # the physical-robot references on a pressure-regulated robot with motion capture, every difference at
+  # once (configs/plants/rig.yaml): the sim-to-real version of Figs. 7-8
+  - name: rig_physical
+    reference: physical
+    plants: rig

@@ -7,3 +7,10 @@ control:
   feasible_steps: 1000                  # feasible runs as long as the trials (10 s), scored whole
   previous_input: applied               # Eq. (rompc): u_{-1} = u_k
   observer_timing: predictor
+  # the study's controller: its observer and weights, no disturbance model, the fits as trained
+  observer: luenberger
+  disturbance_gain: 0.0
+  disturbance_model: constant
+  weights: study
+  max_spectral_radius: null
+  back_off: false

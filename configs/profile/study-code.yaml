@@ -7,3 +7,10 @@ control:
   feasible_steps: 500                   # the feasible batch runs 5 s, scored over the run
   previous_input: zero                  # every solve gets u_{-1} = 0
   observer_timing: current              # the lagged innovation y_k - C x_{k-1}
+  # the study's controller: its observer and weights, no disturbance model, the fits as trained
+  observer: luenberger
+  disturbance_gain: 0.0
+  disturbance_model: constant
+  weights: study
+  max_spectral_radius: null
+  back_off: false

@@ -9,9 +9,10 @@ study (:func:`eelrom.control.loop.run_closed_loop`) and ``eelrom serve`` step th
 Timing (``observer_timing``): ``"predictor"`` seeds step k with
 ``x^_k = A x^_{k-1} + B u_{k-1} + L (y_{k-1} - C x^_{k-1} - D u_{k-1})``, built from outputs up
 to ``k - 1``; ``"current"`` also uses ``y_k`` (the study's loop). With ``disturbance_gain``
-g > 0 a constant output disturbance is estimated from the residual,
-``d^_{k+1} = d^_k + g (y_k - d^_k - C x^_k - D u_k)``; the observer then works on ``y - d^``
-and the MPC tracks ``y* - d^`` (offset-free MPC, predictor timing only).
+g > 0 an output disturbance is estimated from the residual ``y_k - d^_k - C x^_k - D u_k``
+(:mod:`eelrom.control.disturbance`: a constant, or with ``disturbance_frequency`` a constant
+and a sinusoid); the observer then works on ``y - d^`` and the MPC tracks ``y* - d^`` over its
+horizon (offset-free MPC, predictor timing only). With g = 0, ``d^`` stays 0.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import time
 import numpy as np
 
 from ..errors import InvalidArgument
+from .disturbance import OutputDisturbance, joint_error_radius
 from .mpc import MPC
 
 
@@ -34,7 +36,8 @@ class Controller:
     reference : (p, K) centered reference; column k is the target of step k (held beyond K)
     output_offset : (p,) subtracted from every measurement (the plant's outputs at rest);
         zero when the plant sends centered outputs
-    disturbance_gain : in [0, 1); 0: no disturbance estimate
+    disturbance : the output-disturbance estimator (:class:`~eelrom.control.disturbance.OutputDisturbance`,
+        its gain already set); None: none. Refused when it and ``gain`` together are unstable
     previous_input : ``"applied"`` (each solve's ``u_{-1}`` is the last applied input) or
         ``"zero"`` (the study's loop)
     observer_timing : ``"predictor"`` or ``"current"`` (above)
@@ -63,14 +66,13 @@ class Controller:
     """
 
     def __init__(self, mpc: MPC, gain: np.ndarray, reference: np.ndarray, *, output_offset=None,
-                 disturbance_gain: float = 0.0, previous_input: str = "applied",
+                 disturbance: OutputDisturbance | None = None, previous_input: str = "applied",
                  observer_timing: str = "predictor"):
         rom = mpc.rom
-        if not 0.0 <= disturbance_gain < 1.0:
-            raise InvalidArgument(f"disturbance_gain must be in [0, 1), got {disturbance_gain}")
         if previous_input not in ("applied", "zero") or observer_timing not in ("predictor", "current"):
             raise InvalidArgument(f"previous_input {previous_input!r} / observer_timing {observer_timing!r} unknown")
-        if disturbance_gain and observer_timing != "predictor":
+        disturbance = disturbance or OutputDisturbance(rom.p)
+        if disturbance.active and observer_timing != "predictor":
             raise InvalidArgument("the disturbance estimate needs observer_timing 'predictor'")
         reference = np.asarray(reference, float)
         if reference.ndim != 2 or reference.shape[0] != rom.p or reference.shape[1] < 1:
@@ -79,7 +81,11 @@ class Controller:
         if self.gain.shape != (rom.r, rom.p):
             raise InvalidArgument(f"the observer gain must be (r, p) = ({rom.r}, {rom.p}), got {self.gain.shape}")
         self.output_offset = np.zeros(rom.p) if output_offset is None else np.asarray(output_offset, float)
-        self.disturbance_gain, self.previous_input = float(disturbance_gain), previous_input
+        if disturbance.active and (radius := joint_error_radius(rom, self.gain, disturbance)) >= 1:
+            raise InvalidArgument(f"the observer and the disturbance estimate are unstable together (their joint "
+                                  f"error dynamics have spectral radius {radius:.4g}); design them jointly "
+                                  "(control.observer: kalman) or lower control.disturbance_gain")
+        self.disturbance, self.previous_input = disturbance, previous_input
         self.current = observer_timing == "current"
         self._a_lc, self._b_ld = rom.A - self.gain @ rom.C, rom.B - self.gain @ rom.D
         self.reset()
@@ -111,7 +117,7 @@ class Controller:
         self.estimate = np.zeros(rom.r)
         self._seed = np.zeros(rom.r)  # predictor: x^_k before y_k; current: x^_{k-1}
         self._u_prev = np.zeros(rom.m)
-        self._d = np.zeros(rom.p)
+        self.disturbance.reset()
         self._started = False
         self.last_seconds, self.last_solved = 0.0, True
         self.mpc.reset()
@@ -160,6 +166,30 @@ class Controller:
         return self._a_lc @ self._seed + self._b_ld @ self._u_prev + self.gain @ (np.asarray(y, float)
                                                                                    - self.output_offset)
 
+    def step_of(self, t: float) -> int:
+        """The step ``round(t / dt)`` of a plant's time ``t`` (s); InvalidArgument, naming ``t``, for a
+        time outside the reference (before 0 or after its last sample).
+
+        Returns
+        -------
+        int
+
+        Examples
+        --------
+        >>> from eelrom.rom import LinearROM
+        >>> ctl = Controller(MPC(LinearROM([[0.5]], [[1.0]], [[1.0]], [[0.0]], 0.01), horizon=3,
+        ...                      output_weights=1.0, input_weight=0.0, rate_weight=0.0, u_max=1.0,
+        ...                      antagonistic=False), np.array([[0.1]]), np.zeros((1, 10)))
+        >>> ctl.step_of(0.0304)
+        3
+        """
+        last = self.reference.shape[1] - 1
+        steps = t / self.dt if np.isfinite(t) else np.nan
+        if not -0.5 <= steps < last + 0.5:
+            raise InvalidArgument(f"t = {t!r} s is outside the reference, which covers steps 0..{last} "
+                                  f"(0..{last * self.dt:g} s at dt = {self.dt:g} s)")
+        return int(round(steps))
+
     def step(self, y: np.ndarray, t: float | None = None) -> np.ndarray:
         """One control period: the outputs ``y`` (p,) measured at step k in, the input ``u_k`` (m,) out.
 
@@ -187,9 +217,11 @@ class Controller:
         if not np.isfinite(y).all():
             raise InvalidArgument(f"y has {int((~np.isfinite(y)).sum())} non-finite values (first at index "
                                   f"{int(np.flatnonzero(~np.isfinite(y))[0])})")
+        if t is not None:
+            k = self.step_of(t)
         t0 = time.perf_counter()
         if t is not None:
-            self.k = int(round(t / self.dt))
+            self.k = k
         rom, y = self.rom, y - self.output_offset
         if self.current:  # the innovation of y_k against the previous estimate
             prev = self._a_lc @ self._seed + self._b_ld @ self._u_prev if self._started else 0.0
@@ -197,16 +229,17 @@ class Controller:
         else:
             self.estimate = self._seed
         failures = self.mpc.stats.failures
-        plan = self.mpc.solve(self.estimate, self.window(self.k) - self._d[:, None],
+        d = self.disturbance.current
+        plan = self.mpc.solve(self.estimate, self.window(self.k) - self.disturbance.window(self.mpc.T),
                               self._u_prev if self.previous_input == "applied" else np.zeros(rom.m))
         u = plan[:, 0].copy()
         self.last_solved = self.mpc.stats.failures == failures
-        if self.disturbance_gain:
-            self._d = self._d + self.disturbance_gain * (y - self._d - rom.C @ self.estimate - rom.D @ u)
+        if self.disturbance.active:
+            self.disturbance.update(y - d - rom.C @ self.estimate - rom.D @ u)
         if self.current:
             self._seed = self.estimate
         else:
-            self._seed = self._a_lc @ self.estimate + self._b_ld @ u + self.gain @ (y - self._d)
+            self._seed = self._a_lc @ self.estimate + self._b_ld @ u + self.gain @ (y - d)
         self._u_prev, self._started = u, True
         self.k += 1
         self.last_seconds = time.perf_counter() - t0

@@ -37,6 +37,27 @@ def _label(c: dict) -> str:
     return f"{c['method']} r={c['r']} {c['trials']}"
 
 
+def plant_name(job) -> str:
+    """The name of the robot a control run ran against ("nominal" without a plant entry)."""
+    return job.config.get("plant", {}).get("name", "nominal")
+
+
+def plant_results(store: ArtifactStore, jobs: list) -> dict[str, dict[str, list[float]]]:
+    """``e_r`` of the complete runs of ``jobs`` by controller label, then by plant, in plan order.
+
+    Returns
+    -------
+    {controller: {plant: [e_r, ...]}}
+    """
+    out: dict[str, dict[str, list[float]]] = {}
+    for job in jobs:
+        plants = out.setdefault(_label(job.config["controller"]), {})
+        values = plants.setdefault(plant_name(job), [])
+        if store.exists(job.ref):
+            values.append(float(store.open(job.ref).attrs["e_r"]))
+    return out
+
+
 def centerline_plane(mesh, axis: str) -> fg.Plane:
     """The plane the centerline figures draw: the tracked ``axis`` across the body against the
     other output coordinate along which the output points spread most (the eel: z against x)."""
@@ -131,6 +152,9 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
         runs = [j for j in jobs if store.exists(j.ref)]
         if not runs:
             sections.append(_section(f"Control: {name}", "no control artifacts yet (run `eelrom control`)"))
+            continue
+        if len({plant_name(j) for j in jobs}) > 1:
+            sections.append(_robustness_section(store, jobs, fig_dir, name))
             continue
         sections.append(_control_section(plan, store, runs, fig_dir, name, feasible_means,
                                          animate=not any(".gif" in x for x in sections), planned=jobs))
@@ -351,6 +375,22 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
     done = f"{len(all_arts)} of {len(planned)} planned runs complete" + (
         "" if len(all_arts) >= len(planned) else " (the figures and numbers cover these only)")
     return _section(f"Control: {name} ({kind} references)", note + done, imgs, table + fail_table)
+
+
+def _robustness_section(store: ArtifactStore, jobs: list, fig_dir: Path, name: str) -> str:
+    """An experiment over robots as built: mean e_r per plant and controller, as bars and a table."""
+    results = plant_results(store, jobs)
+    plants = list(next(iter(results.values())))
+    means = {c: {p: float(np.mean(v)) if v else float("nan") for p, v in by_plant.items()}
+             for c, by_plant in results.items()}
+    fg.grouped_bars(means, f"{name}: mean e_r per robot as built (controllers designed on the nominal model)",
+                    fig_dir / f"{name}_plants.png", order=plants)
+    rows = [[p] + [f"{means[c][p]:.3f} ({len(results[c][p])})" if results[c][p] else "" for c in results]
+            for p in plants]
+    done = sum(store.exists(j.ref) for j in jobs)
+    return _section(f"Control: {name} (the robot as built)",
+                    f"{done} of {len(jobs)} planned runs complete; each cell: mean e_r over the references (runs)",
+                    [f"{name}_plants.png"], _table(["plant"] + list(results), rows))
 
 
 def _compute_section(plan: Plan, store: ArtifactStore) -> str:

@@ -194,9 +194,10 @@ def sweep_figure(points: dict[str, list[tuple[float, float, float]]], xlabel: st
     return _save(fig, path)
 
 
-def grouped_bars(values: dict[str, dict[str, float]], title: str, path: Path) -> Path:
-    """``values[group][label]``: bars per label, one colour per group (e.g. experiment or weighting)."""
-    labels = sorted({lab for v in values.values() for lab in v})
+def grouped_bars(values: dict[str, dict[str, float]], title: str, path: Path, order: list[str] | None = None) -> Path:
+    """``values[group][label]``: bars per label (sorted, or in ``order``), one colour per group (e.g.
+    experiment or weighting)."""
+    labels = order if order is not None else sorted({lab for v in values.values() for lab in v})
     width = 0.8 / max(len(values), 1)
     fig, ax = plt.subplots(figsize=(max(5, 0.9 * len(labels) + 2), 3.5))
     for i, (group, v) in enumerate(values.items()):

@@ -16,7 +16,7 @@ from .. import __version__, stages
 from ..config import Plan
 from ..control.metrics import bound_share
 from ..store import ArtifactStore
-from .build import PAPER, _label, _paper_control_numbers
+from .build import PAPER, _label, _paper_control_numbers, plant_name, plant_results
 
 
 def _md_table(header: list[str], rows: list[list]) -> str:
@@ -48,6 +48,8 @@ def control_table(plan: Plan, store: ArtifactStore) -> str:
         planned: dict[str, int] = {}
         for job in jobs:
             label = _label(job.config["controller"])
+            if plant_name(job) != "nominal":
+                label += f" on {plant_name(job)}"
             planned[label] = planned.get(label, 0) + 1
             if store.exists(job.ref):
                 art = store.open(job.ref)
@@ -61,6 +63,27 @@ def control_table(plan: Plan, store: ArtifactStore) -> str:
                          f"{100 * np.mean(share):.0f}%" if share else ""])
     return _md_table(["experiment", "references", "controller", "runs complete", "e_r mean ± std",
                       "inputs at ±u_max"], rows)
+
+
+def robustness_table(plan: Plan, store: ArtifactStore) -> str:
+    """Mean e_r per robot as built (rows) and controller (columns), for each experiment over several
+    plants; empty when the plan has none.
+
+    Returns
+    -------
+    Markdown: one table per such experiment
+    """
+    parts = []
+    for name, jobs in stages.control_experiments(plan):
+        if len({plant_name(j) for j in jobs}) < 2:
+            continue
+        results = plant_results(store, jobs)
+        plants = list(next(iter(results.values())))
+        rows = [[p] + [_fmt(results[c][p]) for c in results] for p in plants]
+        kind = jobs[0].config["reference"]["kind"]
+        parts += [f"Experiment `{name}` ({kind} references; mean ± std over the references):", "",
+                  _md_table(["plant"] + list(results), rows), ""]
+    return "\n".join(parts)
 
 
 def estimation_table(plan: Plan, store: ArtifactStore) -> str:
@@ -106,6 +129,10 @@ def results_markdown(plan: Plan, store: ArtifactStore) -> str:
         "",
         control_table(plan, store),
         "",
+        *(["## The robot as built", "",
+            "The same controllers, designed on the nominal model, against robots that differ from it "
+            "(configs/plants/; docs/design.md, \"Controllers for the robot as built\").", "",
+            robust, ""] if (robust := robustness_table(plan, store)) else []),
         "## Held-out estimation error e_y (Fig. 4)",
         "",
         estimation_table(plan, store),

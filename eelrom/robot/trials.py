@@ -90,38 +90,47 @@ def csv_inputs(path: str, t: np.ndarray, n_inputs: int, trial: int) -> np.ndarra
     return np.stack([np.interp(t, data[:, 0], data[:, 1 + j]) for j in range(n_inputs)])
 
 
-def build_model(mesh: RobotMesh, material: Material, rotation: str = "polar",
-                tangent: str = "projected") -> CorotationalModel:
+def build_model(mesh: RobotMesh, material: Material, rotation: str = "polar", tangent: str = "projected",
+                moduli_scale=None, mass_scale: float = 1.0) -> CorotationalModel:
     """The corotational model of the robot: moduli per region, lumped mass, fixed set held.
 
     A mesh that carries its materials (a robot file) uses them; otherwise (the parametric
     eel) ``material`` gives the silicone, layer and couple moduli and the mass.
+    ``moduli_scale`` (one factor per region of ``mesh.region_names``; None: 1) and ``mass_scale``
+    make the robot as built differ from the one the ROMs were fitted to.
+
+    Returns
+    -------
+    CorotationalModel
     """
+    scale = np.ones(len(mesh.region_names)) if moduli_scale is None else np.asarray(moduli_scale, float)
+    if scale.shape != (len(mesh.region_names),):
+        raise InvalidArgument(f"moduli_scale needs one factor per region ({len(mesh.region_names)}), got {scale.shape}")
     if len(mesh.materials):
         props = mesh.materials[mesh.region]
-        return CorotationalModel(mesh.nodes, mesh.tets, props[:, 0], props[:, 1], node_masses(mesh),
-                                 mesh.fixed_nodes, rotation, tangent)
+        return CorotationalModel(mesh.nodes, mesh.tets, props[:, 0] * scale[mesh.region], props[:, 1],
+                                 mass_scale * node_masses(mesh), mesh.fixed_nodes, rotation, tangent)
     moduli = {"silicone": material.young_silicone, "layer": material.young_layer, "couple": material.young_couple}
-    young = np.array([moduli[name] for name in mesh.region_names])[mesh.region]
+    young = np.array([moduli[name] for name in mesh.region_names])[mesh.region] * scale[mesh.region]
     n = len(mesh.nodes)
     if material.total_mass is not None:
         mass = np.full(n, material.total_mass / n)
     else:
         vol = tet_volumes(mesh.nodes, mesh.tets)
         mass = np.bincount(mesh.tets.ravel(), weights=np.repeat(vol * material.density / 4, 4), minlength=n)
-    return CorotationalModel(mesh.nodes, mesh.tets, young, material.poisson, mass, mesh.fixed_nodes, rotation,
-                             tangent)
+    return CorotationalModel(mesh.nodes, mesh.tets, young, material.poisson, mass_scale * mass, mesh.fixed_nodes,
+                             rotation, tangent)
 
 
-def build_simulator(mesh: RobotMesh, material: Material = Material(),
-                    integrator: Integrator = Integrator()) -> Simulator:
+def build_simulator(mesh: RobotMesh, material: Material = Material(), integrator: Integrator = Integrator(),
+                    moduli_scale=None, mass_scale: float = 1.0) -> Simulator:
     """The robot's simulator at rest: its model (:func:`build_model`) stepped by ``integrator``.
 
     Returns
     -------
     Simulator
     """
-    model = build_model(mesh, material, integrator.rotation, integrator.tangent)
+    model = build_model(mesh, material, integrator.rotation, integrator.tangent, moduli_scale, mass_scale)
     return Simulator(model, mesh.tris, mesh.tri_chamber.astype(np.int64), integrator,
                      chamber_inputs=mesh.chamber_inputs)
 

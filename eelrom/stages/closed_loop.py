@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
-from ..config import MeshConfig, SimulateConfig
+from ..config import MeshConfig, PlantConfig, SimulateConfig
 from ..errors import EelromError
+from ..rom.base import LinearROM
 from ..store import ArtifactStore
 from .jobs import Job
 from .models import load_rom
@@ -96,31 +97,96 @@ class ControlProblem:
     layout : (position of the tracked coordinate within a point, coordinates per point)
     input_pairs : (k, 2) antagonistic input pairs
     input_lower : (m,) lowest pressure of each input (-inf: -u_max)
-    input_scale : factor on the study's input weights ((A_H of the study / A_H of the dataset)^2)
+    input_weight : c_u on the inputs (kPa^-2)
+    rate_weight : c_du on the inputs (kPa^-2)
     u_max : input bound (kPa)
+    kind : the reference's kind (feasible, bio, physical, physical_csv)
+    steps : the run's steps
+    notes : what was done to the ROM before control (``stabilized``: the radius before and after)
     """
 
-    rom: object
+    rom: LinearROM
     reference: np.ndarray
     weights: np.ndarray
     layout: tuple[int, int]
     input_pairs: np.ndarray
     input_lower: np.ndarray
-    input_scale: float
+    input_weight: float
+    rate_weight: float
     u_max: float
+    kind: str = "feasible"
+    steps: int = 0
+    notes: dict = field(default_factory=dict)
 
-    def controller(self, mpc_cfg: dict):
-        """The observer gain (r, p) and the MPC of ``mpc_cfg``; EelromError if this ROM gives none."""
-        from ..control import MPC
+    def controller(self, mpc_cfg: dict, output_offset=None, weights_factor: float = 1.0):
+        """The :class:`~eelrom.control.Controller` of ``mpc_cfg`` on this ROM: observer gain, MPC,
+        disturbance model and reference. ``output_offset`` (p,) is subtracted from every measurement
+        (None: the plant sends centered outputs).
+
+        Raises
+        ------
+        EelromError
+            When this ROM gives no controller (the message says why).
+        """
+        from ..control import MPC, Controller
+        from ..control.disturbance import OutputDisturbance, joint_kalman_gains, reference_frequency
         from ..estimation import luenberger_gain
         from ..estimation.observer import default_poles
 
         gain = luenberger_gain(self.rom, default_poles(self.rom.r, *mpc_cfg["poles"]))
         mpc = MPC(self.rom, horizon=mpc_cfg["horizon"], output_weights=self.weights,
-                  input_weight=mpc_cfg["input_weight"] * self.input_scale,
-                  rate_weight=mpc_cfg["rate_weight"] * self.input_scale, u_max=self.u_max,
+                  input_weight=self.input_weight * weights_factor, rate_weight=self.rate_weight * weights_factor,
+                  u_max=self.u_max,
                   input_pairs=self.input_pairs, u_min=self.input_lower)
-        return gain, mpc
+        frequency = None
+        if mpc_cfg["disturbance_model"] == "periodic":
+            frequency = reference_frequency(self.reference[self.weights > 0], self.rom.dt)
+        noise = mpc_cfg["kalman"]
+        kalman = mpc_cfg["observer"] == "kalman"
+        disturbance = OutputDisturbance(self.rom.p, 0.0 if kalman else mpc_cfg["disturbance_gain"], frequency,
+                                        self.rom.dt, decay=noise["decay"] if kalman else 1.0)
+        if kalman:
+            gain = joint_kalman_gains(self.rom, disturbance, noise["input_noise"] * self.u_max,
+                                      noise["disturbance_noise"], noise["measurement_noise"])[0]
+        return Controller(mpc, gain, self.reference, output_offset=output_offset, disturbance=disturbance,
+                          previous_input=mpc_cfg["previous_input"], observer_timing=mpc_cfg["observer_timing"])
+
+
+    def backed_off_controller(self, mpc_cfg: dict, output_offset=None):
+        """:meth:`controller`, with input and rate weights raised tenfold (at most four times) while the
+        controller's own closed-loop prediction says it may do harm on a feasible reference: its ROM as
+        the plant, with the inputs applied 0, 1 and 2 steps late (a delay margin), tracks with
+        ``e_r >= mpc_cfg["back_off_threshold"]`` in any of the three. Without ``mpc_cfg["back_off"]``,
+        or on other references, as built.
+
+        Returns
+        -------
+        (Controller, dict)
+            The controller, its ``weights_factor``, and ``predicted_e_r`` (the worst of the three
+            predictions; None where nothing was predicted).
+        """
+        from ..control.loop import LinearPlant, run_closed_loop
+        from ..control.metrics import tracking_error
+        from ..control.rig import Rig, RigModel
+
+        factor = 1.0
+        while True:
+            ctl = self.controller(mpc_cfg, output_offset, factor)
+            if not mpc_cfg["back_off"] or self.kind != "feasible" or not self.steps:
+                return ctl, {"weights_factor": factor, "predicted_e_r": None}
+            offset, ctl.output_offset = ctl.output_offset, np.zeros(self.rom.p)  # the ROM's outputs are centered
+            worst = 0.0
+            for delay in (0, 1, 2):
+                plant = Rig(LinearPlant(self.rom), RigModel(input_delay=delay), self.rom.dt, self.rom.m)
+                log = run_closed_loop(plant, ctl, self.steps)
+                e_r = tracking_error(self.reference[:, : self.steps + 1], log.outputs, layout=self.layout)
+                worst = max(worst, e_r) if np.isfinite(e_r) else np.inf
+            ctl.output_offset = offset
+            if worst < mpc_cfg["back_off_threshold"] or factor >= 1e4:
+                ctl.reset()
+                ctl.mpc.stats = type(ctl.mpc.stats)()  # the predictions' solves are not the run's
+                return ctl, {"weights_factor": factor, "predicted_e_r": float(worst)}
+            factor *= 10.0
 
 
 def dataset_sim_config(data) -> SimulateConfig:
@@ -130,8 +196,17 @@ def dataset_sim_config(data) -> SimulateConfig:
 
 def control_problem(store: ArtifactStore, job: Job) -> ControlProblem:
     """The :class:`ControlProblem` of a control job, from its upstream artifacts."""
+    from ..rom.stabilize import spectral_radius, stabilize
+
     spec, mpc_cfg = job.config["reference"], job.config["mpc"]
     rom = load_rom(store.open(job.upstream["rom"]))
+    notes = {}
+    limit = mpc_cfg["max_spectral_radius"]
+    if limit is not None and spectral_radius(rom.A) > 1.0:  # an unstable fit; a marginal mode (a pivot) is kept
+        training = [centered_trial(store.open(ref), states=False) for name, ref in sorted(job.upstream.items())
+                    if name.startswith("training")]
+        rom = stabilize(rom, [t["inputs"] for t in training], [t["outputs"] for t in training], limit)
+        notes["stabilized"] = rom.metadata["stabilized"]
     data = store.open(job.upstream["dataset"])
     dt = dataset_sim_config(data).integrator.dt
     mesh_art = store.open(job.upstream["mesh"])
@@ -143,10 +218,21 @@ def control_problem(store: ArtifactStore, job: Job) -> ControlProblem:
     layout = tracked_layout(mesh, mpc_cfg["tracked_axis"])
     reference = control_reference(spec, store, job, mpc_cfg["steps"] + mpc_cfg["horizon"] + 1, dt,
                                   mesh_cfg.geometry)
-    # the study's weights are on inputs where A_H = 0.08
-    scale = (mpc_cfg["study_input_scale"] / float(data.attrs["amplitude_high"])) ** 2
-    return ControlProblem(rom, reference, control_weights(mpc_cfg, spec["kind"], rom.p, layout), layout,
-                          mesh.input_pairs, mesh.input_lower, scale, float(data.attrs["u_max"]))
+    u_max = float(data.attrs["u_max"])
+    if mpc_cfg["weights"] == "relative":  # the same rule for any robot: outputs by their spread, inputs by u_max
+        training = [centered_trial(store.open(ref), states=False)["outputs"][layout[0]::layout[1]]
+                    for name, ref in sorted(job.upstream.items()) if name.startswith("training")]
+        spread = float(np.sqrt(np.mean(np.concatenate([y.ravel() for y in training]) ** 2)))
+        c_z = mpc_cfg["output_weight_relative"] / spread ** 2 if spread > 0 else 0.0
+        weights_cfg = {**mpc_cfg, "output_weight": c_z,
+                       "posterior_weight": c_z * mpc_cfg["posterior_weight"] / max(mpc_cfg["output_weight"], 1e-300)}
+        c_u, c_du = mpc_cfg["input_weight_relative"] / u_max ** 2, mpc_cfg["rate_weight_relative"] / u_max ** 2
+        notes["output_spread"] = spread
+    else:  # the study's weights are on inputs where A_H = 0.08
+        scale = (mpc_cfg["study_input_scale"] / float(data.attrs["amplitude_high"])) ** 2
+        weights_cfg, c_u, c_du = mpc_cfg, mpc_cfg["input_weight"] * scale, mpc_cfg["rate_weight"] * scale
+    return ControlProblem(rom, reference, control_weights(weights_cfg, spec["kind"], rom.p, layout), layout,
+                          mesh.input_pairs, mesh.input_lower, c_u, c_du, u_max, spec["kind"], mpc_cfg["steps"], notes)
 
 
 def select_control_run(plan, run: str | None = None, method: str | None = None, r: int | None = None,
@@ -197,15 +283,9 @@ def deployed_controller(store: ArtifactStore, job: Job):
     EelromError
         When the ROM gives no controller (the message says why).
     """
-    from ..control import Controller
-
-    mpc_cfg = job.config["mpc"]
     problem = control_problem(store, job)
-    gain, mpc = problem.controller(mpc_cfg)
     data = store.open(job.upstream["dataset"])
-    return Controller(mpc, gain, problem.reference, output_offset=data.load("neutral_output"),
-                      disturbance_gain=mpc_cfg["disturbance_gain"], previous_input=mpc_cfg["previous_input"],
-                      observer_timing=mpc_cfg["observer_timing"])
+    return problem.backed_off_controller(job.config["mpc"], output_offset=data.load("neutral_output"))[0]
 
 
 def measured_plant(store: ArtifactStore, job: Job) -> tuple[FullOrderPlant, float]:
@@ -232,13 +312,14 @@ def measured_plant(store: ArtifactStore, job: Job) -> tuple[FullOrderPlant, floa
 
 def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
     from ..control.loop import run_closed_loop
+    from ..control.rig import Rig
     from ..control.metrics import last_seconds, pointwise_rms_error, pointwise_tracking_error, tracking_error
     from ..robot.robot_mesh import output_matrix
     from ..robot.trials import build_simulator
 
     cfg, spec, mpc_cfg = job.config, job.config["reference"], job.config["mpc"]
     problem = control_problem(store, job)
-    rom, reference, u_max, scale = problem.rom, problem.reference, problem.u_max, problem.input_scale
+    rom, reference, u_max = problem.rom, problem.reference, problem.u_max
     data = store.open(job.upstream["dataset"])
     sim_cfg = dataset_sim_config(data)
     mesh = load_mesh(store.open(job.upstream["mesh"]))
@@ -246,7 +327,7 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
     steps, dt = mpc_cfg["steps"], sim_cfg.integrator.dt
     t0 = time.perf_counter()
     try:
-        gain, mpc = problem.controller(mpc_cfg)
+        controller, backed = problem.backed_off_controller(mpc_cfg)
     except EelromError as exc:  # this ROM gives no controller: a recorded result of the sweep
         log(f"control {cfg['controller']}: no controller: {exc}")
         with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()},
@@ -258,9 +339,12 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
                             "controller_error": str(exc), "synthetic_reference": spec["kind"] == "physical",
                             "controller": cfg["controller"], "reference_spec": spec, "u_max": u_max})
         return
+    mpc = controller.mpc
     setup = time.perf_counter() - t0
-    sim = build_simulator(mesh, sim_cfg.material.params(), sim_cfg.integrator.params())
-    plant = FullOrderPlant(sim, output_matrix(mesh), y_neutral)
+    as_built = PlantConfig.model_validate(cfg.get("plant", {}))
+    sim = build_simulator(mesh, sim_cfg.material.params(), sim_cfg.integrator.params(),
+                          moduli_scale=as_built.region_scale(mesh.region_names), mass_scale=as_built.mass_scale)
+    plant = Rig(FullOrderPlant(sim, output_matrix(mesh), y_neutral), as_built.rig(), dt, mesh.n_inputs)
     # the artifact is open (as a temporary) while the loop runs, so `eelrom status` shows how far it is
     with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()}, force=force) as w:
         def progress(k: int) -> None:
@@ -269,10 +353,7 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
             if (k + 1) % 100 == 0:
                 log(f"control step {k + 1}/{steps}")
 
-        logd = run_closed_loop(plant, mpc, gain, reference, steps, progress=progress,
-                               disturbance_gain=mpc_cfg["disturbance_gain"],
-                               previous_input=mpc_cfg["previous_input"],
-                               observer_timing=mpc_cfg["observer_timing"])
+        logd = run_closed_loop(plant, controller, steps, progress=progress)
         if logd.diverged_at is not None:
             log(f"control {cfg['controller']} on {spec}: the robot diverged at step {logd.diverged_at}")
         ref = reference[:, : steps + 1]
@@ -285,6 +366,8 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
                    "e_rms_point": pointwise_rms_error(ref, logd.outputs, window=scored, layout=lay).tolist(),
                    "diverged_at": logd.diverged_at, "divergence": logd.divergence}
         w.write("outputs", logd.outputs, ("output", "time"))
+        if not as_built.rig().ideal:
+            w.write("measurements", logd.measurements, ("output", "time"))
         w.write("reference", ref, ("output", "time"))
         w.write("inputs", logd.inputs, ("input", "step"))
         w.write("estimates", logd.estimates, ("state", "time"))
@@ -292,7 +375,9 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
         w.write("status", logd.status, ("step",))
         w.attrs.update({**metrics, "failures": int(mpc.stats.failures), "synthetic_reference": spec["kind"] == "physical",
                         "controller": cfg["controller"], "reference_spec": spec, "u_max": u_max,
-                        "weights_scale": scale,
+                        "weights": {"output": problem.weights.tolist(), "input": problem.input_weight,
+                                    "rate": problem.rate_weight}, **backed, **problem.notes,
+                        "plant": cfg.get("plant", {"name": "nominal"}),
                         "meta": {"mpc_setup_seconds": setup, "loop_seconds": time.perf_counter() - t0,
                                  "qp_iterations": mpc.qp.iterations, "qp_restarts": mpc.qp.restarts,
                                  "qp_fallbacks": mpc.qp.fallbacks,

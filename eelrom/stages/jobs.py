@@ -17,9 +17,9 @@ from ..store import ArtifactRef
 from ..rom.methods import METHODS
 
 # A stage's number goes up when its results change for the same config, so older artifacts are not reused.
-# mesh 2: the general robot (fixed set, output axes, chamber inputs). mesh 3: spline faces by MeshAdapt. control 2: u_T (ROMs with D != 0) is penalized like every input. estimate 2: records input_outside.
+# mesh 2: the general robot (fixed set, output axes, chamber inputs). mesh 3: spline faces by MeshAdapt. control 2: u_T (ROMs with D != 0) is penalized like every input. control 3: the robot as built, stabilized ROMs, back-off. estimate 2: records input_outside.
 SCHEMA = {"mesh": 3, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 2, "estimate_table": 1,
-          "control": 2}
+          "control": 3}
 STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
 
 
@@ -265,20 +265,24 @@ def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
         return out
     for name, c in plan.control.experiment_configs():
         mpc_cfg = c.model_dump(mode="json", exclude={"reference", "controllers", "feasible_trials", "bio",
-                                                      "physical", "experiments", "feasible_steps"})
+                                                      "physical", "experiments", "feasible_steps", "plants"})
         feasible_cfg = {**mpc_cfg, "steps": feasible_steps(c, plan.simulate.steps)}
         runs = []
         for spec in c.controllers:
             rj = rom_job(plan, spec.method, spec.r, list(spec.trials), {})
             for ref in reference_specs(c):
                 upstream = {"rom": rj.ref, "mesh": mesh_jobs(plan)[0].ref,
-                            "dataset": trial_job(plan, spec.trials[0]).ref}
+                            "dataset": trial_job(plan, spec.trials[0]).ref,
+                            **{f"training{i}": trial_job(plan, t).ref for i, t in enumerate(spec.trials)}}
                 if ref["kind"] == "feasible":
                     _check_trials(plan, [ref["trial"]], "control.feasible_trials")
                     upstream["reference"] = trial_job(plan, ref["trial"]).ref
                 cfg = {"controller": spec.model_dump(mode="json"), "reference": ref,
                        "mpc": feasible_cfg if ref["kind"] == "feasible" else mpc_cfg}
-                runs.append(_job("control", cfg, upstream, "eelrom control"))
+                for plant in c.plants:  # a nominal robot's run has no plant entry: its key is the study's
+                    perturbed = plant.perturbation()
+                    plant_cfg = {"plant": {"name": plant.name, **perturbed}} if perturbed else {}
+                    runs.append(_job("control", {**cfg, **plant_cfg}, upstream, "eelrom control"))
         out.append((name, runs))
     return out
 
