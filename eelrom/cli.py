@@ -48,6 +48,19 @@ def _fail(exc: EelromError) -> None:
     raise typer.Exit(exc.exit_code)
 
 
+def _existing_store(store: Path, may_be_new: bool = False) -> ArtifactStore:
+    """The store at ``store``, a directory that exists (commands that only read); ``may_be_new``: a store
+    not made yet reads as empty (``status`` sizes a plan before it runs)."""
+    from .errors import StoreIOError
+
+    path = Path(store)
+    if not path.exists() and not may_be_new:
+        raise StoreIOError(f"the store {path} does not exist; name the store of a run with --store")
+    if path.exists() and not path.is_dir():
+        raise StoreIOError(f"the store {path} is a file, not a directory; name a store directory with --store")
+    return ArtifactStore(path)
+
+
 def _executor(plan: Plan, executor: str | None, workers: int | None, scheduler: str | None, quiet: bool) -> Executor:
     e = plan.execution
     return Executor(executor or e.executor, workers or e.workers, scheduler or e.scheduler, quiet=quiet)
@@ -298,7 +311,7 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
 
     try:
         plan = load_plan(plan_file or config, set)
-        st = ArtifactStore(store)
+        st = _existing_store(store, may_be_new=True)
         rows = stages.plan_status(plan, st)
         progress = None if quiet or artifacts else stages.stage_progress(plan, st)
     except EelromError as exc:
@@ -335,7 +348,8 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
                           format_duration(p["total_seconds"]), "" if med is None else format_duration(med), left)
         out.print(table)
     counts = {s: sum(1 for r in rows if r[2] == s) for s in colors}
-    out.print(", ".join(f"{v} {k}" for k, v in counts.items()))
+    out.print(", ".join(f"{v} {k}" for k, v in counts.items())
+              + ("" if st.root.exists() else f" (the store {st.root} does not exist yet)"))
 
 
 @app.command()
@@ -352,7 +366,7 @@ def verify(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
     from . import stages
 
     try:
-        st = ArtifactStore(store)
+        st = _existing_store(store)
         refs = None
         if plan_file or config:
             plan = load_plan(plan_file or config, set)
@@ -449,7 +463,7 @@ def serve(plan_file: PlanArg = None, set: SetOpt = None, store: StoreOpt = DEFAU
           cpu: CpuOpt = None, quiet: QuietOpt = False):
     """Serve a control run's controller (ROM, observer, MPC, reference) to a plant in another process:
     measurements in, inputs out, over ZeroMQ (docs/remote.md). Needs the run's ROM in the store."""
-    from .remote.server import ControllerServer, serve as serve_forever
+    from .remote.server import ControllerServer, bind, serve as serve_forever
     from .stages import deployed_controller
 
     server = None
@@ -459,10 +473,11 @@ def serve(plan_file: PlanArg = None, set: SetOpt = None, store: StoreOpt = DEFAU
         controller = deployed_controller(st, job)
         log = (lambda s: None) if quiet else (lambda s: console.print(s, highlight=False, soft_wrap=True))
         server = ControllerServer(controller, token=token, silence=silence, log=log)
+        endpoint = bind(endpoint)  # a busy port is one sentence before anything says "serving"
         if not quiet:
             c = job.config["controller"]
             console.print(f"serving {c['method']} r={c['r']} (run {job.ref.key}, T = {controller.mpc.T}, "
-                          f"dt = {controller.dt:g} s) at {endpoint}; Ctrl-C stops", highlight=False)
+                          f"dt = {controller.dt:g} s) at {endpoint.LAST_ENDPOINT.decode()}; Ctrl-C stops", highlight=False)
         serve_forever(server, endpoint)
     except EelromError as exc:
         _fail(exc)

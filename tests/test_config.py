@@ -128,7 +128,7 @@ def test_plan_names_and_control_ref_resolve_on_the_command_line(tmp_path):
     (on an empty store it stops at the first missing upstream, naming the command that makes it)."""
     r = run_cli("status", "paper", "--store", str(tmp_path / "s"), "--quiet")
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip().endswith("missing") and "0 complete" in r.stdout
+    assert "missing" in r.stdout and "0 complete" in r.stdout and "does not exist yet" in " ".join(r.stdout.split())
     r = run_cli("control", "-c", "tiny", "--ref", "bio", "--store", str(tmp_path / "s"), "--quiet")
     assert r.returncode == 1
     assert "does not exist" in r.stderr and "make it with `eelrom" in r.stderr

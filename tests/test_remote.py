@@ -80,6 +80,55 @@ def test_bad_requests_get_an_error_naming_the_field_and_the_server_keeps_answeri
         running.stop()
 
 
+def test_every_time_gets_an_input_or_a_sentence_naming_t_and_the_server_keeps_answering():
+    # the reference has 50 samples (steps 0..49, 0..0.49 s at dt = 10 ms)
+    endpoint, server = free_endpoint(), ControllerServer(toy_controller())
+    running = Running(server, endpoint)
+    c = Client(endpoint, timeout=2.0)
+    try:
+        for t in (1e17, 1e300, -1.0, -0.006, 0.5):
+            reply = c.measure([0.0], t, 0)
+            assert reply["type"] == "error" and reply["field"] == "t", (t, reply)
+            assert reply["message"].startswith(f"t = {t!r} s is outside the reference") and "0..49" in reply["message"]
+        for t, k in ((-0.004, 0), (0.49, 49), (0.2, 20)):
+            reply = c.measure([0.0], t, 0)
+            assert reply["type"] == "input" and reply["k"] == k, (t, reply)
+        assert server.stats.errors == 5 and server.stats.measurements == 3
+    finally:
+        c.close()
+        running.stop()
+
+
+def test_a_second_plant_is_refused_while_the_first_is_controlled():
+    endpoint, server = free_endpoint(), ControllerServer(toy_controller(), silence=5.0)
+    running = Running(server, endpoint)
+    first, second = Client(endpoint, timeout=2.0), Client(endpoint, timeout=2.0)
+    try:
+        assert first.hello()["type"] == "hello"
+        assert first.measure([0.0], 0.0, 0)["type"] == "input"
+        reply = second.hello()
+        assert reply["type"] == "error" and "another plant is being controlled" in reply["message"]
+        reply = first.measure([0.1], 0.01, 1)
+        assert reply["type"] == "input" and reply["k"] == 1  # the first plant's loop goes on undisturbed
+    finally:
+        first.close()
+        second.close()
+        running.stop()
+
+
+def test_a_busy_port_is_one_sentence_and_nothing_is_served(trained, tmp_path):
+    plan, store = trained
+    endpoint = free_endpoint()
+    with zmq.Context.instance().socket(zmq.REP) as holder:
+        holder.bind(endpoint)
+        out = run_cli("serve", str(ROOT / "pipelines" / "tiny.yaml"), "--store", str(store.root),
+                      *[a for s in TRAIN_SETS for a in ("--set", s)], "--method", "lopinf", "--r", "2",
+                      "--endpoint", endpoint, timeout=120)
+    assert out.returncode != 0 and "serving" not in out.stdout
+    lines = [line for line in (out.stdout + out.stderr).splitlines() if line.strip()]
+    assert len(lines) == 1 and "cannot listen at" in lines[0] and "in use" in lines[0], lines
+
+
 def test_a_client_without_the_token_is_refused():
     endpoint = free_endpoint()
     server = ControllerServer(toy_controller(), token="s3cret")
@@ -110,10 +159,10 @@ def test_a_silent_plant_gets_the_safe_input_when_it_returns():
         assert not first["safe"] and max(first["u"]) > 0
         time.sleep(0.5)  # silent for longer than 0.2 s: the server reports it while waiting
         assert any("silent" in s for s in lines)
-        back = c.measure([0.3], 0.5, 1)
+        back = c.measure([0.3], 0.3, 1)
         assert back["safe"] and back["u"] == [0.0, 0.0]
-        after = c.measure([0.3], 0.51, 2)
-        assert not after["safe"] and after["k"] == 51  # restarted at the returning measurement's time
+        after = c.measure([0.3], 0.31, 2)
+        assert not after["safe"] and after["k"] == 31  # restarted at the returning measurement's time
         c.close()
     finally:
         running.stop()
@@ -141,6 +190,7 @@ def test_the_client_reconnects_to_a_restarted_server_and_a_restarted_plant_start
                 pass
         assert reply is not None and reply["type"] == "input"
         c.close()
+        time.sleep(server.silence + 0.1)  # one plant per controller: a hello is taken once the last plant is silent
         fresh = Client(endpoint, timeout=2.0)  # a restarted plant says hello: the controller starts over
         assert fresh.hello()["type"] == "hello" and server.controller.k == 0
         assert fresh.measure([0.0], 0.0, 0)["k"] == 0

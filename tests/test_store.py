@@ -282,3 +282,20 @@ def test_a_killed_worker_is_one_sentence():
             with Executor(scheduler=cluster.scheduler_address, quiet=True) as ex:
                 with pytest.raises(EelromError, match="a worker died while running a job"):
                     ex.map(_die, [(), ()], "trials")
+
+
+@pytest.mark.parametrize("command", ["verify", "status"])
+def test_a_store_that_is_a_file_is_one_sentence_and_rc_1(tmp_path, command):
+    path = tmp_path / "store.txt"
+    path.write_text("not a store")
+    r = run_cli(command, "--store", str(path))
+    assert r.returncode == 1 and len((r.stdout + r.stderr).strip().splitlines()) == 1, r.stdout + r.stderr
+    assert "is a file, not a directory" in r.stderr
+
+
+def test_verify_of_a_missing_store_fails_and_status_sizes_a_plan_not_run_yet(tmp_path):
+    r = run_cli("verify", "--store", str(tmp_path / "nowhere"))
+    assert r.returncode == 1 and "does not exist" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli("status", TINY, "--store", str(tmp_path / "nowhere"), "--quiet")
+    assert r.returncode == 0 and "does not exist yet" in " ".join(r.stdout.split()) and "0 complete" in r.stdout
+    assert not (tmp_path / "nowhere").exists()  # reading a plan's status makes no store

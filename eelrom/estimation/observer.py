@@ -62,8 +62,8 @@ def luenberger_gain(rom: LinearROM, poles=None, tol: float = 1e-6) -> np.ndarray
     >>> from eelrom.rom import LinearROM
     >>> rom = LinearROM(A=np.diag([0.9, 0.8]), B=[[1.0], [1.0]], C=[[1.0, 1.0]], D=[[0.0]], dt=0.01)
     >>> gain = luenberger_gain(rom, [0.1, 0.2])
-    >>> np.sort(np.linalg.eigvals(rom.A - gain @ rom.C)).round(12)
-    array([0.1, 0.2])
+    >>> sorted(np.linalg.eigvals(rom.A - gain @ rom.C).real.round(12).tolist())
+    [0.1, 0.2]
     """
     a, c = np.ascontiguousarray(rom.A, float), np.ascontiguousarray(rom.C, float)
     r = a.shape[0]

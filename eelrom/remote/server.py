@@ -5,8 +5,10 @@ not come. The server keeps running through every bad request (an ``error`` reply
 field). A plant that sends nothing for ``silence`` seconds after its last measurement is
 reported silent; its next measurement is answered with the safe input (zero pressure) and
 restarts the controller at that measurement's time, since the estimate no longer follows the
-robot. A ``hello`` restarts the controller at step 0, so a restarted plant
-begins afresh; a restarted server is found again by the client's reconnection.
+robot. A ``hello`` restarts the controller at step 0, so a restarted plant begins afresh,
+unless a plant has sent a measurement within ``silence`` seconds: one plant per controller,
+and a second plant's ``hello`` is refused. A measurement's ``t`` outside the reference is
+refused, naming ``t``. A restarted server is found again by the client's reconnection.
 """
 
 from __future__ import annotations
@@ -121,10 +123,16 @@ class ControllerServer:
             seq = message.get("seq") if isinstance(message.get("seq"), int) else None
             req = check_request(message, self.token, self.controller.rom.p)
             if req["type"] == "hello":
+                if self._last_measurement is not None and now - self._last_measurement <= self.silence:
+                    return self._error(seq, "type", "another plant is being controlled (its last measurement came "
+                                       f"{now - self._last_measurement:.3f} s ago): one plant per controller; "
+                                       "start another eelrom serve on another endpoint for a second plant")
                 self.controller.reset()
                 self._last_measurement, self._silent = None, False
                 self.log("a plant said hello: the controller starts at step 0")
                 return encode(self.hello())
+            if req["t"] is not None:
+                self.controller.step_of(req["t"])  # a time outside the reference is refused, naming t
             if req["type"] == "reset":
                 self._restart(req["t"])
                 return encode({"type": "reset", "seq": seq, "k": self.controller.k})
@@ -141,7 +149,7 @@ class ControllerServer:
         except ProtocolError as exc:
             return self._error(seq, exc.field, str(exc))
         except InvalidArgument as exc:
-            return self._error(seq, "y", str(exc))
+            return self._error(seq, "t" if str(exc).startswith("t = ") else "y", str(exc))
         self.stats.measurements += 1
         self.stats.step_seconds.append(self.controller.last_seconds)
         return encode({"type": "input", "seq": seq, "k": self.controller.k - 1, "u": u.tolist(),
@@ -157,9 +165,29 @@ class ControllerServer:
         return encode({"type": "error", "seq": seq, "field": name, "message": message})
 
 
-def serve(server: ControllerServer, endpoint: str = "tcp://127.0.0.1:5555", *,
+def bind(endpoint: str = "tcp://127.0.0.1:5555"):
+    """A REP socket bound at ``endpoint``; a busy or bad endpoint raises InvalidArgument (one sentence).
+
+    Returns
+    -------
+    zmq.Socket
+    """
+    import zmq
+
+    sock = zmq.Context.instance().socket(zmq.REP)
+    sock.setsockopt(zmq.LINGER, 0)
+    try:
+        sock.bind(endpoint)
+    except zmq.ZMQError as exc:
+        sock.close()
+        raise InvalidArgument(f"cannot listen at {endpoint}: {exc}") from None
+    return sock
+
+
+def serve(server: ControllerServer, endpoint="tcp://127.0.0.1:5555", *,
           stop: Callable[[], bool] = lambda: False, poll_ms: int = 50) -> None:
-    """Bind a REP socket at ``endpoint`` and answer requests until ``stop()`` is true (or Ctrl-C).
+    """Answer requests at ``endpoint`` (an address, or a socket from :func:`bind`) until ``stop()`` is
+    true (or Ctrl-C).
 
     Examples
     --------
@@ -168,14 +196,7 @@ def serve(server: ControllerServer, endpoint: str = "tcp://127.0.0.1:5555", *,
     """
     import zmq
 
-    ctx = zmq.Context.instance()
-    sock = ctx.socket(zmq.REP)
-    sock.setsockopt(zmq.LINGER, 0)
-    try:
-        sock.bind(endpoint)
-    except zmq.ZMQError as exc:
-        sock.close()
-        raise InvalidArgument(f"cannot listen at {endpoint}: {exc}") from None
+    sock = bind(endpoint) if isinstance(endpoint, str) else endpoint
     gc.freeze()  # the loaded libraries' objects out of the collector's way: no long collection mid-loop
     try:
         while not stop():
