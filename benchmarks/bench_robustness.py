@@ -13,6 +13,7 @@ Runs go through the pipeline into a store, so a second call reuses them.
 
     python benchmarks/bench_robustness.py [--store DIR] [--controllers lopinf:18:40,17,36]
         [--candidates study,kalman-periodic] [--workers 2]
+    python benchmarks/bench_robustness.py --report [--store DIR]   # the report set, the defaults
 
 Described in docs/design.md, "Controllers for the robot as built".
 """
@@ -33,7 +34,8 @@ from eelrom.store import ArtifactStore
 
 TUNING_TRIALS = [13, 20, 37]
 STUDY = ["control.observer=luenberger", "control.weights=study", "control.disturbance_gain=0.0",
-         "control.disturbance_model=constant", "control.max_spectral_radius=null", "control.back_off=false"]
+         "control.disturbance_model=constant", "control.max_spectral_radius=null", "control.back_off=false",
+         "control.guard_window=0"]
 CANDIDATES = {
     "study": STUDY,
     "luenberger+constant-0.3": ["control.observer=luenberger", "control.disturbance_gain=0.3"],
@@ -58,39 +60,69 @@ def tuning_plan(controllers: str, candidate: list[str]):
                             f"control.controllers=[{specs}]", *candidate])
 
 
+def rows(plan, store: ArtifactStore, candidate: str, experiment: str | None = None) -> list[tuple]:
+    """(controller, candidate, robot, {reference trial: e_r}) of the plan's complete feasible runs."""
+    out: dict[tuple, dict] = {}
+    jobs = stages.stage_jobs(plan, "control")["control"] if experiment is None else \
+        dict(stages.control_experiments(plan))[experiment]
+    for job in jobs:
+        if job.config["reference"]["kind"] != "feasible" or not store.exists(job.ref):
+            continue
+        c = job.config["controller"]
+        robot = job.config.get("plant", {}).get("name", "nominal")
+        out.setdefault((f"{c['method']} r={c['r']}", candidate, robot), {})[job.config["reference"]["trial"]] = \
+            float(store.open(job.ref).attrs["e_r"])
+    return [(*k, v) for k, v in out.items()]
+
+
+def print_table(table: list[tuple]) -> None:
+    trials = sorted({t for *_, v in table for t in v})
+    print(f"{'controller':<11} {'candidate':<26} {'robot':<20} " + " ".join(f"{'t' + str(t):>6}" for t in trials)
+          + f" {'mean':>6} {'worst':>6}")
+    for ctrl, cand, robot, v in table:
+        values = [v.get(t, np.nan) for t in trials]
+        print(f"{ctrl:<11} {cand:<26} {robot:<20} " + " ".join(f"{e:6.3f}" for e in values)
+              + f" {np.nanmean(values):6.3f} {np.nanmax(values):6.3f}")
+    by_cand: dict[tuple, list] = {}
+    for ctrl, cand, robot, v in table:
+        by_cand.setdefault((ctrl, cand), []).extend(v.values())
+    print("\nper controller and candidate, over every robot and reference:")
+    for (ctrl, cand), values in by_cand.items():
+        print(f"{ctrl:<11} {cand:<26} mean {np.nanmean(values):6.3f}  worst {np.nanmax(values):6.3f}  "
+              f"({len(values)} runs)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--store", default="eelrom-store")
     ap.add_argument("--controllers", default="lopinf:18:40,17,36",
                     help="method:r:trials, several separated by ';'")
     ap.add_argument("--candidates", default=",".join(CANDIDATES))
+    ap.add_argument("--report", action="store_true", help="instead: the robustness plan's robustness experiment "
+                    "(the test references and robots), run with the defaults, as the tuning set's table")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
     store = ArtifactStore(args.store)
     t0 = time.time()
-    table = {}
+    table = []
     with Executor("local" if args.workers > 1 else "sequential", workers=args.workers, quiet=True) as ex:
-        for name in args.candidates.split(","):
-            plan = tuning_plan(args.controllers, CANDIDATES[name])
+        if args.report:
+            plan = load_plan("robustness")
             for stage in ("mesh", "simulate", "train", "control"):
                 stages.run_stage(stage, plan, store, ex, quiet=True)
-            for job in stages.stage_jobs(plan, "control")["control"]:
-                c = job.config["controller"]
-                art = store.open(job.ref)
-                table.setdefault((f"{c['method']} r={c['r']}", name), {})[
-                    (job.config["reference"]["trial"], job.config.get("plant", {}).get("name", "nominal"))] = \
-                    float(art.attrs["e_r"])
-    plants = sorted({p for v in table.values() for _, p in v}, key=lambda p: (p != "nominal", p))
-    print(f"tuning set: feasible references of trials {TUNING_TRIALS} x robots {', '.join(plants)}")
+            table = rows(plan, store, "defaults", "robustness")
+            what = "report set: the robustness plan's feasible test references x configs/plants/robustness.yaml"
+        else:
+            for name in args.candidates.split(","):
+                plan = tuning_plan(args.controllers, CANDIDATES[name])
+                for stage in ("mesh", "simulate", "train", "control"):
+                    stages.run_stage(stage, plan, store, ex, quiet=True)
+                table += rows(plan, store, name)
+            what = f"tuning set: feasible references of trials {TUNING_TRIALS} x configs/plants/tuning.yaml"
+    print(what)
     print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores; store {args.store}; "
           f"{time.time() - t0:.0f} s\n")
-    head = f"{'controller':<12} {'candidate':<26} " + " ".join(f"{p[:12]:>12}" for p in plants)
-    print(head + f" {'mean':>7} {'worst':>7}")
-    for (ctrl, name), v in table.items():
-        per_plant = [np.mean([e for (t, p), e in v.items() if p == plant]) for plant in plants]
-        values = list(v.values())
-        print(f"{ctrl:<12} {name:<26} " + " ".join(f"{e:12.3f}" for e in per_plant)
-              + f" {np.mean(values):7.3f} {np.max(values):7.3f}")
+    print_table(table)
 
 
 if __name__ == "__main__":

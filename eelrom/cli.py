@@ -1,6 +1,6 @@
 """The ``eelrom`` command line: parses arguments, loads the plan, calls :mod:`eelrom.stages`.
 
-Every command works on a plan: the embedded quick plan unless ``--config`` names
+Every command works on a plan: the embedded quick plan unless PLAN (or ``--config``) names
 a plan file (``pipelines/*.yaml``) or a building block for that command's stage
 (``configs/<stage>/*.yaml``). ``--set key.path=value`` overrides one value; a key
 whose first part is not a plan section is relative to the command's stage.
@@ -29,7 +29,8 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 console = Console(stderr=True)
 out = Console()
 
-ConfigOpt = Annotated[Optional[Path], typer.Option("--config", "-c", help="plan or stage config YAML file")]
+ConfigOpt = Annotated[Optional[Path], typer.Option("--config", "-c", help="plan YAML or name (the same as PLAN)")]
+PlanArg = Annotated[Optional[Path], typer.Argument(help="plan YAML or name (default: the embedded quick plan)")]
 SetOpt = Annotated[Optional[list[str]], typer.Option("--set", "-s", help="override: key.path=value (repeatable)")]
 StoreOpt = Annotated[Path, typer.Option("--store", help="artifact store directory")]
 ForceOpt = Annotated[bool, typer.Option("--force", help="recompute artifacts that are already complete")]
@@ -105,11 +106,13 @@ def _print_mesh(plan: Plan, st: ArtifactStore) -> None:
 
 
 @app.command()
-def mesh(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
+def mesh(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+         force: ForceOpt = False,
          quiet: QuietOpt = False,
          preset: Annotated[Optional[str], typer.Option(help="tiny | quick | desktop | paper (configs/mesh/)")] = None,
          export: Annotated[Optional[Path], typer.Option(help="also write the mesh to this file (.vtu, .xdmf, .msh) via meshio")] = None):
     """Mesh the plan's robot: the parametric eel, or the robot file that mesh.robot names."""
+    config = plan_file or config
     sets = list(set or [])
     if preset:
         if not (package_data_dir("configs") / "mesh" / f"{preset}.yaml").is_file():
@@ -148,10 +151,12 @@ def _export_mesh(plan: Plan, st: ArtifactStore, path: Path) -> None:
 
 
 @app.command()
-def simulate(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
+def simulate(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+             force: ForceOpt = False,
              quiet: QuietOpt = False, executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None,
              trials: Annotated[Optional[str], typer.Option(help="comma-separated trial numbers (default: the plan's)")] = None):
     """Simulate the dataset trials of Table I with the full-order model."""
+    config = plan_file or config
     sets = list(set or [])
     if trials:
         sets.append(f"simulate.run_trials=[{trials}]")
@@ -159,12 +164,14 @@ def simulate(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEF
 
 
 @app.command()
-def train(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
+def train(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+          force: ForceOpt = False,
           quiet: QuietOpt = False, executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None,
           method: Annotated[Optional[str], typer.Option(help="train one ROM: lopinf | dmdc | era")] = None,
           r: Annotated[Optional[int], typer.Option("--r", help="ROM state dimension (with --method)")] = None,
           trials: Annotated[Optional[str], typer.Option(help="training trials, e.g. 40,17,36 (with --method)")] = None):
     """Train reduced-order models (LOpInf, DMDc, ERA/OKID): the plan's sweep, or one ROM with --method."""
+    config = plan_file or config
     from .stages import METHODS
 
     sets = list(set or [])
@@ -184,9 +191,11 @@ def train(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAUL
 
 
 @app.command()
-def estimate(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
+def estimate(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+             force: ForceOpt = False,
              quiet: QuietOpt = False, executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None):
     """Open- and closed-loop prediction error of every ROM on the trials it was not trained on."""
+    config = plan_file or config
     from . import stages
 
     _stage_command("estimate", config, set, store, force, quiet, executor, workers, scheduler)
@@ -213,12 +222,14 @@ def estimate(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEF
 
 
 @app.command()
-def control(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
+def control(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+            force: ForceOpt = False,
             quiet: QuietOpt = False, executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None,
             ref: Annotated[Optional[str], typer.Option(
                 "--ref", help="feasible | bio | physical (synthetic): the best-case controllers on these "
                 "references only, instead of the plan's experiments")] = None):
     """Reduced-order MPC of the full-order robot tracking centerline references."""
+    config = plan_file or config
     from . import stages
 
     sets = list(set or []) + ([f"control.reference={ref}", "control.experiments=[]"] if ref else [])
@@ -245,7 +256,7 @@ def control(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFA
 
 
 @app.command()
-def report(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+def report(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
            out_dir: Annotated[Path, typer.Option("--out", help="report directory")] = Path("report"),
            force: Annotated[bool, typer.Option("--force", help="delete the report directory first")] = False,
            markdown: Annotated[Optional[Path], typer.Option(
@@ -253,6 +264,7 @@ def report(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAU
                "Markdown to this file")] = None,
            quiet: QuietOpt = False):
     """Build the HTML report (index.html + figures) from the plan's complete artifacts."""
+    config = plan_file or config
     import shutil
 
     from .report.build import build_report
@@ -366,11 +378,11 @@ def verify(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
     from . import stages
 
     try:
-        st = _existing_store(store)
         refs = None
         if plan_file or config:
             plan = load_plan(plan_file or config, set)
             refs = [j.ref for jobs in stages.plan_jobs(plan).values() for j in jobs]
+        st = _existing_store(store)
         checked = [r for r in (st.complete_refs() if refs is None else refs) if st.exists(r)]
         bad = st.damaged(checked)
     except EelromError as exc:
@@ -415,7 +427,6 @@ def example(name: Annotated[str, typer.Argument(help="finger | eel | eel-sofa")]
         out.print(f"wrote {path}", highlight=False)
 
 
-PlanArg = Annotated[Optional[Path], typer.Argument(help="plan YAML or name (default: the embedded quick plan)")]
 RunOpt = Annotated[Optional[str], typer.Option("--run", help="the control run's key (or its first characters; "
                                                "eelrom status -a lists them)")]
 MethodOpt = Annotated[Optional[str], typer.Option("--method", help="choose the control run by its ROM's method")]
@@ -455,7 +466,7 @@ def _control_run(plan_file, set, store, run, method, r, trial):
 
 
 @app.command()
-def serve(plan_file: PlanArg = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, run: RunOpt = None,
+def serve(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, run: RunOpt = None,
           method: MethodOpt = None, r: ROpt = None, trial: TrialOpt = None,
           endpoint: EndpointOpt = "tcp://127.0.0.1:5555", token: TokenOpt = None,
           silence: Annotated[float, typer.Option(help="seconds without a measurement before the plant "
@@ -463,6 +474,7 @@ def serve(plan_file: PlanArg = None, set: SetOpt = None, store: StoreOpt = DEFAU
           cpu: CpuOpt = None, quiet: QuietOpt = False):
     """Serve a control run's controller (ROM, observer, MPC, reference) to a plant in another process:
     measurements in, inputs out, over ZeroMQ (docs/remote.md). Needs the run's ROM in the store."""
+    plan_file = plan_file or config
     from .remote.server import ControllerServer, bind, serve as serve_forever
     from .stages import deployed_controller
 
@@ -487,7 +499,7 @@ def serve(plan_file: PlanArg = None, set: SetOpt = None, store: StoreOpt = DEFAU
 
 
 @app.command()
-def plant(plan_file: PlanArg = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, run: RunOpt = None,
+def plant(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, run: RunOpt = None,
           method: MethodOpt = None, r: ROpt = None, trial: TrialOpt = None,
           endpoint: EndpointOpt = "tcp://127.0.0.1:5555", token: TokenOpt = None,
           steps: Annotated[Optional[int], typer.Option(help="ticks to run (default: the run's steps)")] = None,
@@ -498,6 +510,7 @@ def plant(plan_file: PlanArg = None, set: SetOpt = None, store: StoreOpt = DEFAU
           cpu: CpuOpt = None, quiet: QuietOpt = False):
     """Run a control run's FEM robot as a plant in real time against `eelrom serve`: outputs out,
     inputs in, with the round trip and every missed deadline recorded."""
+    plan_file = plan_file or config
     from .remote.client import Client
     from .remote.plant import run_paced
     from .stages import measured_plant
@@ -525,10 +538,12 @@ def plant(plan_file: PlanArg = None, set: SetOpt = None, store: StoreOpt = DEFAU
 
 
 @app.command("import")
-def import_(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False,
+def import_(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+            force: ForceOpt = False,
             quiet: QuietOpt = False):
     """Read the plan's recorded trials (simulate.recorded: NPZ, HDF5 or CSV files) into trial artifacts,
     checked, so that train and estimate run on them (docs/recorded-data.md)."""
+    config = plan_file or config
     try:
         plan = load_plan(config, set)
         if not plan.simulate.recorded:
@@ -542,11 +557,13 @@ def import_(config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFA
 @app.command()
 def export(out_file: Annotated[Path, typer.Argument(help="file to write: .npz, .h5, .csv (a recording) or "
                                                    ".xdmf (a trial's deforming mesh)")],
-           config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+           plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None,
+           store: StoreOpt = DEFAULT_STORE,
            trial: Annotated[Optional[int], typer.Option(help="the dataset trial to write")] = None,
            run: RunOpt = None, quiet: QuietOpt = False):
     """Write a trial (--trial N) or a closed-loop run (--run KEY) in the formats eelrom import reads,
     or a trial's deforming mesh with its chamber pressures as an XDMF time series for ParaView."""
+    config = plan_file or config
     from . import stages
     from .stages.export import export_run, export_trial
 

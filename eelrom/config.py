@@ -528,10 +528,7 @@ class PlantConfig(Strict):
         """The input and measurement chain as :class:`eelrom.control.rig.RigModel`."""
         from .control.rig import RigModel
 
-        gain = self.input_gain if isinstance(self.input_gain, float) else tuple(self.input_gain)
-        return RigModel(input_gain=gain, regulator_lag=self.regulator_lag, input_delay=self.input_delay,
-                        measurement_delay=self.measurement_delay, noise_std=self.noise_std,
-                        noise_seed=self.noise_seed, measurement_period=self.measurement_period)
+        return self.to(RigModel)
 
 
 def _plant_set(v: Any) -> Any:
@@ -631,6 +628,10 @@ class ControlConfig(Strict):
                            "tenfold (at most four times) while the controller's own closed-loop prediction, its ROM "
                            "as the plant with its inputs 0, 1 or 2 steps late, tracks with e_r >= back_off_threshold "
                            "in any; the run records the factor")
+    guard_window: float = Field(0.3, ge=0, description="do no harm (eelrom.control.guard): while running, "
+                                "when the measured outputs over the last this many seconds are further from the "
+                                "reference than zero input would leave them, the input and rate weights grow "
+                                "tenfold; 0: no guard")
     back_off_threshold: float = Field(0.5, gt=0, description="the predicted e_r that makes a controller back off "
                                       "(1: no better than zero input)")
     plants: PlantSet = Field(

@@ -149,3 +149,13 @@ def test_plan_sections_give_the_robot_code_its_plain_settings():
     assert IntegratorConfig(dt=0.005, linear_solver="direct").params() == Integrator(dt=0.005, linear_solver="direct")
     d = TrialsConfig(schedule=[{"frequency": 0.5, "amplitude": [1.0, -1.0], "phase_deg": [0.0, 90.0]}]).params()
     assert d.schedule == (ScheduledTrial(frequency=0.5, amplitude=(1.0, -1.0), phase_deg=(0.0, 90.0)),)
+
+
+@pytest.mark.parametrize("command", ["mesh", "simulate", "train", "estimate", "control", "report", "import",
+                                     "run", "status", "verify", "serve", "plant"])
+def test_every_command_takes_the_plan_as_an_argument_and_as_c(command, tmp_path):
+    """One convention: `eelrom CMD PLAN` and `eelrom CMD -c PLAN` name the same plan for every command."""
+    for args in (["no-such-plan"], ["-c", "no-such-plan"]):
+        r = run_cli(command, *args, "--store", str(tmp_path / "s"))
+        assert r.returncode != 0 and "no-such-plan" in r.stderr, (command, args, r.stderr)
+        assert "unexpected extra argument" not in r.stderr and "No such option" not in r.stderr

@@ -158,7 +158,7 @@ def test_physical_runs_score_the_last_five_seconds_without_the_clamped_points(tr
     assert np.isnan(art.attrs["e_r_point"][:2]).all()  # the clamped head asks no motion: undefined
 
 
-def test_a_robot_as_built_changes_the_plant_and_never_the_controller(trained):
+def test_a_robot_as_built_changes_the_plant_and_never_the_controller(trained, tmp_path):
     """Two runs of one controller and reference, on the nominal robot and on one as built: the deployed
     controllers are the same object to the last bit, the perturbed run's plant differs (softer, lagging,
     noisy), and its artifact keeps what the controller measured beside the robot's true outputs."""
@@ -186,3 +186,13 @@ def test_a_robot_as_built_changes_the_plant_and_never_the_controller(trained):
     assert np.abs(m - y).max() > 0.5  # noise, hold and delay
     assert np.abs(rig.load("outputs") - nominal.load("outputs")).max() > 1e-3
     assert rig.attrs["plant"]["moduli_scale"] == 0.8 and nominal.attrs["plant"] == {"name": "nominal"}
+    # the report draws e_r per robot and controller, and the results page tabulates it
+    from eelrom.report.build import build_report
+    from eelrom.report.markdown import results_markdown
+
+    page = build_report(plan, store, tmp_path / "report").read_text()
+    assert "the robot as built" in page and (tmp_path / "report" / "figures" / "feasible_plants.png").is_file()
+    md = results_markdown(plan, store)
+    rows = [line for line in md.splitlines() if line.startswith("| rig |") or line.startswith("| nominal |")]
+    assert len(rows) == 2 and "## The robot as built" in md
+    assert f"{rig.attrs['e_r']:.3f}" in rows[1] and f"{nominal.attrs['e_r']:.3f}" in rows[0]

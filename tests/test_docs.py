@@ -18,6 +18,9 @@ def test_the_readme_library_example_runs_and_plans_within_the_bound():
     assert plan.shape == (2, 50) and np.abs(plan).max() <= 1.0 + 1e-12
     assert np.allclose(scope["rom"].simulate(scope["u"]), scope["y"], atol=1e-8)  # ERA recovers the plant
     assert scope["u_0"].shape == (2,) and np.abs(scope["u_0"]).max() <= 1.0 + 1e-12
+    log = scope["log"]
+    assert log.outputs.shape == (4, 41) and np.isfinite(log.outputs).all() and log.inputs.shape == (2, 40)
+    assert not np.array_equal(log.measurements, log.outputs)  # the rig's noise and nothing else
 
 
 def test_links_in_the_readme_and_docs_resolve():

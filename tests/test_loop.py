@@ -133,3 +133,36 @@ def test_study_code_loop_timing_follows_its_recursions():
     applied = run_closed_loop(LinearPlant(rom, x0=0.1 * np.ones(6)),
                               Controller(controller(), gain, ref, observer_timing="current"), steps)
     assert np.abs(applied.inputs - log.inputs).max() > 1e-3
+
+
+def test_the_harm_guard_backs_off_a_controller_whose_model_is_wrong_and_leaves_a_good_one_alone():
+    # the plant's inputs act with the opposite sign of the ROM's: tracking drives the outputs away
+    from eelrom.control.guard import HarmGuard
+
+    rom = plant_rom(4)
+    wrong = LinearROM(rom.A, -rom.B, rom.C, rom.D, rom.dt)
+    steps, horizon = 300, 20
+    t = np.arange(steps + horizon + 1) * 0.01
+    ref = rom.simulate(antagonistic_map(6) @ (0.3 * np.stack([np.sin(2 * np.pi * t + ph) for ph in (0, 1, 2)])))
+
+    def mpc_of(factor):
+        return MPC(rom, horizon=horizon, output_weights=np.ones(40), input_weight=1e-3 * factor,
+                   rate_weight=1e-3 * factor, u_max=1.0)
+
+    def run(plant_rom, guarded):
+        guard = HarmGuard(np.ones(40), window=20) if guarded else None
+        ctl = Controller(mpc_of(1.0), luenberger_gain(rom), ref, guard=guard, backed_off=mpc_of)
+        log = run_closed_loop(LinearPlant(plant_rom), ctl, steps)
+        return tracking_error(ref[:, : steps + 1], log.outputs), ctl, log
+
+    harm, _, _ = run(wrong, False)
+    guarded, ctl, log = run(wrong, True)
+    # larger weights cannot mend a sign error: the harm grows severe and the guard stops the controller
+    assert harm > 1.0 and guarded < 0.5 * harm and ctl.guard.stopped and ctl.guard.events >= 1, (harm, guarded)
+    late = slice(steps - 30, steps + 1)
+    assert not log.inputs[:, -30:].any()  # zero pressure once stopped
+    assert tracking_error(ref[:, late], log.outputs[:, late]) < 1.05  # the robot relaxes: no worse than nothing
+    good, ctl, _ = run(rom, True)
+    assert good < 0.05 and ctl.guard.events == 0
+    with pytest.raises(InvalidArgument, match="backed_off"):
+        Controller(mpc_of(1.0), luenberger_gain(rom), ref, guard=HarmGuard(np.ones(40), window=30))

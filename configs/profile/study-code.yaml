@@ -14,3 +14,4 @@ control:
   weights: study
   max_spectral_radius: null
   back_off: false
+  guard_window: 0.0

@@ -18,11 +18,13 @@ horizon (offset-free MPC, predictor timing only). With g = 0, ``d^`` stays 0.
 from __future__ import annotations
 
 import time
+from typing import Callable
 
 import numpy as np
 
 from ..errors import InvalidArgument
 from .disturbance import OutputDisturbance, joint_error_radius
+from .guard import HarmGuard
 from .mpc import MPC
 
 
@@ -41,6 +43,9 @@ class Controller:
     previous_input : ``"applied"`` (each solve's ``u_{-1}`` is the last applied input) or
         ``"zero"`` (the study's loop)
     observer_timing : ``"predictor"`` or ``"current"`` (above)
+    guard : a :class:`~eelrom.control.guard.HarmGuard` watching the measurements; None: none
+    backed_off : ``backed_off(factor)`` gives the MPC with input and rate weights ``factor`` times
+        larger, which the guard switches to (needed with a guard)
 
     Attributes
     ----------
@@ -67,7 +72,8 @@ class Controller:
 
     def __init__(self, mpc: MPC, gain: np.ndarray, reference: np.ndarray, *, output_offset=None,
                  disturbance: OutputDisturbance | None = None, previous_input: str = "applied",
-                 observer_timing: str = "predictor"):
+                 observer_timing: str = "predictor", guard: HarmGuard | None = None,
+                 backed_off: Callable[[float], MPC] | None = None):
         rom = mpc.rom
         if previous_input not in ("applied", "zero") or observer_timing not in ("predictor", "current"):
             raise InvalidArgument(f"previous_input {previous_input!r} / observer_timing {observer_timing!r} unknown")
@@ -86,6 +92,9 @@ class Controller:
                                   f"error dynamics have spectral radius {radius:.4g}); design them jointly "
                                   "(control.observer: kalman) or lower control.disturbance_gain")
         self.disturbance, self.previous_input = disturbance, previous_input
+        if guard is not None and guard.window and backed_off is None:
+            raise InvalidArgument("a harm guard needs backed_off, the MPC with larger weights")
+        self.guard, self._backed_off, self._nominal_mpc = guard, backed_off, mpc
         self.current = observer_timing == "current"
         self._a_lc, self._b_ld = rom.A - self.gain @ rom.C, rom.B - self.gain @ rom.D
         self.reset()
@@ -94,6 +103,11 @@ class Controller:
     def dt(self) -> float:
         """The control period (s), the ROM's sampling time."""
         return float(self.rom.dt)
+
+    @property
+    def qp_failures(self) -> int:
+        """QP failures since the last :meth:`reset`, over every MPC the guard switched to."""
+        return self._earlier_failures + self.mpc.stats.failures
 
     @property
     def safe_input(self) -> np.ndarray:
@@ -118,6 +132,10 @@ class Controller:
         self._seed = np.zeros(rom.r)  # predictor: x^_k before y_k; current: x^_{k-1}
         self._u_prev = np.zeros(rom.m)
         self.disturbance.reset()
+        if self.guard is not None:
+            self.guard.reset()
+            self.mpc = self._nominal_mpc
+        self._earlier_failures = 0
         self._started = False
         self.last_seconds, self.last_solved = 0.0, True
         self.mpc.reset()
@@ -165,6 +183,15 @@ class Controller:
             return self._seed.copy()
         return self._a_lc @ self._seed + self._b_ld @ self._u_prev + self.gain @ (np.asarray(y, float)
                                                                                    - self.output_offset)
+
+    def _watch(self, y: np.ndarray) -> None:
+        """Give the guard step k's centered outputs; on harm, larger weights and a fresh disturbance."""
+        if self.guard is None or not self.guard.observe(y, self.reference[:, min(self.k, self.reference.shape[1] - 1)]):
+            return
+        if not self.guard.stopped:
+            self._earlier_failures += self.mpc.stats.failures
+            self.mpc = self._backed_off(self.guard.factor)
+        self.disturbance.reset()
 
     def step_of(self, t: float) -> int:
         """The step ``round(t / dt)`` of a plant's time ``t`` (s); InvalidArgument, naming ``t``, for a
@@ -217,12 +244,11 @@ class Controller:
         if not np.isfinite(y).all():
             raise InvalidArgument(f"y has {int((~np.isfinite(y)).sum())} non-finite values (first at index "
                                   f"{int(np.flatnonzero(~np.isfinite(y))[0])})")
-        if t is not None:
-            k = self.step_of(t)
+        k = self.k if t is None else self.step_of(t)
         t0 = time.perf_counter()
-        if t is not None:
-            self.k = k
+        self.k = k
         rom, y = self.rom, y - self.output_offset
+        self._watch(y)
         if self.current:  # the innovation of y_k against the previous estimate
             prev = self._a_lc @ self._seed + self._b_ld @ self._u_prev if self._started else 0.0
             self.estimate = prev + self.gain @ y
@@ -230,9 +256,12 @@ class Controller:
             self.estimate = self._seed
         failures = self.mpc.stats.failures
         d = self.disturbance.current
-        plan = self.mpc.solve(self.estimate, self.window(self.k) - self.disturbance.window(self.mpc.T),
-                              self._u_prev if self.previous_input == "applied" else np.zeros(rom.m))
-        u = plan[:, 0].copy()
+        if self.guard is not None and self.guard.stopped:  # harm at the largest weights: zero pressure
+            u = self.safe_input
+        else:
+            plan = self.mpc.solve(self.estimate, self.window(self.k) - self.disturbance.window(self.mpc.T),
+                                  self._u_prev if self.previous_input == "applied" else np.zeros(rom.m))
+            u = plan[:, 0].copy()
         self.last_solved = self.mpc.stats.failures == failures
         if self.disturbance.active:
             self.disturbance.update(y - d - rom.C @ self.estimate - rom.D @ u)

@@ -120,8 +120,13 @@ class ControlProblem:
 
     def controller(self, mpc_cfg: dict, output_offset=None, weights_factor: float = 1.0):
         """The :class:`~eelrom.control.Controller` of ``mpc_cfg`` on this ROM: observer gain, MPC,
-        disturbance model and reference. ``output_offset`` (p,) is subtracted from every measurement
-        (None: the plant sends centered outputs).
+        disturbance model, harm guard and reference. ``output_offset`` (p,) is subtracted from every
+        measurement (None: the plant sends centered outputs); ``weights_factor`` multiplies the input and
+        rate weights.
+
+        Returns
+        -------
+        Controller
 
         Raises
         ------
@@ -129,28 +134,46 @@ class ControlProblem:
             When this ROM gives no controller (the message says why).
         """
         from ..control import MPC, Controller
+        from ..control.guard import HarmGuard
+
+        def mpc_of(factor: float) -> MPC:
+            return MPC(self.rom, horizon=mpc_cfg["horizon"], output_weights=self.weights,
+                       input_weight=self.input_weight * factor, rate_weight=self.rate_weight * factor,
+                       u_max=self.u_max, input_pairs=self.input_pairs, u_min=self.input_lower)
+
+        steps = int(round(mpc_cfg["guard_window"] / self.rom.dt))
+        # a step's reference energy counts as at least a tenth of the reference's mean
+        floor = 0.1 * float(np.mean(self.weights @ self.reference ** 2))
+        guard = HarmGuard(self.weights, steps, floor=floor) if steps else None
+        gain, disturbance = self.estimator(mpc_cfg)
+        return Controller(mpc_of(weights_factor), gain, self.reference, output_offset=output_offset,
+                          disturbance=disturbance, previous_input=mpc_cfg["previous_input"],
+                          observer_timing=mpc_cfg["observer_timing"], guard=guard,
+                          backed_off=lambda f: mpc_of(weights_factor * f))
+
+    def estimator(self, mpc_cfg: dict):
+        """The observer gain and the output-disturbance model of ``mpc_cfg``: the Luenberger gain beside
+        the disturbance's own gain, or both from one Kalman predictor.
+
+        Returns
+        -------
+        (gain (r, p), OutputDisturbance)
+        """
         from ..control.disturbance import OutputDisturbance, joint_kalman_gains, reference_frequency
         from ..estimation import luenberger_gain
         from ..estimation.observer import default_poles
 
-        gain = luenberger_gain(self.rom, default_poles(self.rom.r, *mpc_cfg["poles"]))
-        mpc = MPC(self.rom, horizon=mpc_cfg["horizon"], output_weights=self.weights,
-                  input_weight=self.input_weight * weights_factor, rate_weight=self.rate_weight * weights_factor,
-                  u_max=self.u_max,
-                  input_pairs=self.input_pairs, u_min=self.input_lower)
         frequency = None
         if mpc_cfg["disturbance_model"] == "periodic":
             frequency = reference_frequency(self.reference[self.weights > 0], self.rom.dt)
+        if mpc_cfg["observer"] == "luenberger":
+            gain = luenberger_gain(self.rom, default_poles(self.rom.r, *mpc_cfg["poles"]))
+            return gain, OutputDisturbance(self.rom.p, mpc_cfg["disturbance_gain"], frequency, self.rom.dt)
         noise = mpc_cfg["kalman"]
-        kalman = mpc_cfg["observer"] == "kalman"
-        disturbance = OutputDisturbance(self.rom.p, 0.0 if kalman else mpc_cfg["disturbance_gain"], frequency,
-                                        self.rom.dt, decay=noise["decay"] if kalman else 1.0)
-        if kalman:
-            gain = joint_kalman_gains(self.rom, disturbance, noise["input_noise"] * self.u_max,
-                                      noise["disturbance_noise"], noise["measurement_noise"])[0]
-        return Controller(mpc, gain, self.reference, output_offset=output_offset, disturbance=disturbance,
-                          previous_input=mpc_cfg["previous_input"], observer_timing=mpc_cfg["observer_timing"])
-
+        disturbance = OutputDisturbance(self.rom.p, 0.0, frequency, self.rom.dt, decay=noise["decay"])
+        gain = joint_kalman_gains(self.rom, disturbance, noise["input_noise"] * self.u_max,
+                                  noise["disturbance_noise"], noise["measurement_noise"])[0]
+        return gain, disturbance
 
     def backed_off_controller(self, mpc_cfg: dict, output_offset=None):
         """:meth:`controller`, with input and rate weights raised tenfold (at most four times) while the
@@ -373,7 +396,10 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
         w.write("estimates", logd.estimates, ("state", "time"))
         w.write("solve_seconds", logd.solve_seconds, ("step",))
         w.write("status", logd.status, ("step",))
-        w.attrs.update({**metrics, "failures": int(mpc.stats.failures), "synthetic_reference": spec["kind"] == "physical",
+        guard = controller.guard
+        w.attrs.update({**metrics, "failures": int(controller.qp_failures),
+                        "guard_backoffs": guard.events if guard else 0,
+                        "guard_factor": guard.factor if guard else 1.0, "synthetic_reference": spec["kind"] == "physical",
                         "controller": cfg["controller"], "reference_spec": spec, "u_max": u_max,
                         "weights": {"output": problem.weights.tolist(), "input": problem.input_weight,
                                     "rate": problem.rate_weight}, **backed, **problem.notes,

@@ -31,4 +31,4 @@ control:
     - {method: era, r: 4, trials: [3, 1]}
   horizon: 100
   tracked_axis: z
-  output_weight: 200            # c_z: the study's 0.6 is for the eel's tens of mm; the finger moves 1.5 mm
+  # weights relative to the training outputs' spread and to u_max (control.weights: relative), as for the eel

@@ -1,0 +1,84 @@
+"""Do no harm: a controller that tracks worse than zero input backs off while it runs.
+
+A controller's own predictions cannot see a ROM's structural errors (dynamics it does not
+have), and on the robot as built such a controller can drive the outputs further from the
+reference than doing nothing would. :class:`HarmGuard` watches what the controller measures:
+over a sliding window of ``window`` steps it compares the weighted tracking error
+``sum |y_k - y*_k|^2_W`` with the weighted reference ``sum |y*_k|^2_W``, what zero input would
+leave. When the first exceeds the second the controller backs off: its input and rate
+weights become ``factor`` times larger (tenfold each time, up to ``max_factor``) and its
+disturbance estimate restarts; harm at ``max_factor``, or severe harm at any factor (an
+error energy ``severe`` times the reference's: twice as far as doing nothing at 4), stops
+it, and the robot gets the safe input (zero pressure) from then on. After a back-off the guard lets ``window`` steps pass
+(the robot returning from where the harm took it) and then judges the next ``window``, so
+each step of ``factor`` is judged on its own.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+
+class HarmGuard:
+    """The sliding comparison of the module docstring.
+
+    Parameters
+    ----------
+    weights : (p,) output weights W
+    window : steps compared; 0 switches the guard off
+    max_factor : the largest factor on the input and rate weights
+    severe : the ratio of error to reference energy that stops the controller at once
+    floor : the least reference energy a step counts with, so that the still start of a reference
+        (y* near 0, where any error looks large beside it) is no harm
+
+    Examples
+    --------
+    >>> g = HarmGuard(np.ones(1), window=3)
+    >>> [g.observe(np.array([2.0]), np.array([1.0])) for _ in range(4)]  # |y - y*| = |y*|: no harm yet
+    [False, False, False, False]
+    >>> [g.observe(np.array([2.5]), np.array([1.0])) for _ in range(3)]  # 1.5 times as far as doing nothing
+    [True, False, False]
+    >>> [g.observe(np.array([2.5]), np.array([1.0])) for _ in range(4)]  # 3 steps of grace, then 3 judged
+    [False, False, False, True]
+    >>> g.factor, g.events
+    (100.0, 2)
+    """
+
+    def __init__(self, weights: np.ndarray, window: int, max_factor: float = 1e4, severe: float = 4.0,
+                 floor: float = 0.0):
+        self.weights, self.window, self.max_factor = np.asarray(weights, float), int(window), float(max_factor)
+        self.severe, self.floor = float(severe), float(floor)
+        self.reset()
+
+    def reset(self) -> None:
+        """Factor 1, an empty window."""
+        self.factor, self.events, self.stopped, self._grace = 1.0, 0, False, 0
+        self._err, self._ref = deque(maxlen=max(self.window, 1)), deque(maxlen=max(self.window, 1))
+
+    def observe(self, y: np.ndarray, reference: np.ndarray) -> bool:
+        """Take step k's centered measurement ``y`` (p,) and reference ``y*_k`` (p,).
+
+        Returns
+        -------
+        bool
+            True when the controller must back off now (``factor`` raised, or ``stopped``).
+        """
+        if self.window <= 0 or self.stopped:
+            return False
+        if self._grace:
+            self._grace -= 1
+            return False
+        self._err.append(float(self.weights @ (y - reference) ** 2))
+        self._ref.append(max(float(self.weights @ reference ** 2), self.floor))
+        if len(self._err) < self.window or sum(self._err) <= sum(self._ref):
+            return False
+        if self.factor >= self.max_factor or sum(self._err) > self.severe * sum(self._ref):
+            self.stopped = True
+        self.factor = min(10.0 * self.factor, self.max_factor)
+        self.events += 1
+        self._err.clear()
+        self._ref.clear()
+        self._grace = self.window
+        return True
