@@ -13,7 +13,7 @@ Runs go through the pipeline into a store, so a second call reuses them.
 
     python benchmarks/bench_robustness.py [--store DIR] [--controllers lopinf:18:40,17,36]
         [--candidates study,kalman-periodic] [--workers 2]
-    python benchmarks/bench_robustness.py --report [--store DIR]   # the report set, the defaults
+    python benchmarks/bench_robustness.py --report [--store DIR]   # the report set: eelrom run robustness first
 
 Described in docs/design.md, "Controllers for the robot as built".
 """
@@ -98,20 +98,21 @@ def main() -> None:
     ap.add_argument("--controllers", default="lopinf:18:40,17,36",
                     help="method:r:trials, several separated by ';'")
     ap.add_argument("--candidates", default=",".join(CANDIDATES))
-    ap.add_argument("--report", action="store_true", help="instead: the robustness plan's robustness experiment "
-                    "(the test references and robots), run with the defaults, as the tuning set's table")
+    ap.add_argument("--report", action="store_true", help="instead: the complete runs of the robustness plan's "
+                    "robustness experiment (the test references and robots, the defaults), as the tuning set's table")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
     store = ArtifactStore(args.store)
     t0 = time.time()
     table = []
     with Executor("local" if args.workers > 1 else "sequential", workers=args.workers, quiet=True) as ex:
-        if args.report:
+        if args.report:  # what `eelrom run robustness` has made so far
             plan = load_plan("robustness")
-            for stage in ("mesh", "simulate", "train", "control"):
-                stages.run_stage(stage, plan, store, ex, quiet=True)
             table = rows(plan, store, "defaults", "robustness")
-            what = "report set: the robustness plan's feasible test references x configs/plants/robustness.yaml"
+            planned = len(dict(stages.control_experiments(plan))["robustness"])
+            done = sum(len(v) for *_, v in table)
+            what = (f"report set: the robustness plan's feasible test references x configs/plants/robustness.yaml; "
+                    f"{done} of its {planned} runs complete")
         else:
             for name in args.candidates.split(","):
                 plan = tuning_plan(args.controllers, CANDIDATES[name])

@@ -632,7 +632,7 @@ class ControlConfig(Strict):
                                 "when the measured outputs over the last this many seconds are further from the "
                                 "reference than zero input would leave them, the input and rate weights grow "
                                 "tenfold; 0: no guard")
-    back_off_threshold: float = Field(0.5, gt=0, description="the predicted e_r that makes a controller back off "
+    back_off_threshold: float = Field(1.0, gt=0, description="the predicted e_r that makes a controller back off "
                                       "(1: no better than zero input)")
     plants: PlantSet = Field(
         default=[PlantConfig()], description="the robots every controller runs against: the nominal one, "

@@ -79,9 +79,11 @@ def robustness_table(plan: Plan, store: ArtifactStore) -> str:
             continue
         results = plant_results(store, jobs)
         plants = list(next(iter(results.values())))
-        rows = [[p] + [_fmt(results[c][p]) for c in results] for p in plants]
+        rows = [[p] + [f"{_fmt(results[c][p])} ({len(results[c][p])})" if results[c][p] else "not run"
+                       for c in results] for p in plants]
         kind = jobs[0].config["reference"]["kind"]
-        parts += [f"Experiment `{name}` ({kind} references; mean ± std over the references):", "",
+        parts += [f"Experiment `{name}` ({kind} references; mean ± std over the references, the number of complete "
+                  "runs in brackets):", "",
                   _md_table(["plant"] + list(results), rows), ""]
     return "\n".join(parts)
 

@@ -6,7 +6,7 @@ the fitted eigenvectors and moves every eigenvalue of modulus above ``max_radius
 that circle (``lambda -> max_radius lambda / |lambda|``, conjugate pairs alike, so ``A``
 stays real), which is the nearest point of the disc to each eigenvalue. With ``A`` and
 ``C`` fixed the outputs are linear in ``B`` and ``D``, so these are refitted by least squares
-on the training trials' output error (the trials start at rest, as the study's do):
+on the training trials' output error (the trials start at rest, as the study's do)::
 
     min_{B, D}  sum_trials sum_k |y_k - C sum_{j<k} A^{k-1-j} B u_j - D u_k|^2
 
