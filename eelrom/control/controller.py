@@ -8,11 +8,12 @@ study (:func:`eelrom.control.loop.run_closed_loop`) and ``eelrom serve`` step th
 
 Timing (``observer_timing``): ``"predictor"`` seeds step k with
 ``x^_k = A x^_{k-1} + B u_{k-1} + L (y_{k-1} - C x^_{k-1} - D u_{k-1})``, built from outputs up
-to ``k - 1``; ``"current"`` also uses ``y_k`` (the study's loop). With ``disturbance_gain``
-g > 0 an output disturbance is estimated from the residual ``y_k - d^_k - C x^_k - D u_k``
-(:mod:`eelrom.control.disturbance`: a constant, or with ``disturbance_frequency`` a constant
-and a sinusoid); the observer then works on ``y - d^`` and the MPC tracks ``y* - d^`` over its
-horizon (offset-free MPC, predictor timing only). With g = 0, ``d^`` stays 0.
+to ``k - 1``; ``"current"`` also uses ``y_k`` (the study's loop). With a ``disturbance``
+estimator (:mod:`eelrom.control.disturbance`: a constant, or a constant and a sinusoid) an
+output disturbance is estimated from the residual ``y_k - d^_k - C x^_k - D u_k``; the
+observer then works on ``y - d^`` and the MPC tracks ``y* - d^`` over its horizon (offset-free
+MPC, predictor timing only). With a ``guard`` (:mod:`eelrom.control.guard`) the controller
+backs off, or stops, when its measured tracking is worse than zero input.
 """
 
 from __future__ import annotations
