@@ -148,6 +148,20 @@ def test_a_trial_exports_as_an_xdmf_time_series_of_the_deforming_mesh(trained, t
     assert np.allclose(point_data["displacement"][: len(mesh.nodes)], last - mesh.nodes)
     tri_p = (mesh.chamber_inputs @ inputs[:, -1])[mesh.tri_chamber.astype(int)]
     assert np.allclose(cell_data["pressure"][1], tri_p) and t == pytest.approx(0.01 * (states.shape[1] - 1))
+    # a second export to the same name rewrites its own pair; no export writes over a file it was not named
+    again = run_cli("export", str(path), "-c", str(plan_path()), *sets(), "--store", str(store.root), "--trial", "40")
+    assert again.returncode == 0, again.stderr
+    recording = tmp_path / "t40.h5"
+    assert run_cli("export", str(recording), "-c", str(plan_path()), *sets(), "--store", str(store.root),
+                   "--trial", "40").returncode == 0
+    size = recording.stat().st_size
+    r = run_cli("export", str(tmp_path / "t40.xdmf"), "-c", str(plan_path()), *sets(), "--store", str(store.root),
+                "--trial", "40")
+    assert r.returncode == 1 and "t40.h5, which exists" in r.stderr and recording.stat().st_size == size
+    assert not (tmp_path / "t40.xdmf").exists()
+    r = run_cli("export", str(tmp_path / "trial40.h5"), "-c", str(plan_path()), *sets(), "--store",
+                str(store.root), "--trial", "40")
+    assert r.returncode == 1 and "would break that XDMF" in r.stderr
 
 
 def test_a_recorded_dataset_runs_end_to_end_and_era_recovers_its_system(tmp_path):

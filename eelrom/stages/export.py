@@ -14,6 +14,22 @@ from .jobs import Job
 from .testbench import load_mesh
 
 
+def refuse_to_overwrite_a_companion(path: Path) -> None:
+    """An XDMF's arrays go to the ``.h5`` beside it: never write over a file the user did not name.
+
+    Refuses an ``.xdmf`` whose ``.h5`` exists without that ``.xdmf`` (someone's recording), and an
+    ``.h5`` that an ``.xdmf`` beside it keeps its arrays in (writing it would break that XDMF).
+    """
+    path = Path(path)
+    h5, xdmf = path.with_suffix(".h5"), path.with_suffix(".xdmf")
+    if path.suffix.lower() == ".xdmf" and h5.exists() and not path.exists():
+        raise EelromError(f"{path.name} keeps its arrays in {h5.name}, which exists and is not that XDMF's: "
+                          f"name another file, or move {h5.name}")
+    if path.suffix.lower() in (".h5", ".hdf5") and xdmf.exists() and path.name in xdmf.read_text(errors="replace"):
+        raise EelromError(f"{xdmf.name} keeps its arrays in {path.name}: writing it would break that XDMF; "
+                          "name another file")
+
+
 def export_trial(store: ArtifactStore, job: Job, path: Path) -> Path:
     """Write a trial artifact as NPZ, HDF5 or CSV (states kept except in CSV), or its mesh as XDMF.
 
@@ -23,6 +39,7 @@ def export_trial(store: ArtifactStore, job: Job, path: Path) -> Path:
     -------
     Path
     """
+    refuse_to_overwrite_a_companion(path)
     art = store.open(job.ref)
     t = art.load("time")
     dt = float(t[1] - t[0])
@@ -46,6 +63,7 @@ def export_run(store: ArtifactStore, job: Job, path: Path) -> Path:
     """
     if Path(path).suffix.lower() == ".xdmf":
         raise EelromError("a closed-loop run records the outputs, not the FEM states; export a trial as .xdmf")
+    refuse_to_overwrite_a_companion(path)
     art = store.open(job.ref)
     if "inputs" not in art:
         raise EelromError(f"control run {job.ref.key} has no loop ({art.attrs.get('controller_error', 'no controller')})")
