@@ -549,6 +549,9 @@ def import_(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = N
         if not plan.simulate.recorded:
             raise ConfigError(f"plan '{plan.name}' simulates its trials (no simulate.recorded); eelrom simulate "
                               "makes them")
+        from .stages.jobs import recorded_shape
+
+        recorded_shape(plan)  # every file reads, with the same inputs and outputs, before any is written
     except EelromError as exc:
         _fail(exc)
     _stage_command("simulate", None, None, store, force, quiet, "sequential", None, None, plan=plan)

@@ -127,6 +127,29 @@ def test_import_of_a_bad_file_writes_nothing_and_exits_2(tmp_path):
     assert not list((tmp_path / "s").glob("simulate/*"))
 
 
+@pytest.mark.parametrize("case", ["outputs", "column"])
+def test_import_refuses_a_plan_with_one_bad_file_naming_it_and_writes_nothing(tmp_path, case):
+    rng = np.random.default_rng(1)
+    ext = ".npz" if case == "outputs" else ".csv"
+    files = [write_recording(tmp_path / f"t{i}{ext}", rng.standard_normal((2, 30)), rng.standard_normal((4, 30)), 0.01)
+             for i in range(2)]
+    odd = tmp_path / f"t2{ext}"
+    if case == "outputs":  # two outputs where the others have four
+        write_recording(odd, rng.standard_normal((2, 30)), rng.standard_normal((2, 30)), 0.01)
+    else:  # a column the plan names is missing
+        text = files[0].read_text().splitlines()
+        header = text[0].split(",")
+        keep = [i for i, h in enumerate(header) if h != "y3"]
+        odd.write_text("\n".join(",".join(row.split(",")[i] for i in keep) for row in text) + "\n")
+    entries = [{"file": str(f), **({"inputs": ["u0", "u1"], "outputs": ["y0", "y1", "y2", "y3"]}
+                                   if case == "column" else {})} for f in [*files, odd]]
+    (tmp_path / "p.yaml").write_text(yaml.safe_dump({"name": "rig", "simulate": {"recorded": entries}}))
+    r = run_cli("import", "-c", str(tmp_path / "p.yaml"), "--store", str(tmp_path / "s"))
+    assert r.returncode == 2 and f"t2{ext}" in r.stderr, r.stderr
+    assert ("2 outputs" in r.stderr) if case == "outputs" else ("y3" in r.stderr)
+    assert not list((tmp_path / "s").glob("simulate/*"))
+
+
 def test_a_trial_exports_as_an_xdmf_time_series_of_the_deforming_mesh(trained, tmp_path):
     import meshio
 

@@ -127,13 +127,22 @@ def _recorded_shape(entries: tuple, dt: float) -> tuple[int, int, bool]:
     from ..errors import RecordingError
     from ..recordings import read_recording
 
-    shapes = []
+    shapes, files = [], []
     for text, _ in entries:
         e = RecordedTrial.model_validate_json(text)
-        shapes.append(read_recording(e.file, dt, time=e.time, inputs=e.inputs, outputs=e.outputs,
-                                     nonuniform=e.nonuniform))
-    if len({d["inputs"].shape[0] for d in shapes}) > 1 or len({d["outputs"].shape[0] for d in shapes}) > 1:
-        raise RecordingError("simulate.recorded: the trials must have the same inputs and outputs (their counts differ)")
+        try:
+            shapes.append(read_recording(e.file, dt, time=e.time, inputs=e.inputs, outputs=e.outputs,
+                                         nonuniform=e.nonuniform))
+        except RecordingError as exc:
+            message = str(exc)
+            raise RecordingError(message if e.file in message else f"{e.file}: {message}") from None
+        files.append(e.file)
+    first = shapes[0]
+    for d, f in zip(shapes[1:], files[1:]):
+        if d["inputs"].shape[0] != first["inputs"].shape[0] or d["outputs"].shape[0] != first["outputs"].shape[0]:
+            raise RecordingError(f"simulate.recorded: {f} has {d['inputs'].shape[0]} inputs and {d['outputs'].shape[0]} "
+                                 f"outputs, {files[0]} {first['inputs'].shape[0]} and {first['outputs'].shape[0]}: "
+                                 "every trial must have the same")
     return (min(len(d["time"]) for d in shapes), shapes[0]["inputs"].shape[0],
             all(d["states"] is not None for d in shapes))
 
