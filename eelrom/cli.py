@@ -49,15 +49,15 @@ def _fail(exc: EelromError) -> None:
     raise typer.Exit(exc.exit_code)
 
 
-def _existing_store(store: Path, may_be_new: bool = False) -> ArtifactStore:
-    """The store at ``store``, a directory that exists (commands that only read); ``may_be_new``: a store
-    not made yet reads as empty (``status`` sizes a plan before it runs)."""
+def _existing_store(store: Path) -> ArtifactStore:
+    """The store at ``store``, a directory that exists (commands that only read)."""
     from .errors import StoreIOError
 
     path = Path(store)
-    if not path.exists() and not may_be_new:
-        raise StoreIOError(f"the store {path} does not exist; name the store of a run with --store")
-    if path.exists() and not path.is_dir():
+    if not path.exists():
+        raise StoreIOError(f"the store {path} does not exist: run the plan first, or name the store of a run "
+                           "with --store")
+    if not path.is_dir():
         raise StoreIOError(f"the store {path} is a file, not a directory; name a store directory with --store")
     return ArtifactStore(path)
 
@@ -323,7 +323,7 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
 
     try:
         plan = load_plan(plan_file or config, set)
-        st = _existing_store(store, may_be_new=True)
+        st = _existing_store(store)
         rows = stages.plan_status(plan, st)
         progress = None if quiet or artifacts else stages.stage_progress(plan, st)
     except EelromError as exc:
@@ -333,13 +333,14 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
     colors = {"complete": "green", "partial": "yellow", "missing": "red"}
     title = f"plan '{plan.name}' in {Path(store).resolve()}"
     if artifacts:
-        table = Table(title=title, caption="took: the job's wall time in one worker")
-        for col in ("stage", "key", "state", "took"):
+        table = Table(title=title, caption="took: the job's wall time in one worker; a control run is chosen "
+                      "by its key or by --method/--r/--trial (export, serve, plant)")
+        for col in ("stage", "key", "state", "took", "what"):
             table.add_column(col)
-        for stage, key, state in rows:
+        for stage, key, state, what in rows:
             took = format_duration(stages.job_seconds(st.open(ArtifactRef(stage, key), verify=False))) \
                 if state == "complete" else ""
-            table.add_row(stage, key, f"[{colors.get(state, 'magenta')}]{escape(state)}[/]", took)
+            table.add_row(stage, key, f"[{colors.get(state, 'magenta')}]{escape(state)}[/]", took, escape(what))
         out.print(table)
     elif progress is not None:
         workers = plan.execution.workers if plan.execution.executor == "local" else 1
@@ -360,8 +361,7 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
                           format_duration(p["total_seconds"]), "" if med is None else format_duration(med), left)
         out.print(table)
     counts = {s: sum(1 for r in rows if r[2] == s) for s in colors}
-    out.print(", ".join(f"{v} {k}" for k, v in counts.items())
-              + ("" if st.root.exists() else f" (the store {st.root} does not exist yet)"))
+    out.print(", ".join(f"{v} {k}" for k, v in counts.items()))
 
 
 @app.command()
@@ -401,30 +401,42 @@ def verify(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
         raise typer.Exit(1)
 
 
-EXAMPLES = ("finger", "eel", "eel-sofa")
+EXAMPLES = {"finger": "finger", "eel": "eel-cad", "eel-sofa": "eel-sofa"}  # name: its folder in examples/
 
 
 @app.command()
 def example(name: Annotated[str, typer.Argument(help="finger | eel | eel-sofa")],
-            out_dir: Annotated[Path, typer.Argument(help="directory to write, e.g. examples/finger/parts")],
+            out_dir: Annotated[Path, typer.Argument(help="directory to write, e.g. examples/finger")],
             preset: Annotated[str, typer.Option(help="eel: the mesh preset its robot file uses (configs/mesh/)")] = "quick"):
-    """Write an example robot's files: the finger's STEP parts (for examples/finger/robot.yaml), the
-    parametric eel as STEP parts with its robot file (eel), or as a volume mesh and chamber STLs (eel-sofa)."""
+    """Write an example robot and its plan into a folder: the finger's STEP parts with its robot file,
+    the parametric eel as STEP parts (eel) or as a volume mesh and chamber STLs (eel-sofa) with
+    theirs. `eelrom run DIR/plan.yaml` then runs it. A plan or robot file already there is kept."""
+    import shutil
+
     from .robot.examples import write_eel, write_finger, write_sofa
 
     if name not in EXAMPLES:
         _fail(ConfigError(f"example '{name}' does not exist ({', '.join(EXAMPLES)})"))
+    source = package_data_dir("examples") / EXAMPLES[name]
     try:
         if name == "finger":
-            written = write_finger(out_dir)
+            written = write_finger(out_dir / "parts")
         else:
             plan = load_plan(None, [f"mesh.base=mesh/{preset}"])
             robot = write_eel(plan.mesh.geometry.params(), plan.mesh.params(), out_dir / "cad" if name == "eel-sofa" else out_dir)
             written = [write_sofa(robot, out_dir) if name == "eel-sofa" else robot]
+        for src in sorted(source.glob("*.yaml")):
+            dst = out_dir / src.name
+            if dst.exists():
+                out.print(f"kept {dst} (it exists)", highlight=False)
+                continue
+            shutil.copyfile(src, dst)
+            written.append(dst)
     except EelromError as exc:
         _fail(exc)
     for path in written:
         out.print(f"wrote {path}", highlight=False)
+    out.print(f"run it: eelrom run {out_dir / 'plan.yaml'}", highlight=False)
 
 
 RunOpt = Annotated[Optional[str], typer.Option("--run", help="the control run's key (or its first characters; "
@@ -439,6 +451,8 @@ TokenOpt = Annotated[Optional[str], typer.Option("--token", envvar="EELROM_TOKEN
 
 
 CpuOpt = Annotated[Optional[int], typer.Option("--cpu", help="run on this CPU core alone (one thread)")]
+KeysOpt = Annotated[Optional[Path], typer.Option("--keys", help="CURVE key folder (eelrom serve --keygen DIR): "
+                                                 "encrypt, and answer only the plants whose keys it holds")]
 
 
 def _one_core(cpu: int | None) -> None:
@@ -461,36 +475,51 @@ def _control_run(plan_file, set, store, run, method, r, trial):
     from . import stages
 
     plan = load_plan(plan_file, set)
-    st = ArtifactStore(store)
+    st = _existing_store(store)
     return st, stages.select_control_run(plan, run, method, r, trial)
 
 
 @app.command()
 def serve(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, run: RunOpt = None,
           method: MethodOpt = None, r: ROpt = None, trial: TrialOpt = None,
-          endpoint: EndpointOpt = "tcp://127.0.0.1:5555", token: TokenOpt = None,
+          endpoint: EndpointOpt = "tcp://127.0.0.1:5555", token: TokenOpt = None, keys: KeysOpt = None,
+          keygen: Annotated[Optional[Path], typer.Option("--keygen", help="write a new server and plant key pair "
+                                                         "into this folder and exit")] = None,
+          insecure: Annotated[bool, typer.Option("--insecure", help="serve in plain text on an endpoint other "
+                                                 "machines can reach")] = False,
           silence: Annotated[float, typer.Option(help="seconds without a measurement before the plant "
                                                  "counts as silent")] = 0.5,
           cpu: CpuOpt = None, quiet: QuietOpt = False):
     """Serve a control run's controller (ROM, observer, MPC, reference) to a plant in another process:
-    measurements in, inputs out, over ZeroMQ (docs/remote.md). Needs the run's ROM in the store."""
+    measurements in, inputs out, over ZeroMQ (docs/remote.md). Needs the run's ROM in the store.
+    Beyond this machine it needs CURVE keys (--keys) or --insecure."""
     plan_file = plan_file or config
+    from .remote.security import check_endpoint, make_keys, server_keys
     from .remote.server import ControllerServer, bind, serve as serve_forever
     from .stages import deployed_controller
 
     server = None
     try:
+        if keygen is not None:
+            for path in make_keys(keygen):
+                out.print(f"wrote {path}", highlight=False)
+            out.print(f"the server uses --keys {keygen}; a plant needs client.key_secret and server.key "
+                      "(never give it server.key_secret)", highlight=False)
+            return
+        curve = None if keys is None else server_keys(keys)
+        check_endpoint(endpoint, curve, insecure)
         _one_core(cpu)
         st, job = _control_run(plan_file, set, store, run, method, r, trial)
         controller = deployed_controller(st, job)
         log = (lambda s: None) if quiet else (lambda s: console.print(s, highlight=False, soft_wrap=True))
         server = ControllerServer(controller, token=token, silence=silence, log=log)
-        endpoint = bind(endpoint)  # a busy port is one sentence before anything says "serving"
+        listener = bind(endpoint, curve, insecure)  # a busy port is one sentence before anything says "serving"
         if not quiet:
             c = job.config["controller"]
             console.print(f"serving {c['method']} r={c['r']} (run {job.ref.key}, T = {controller.mpc.T}, "
-                          f"dt = {controller.dt:g} s) at {endpoint.LAST_ENDPOINT.decode()}; Ctrl-C stops", highlight=False)
-        serve_forever(server, endpoint)
+                          f"dt = {controller.dt:g} s) at {listener.endpoint}"
+                          f"{' with CURVE keys' if curve else ''}; Ctrl-C stops", highlight=False)
+        serve_forever(server, listener)
     except EelromError as exc:
         _fail(exc)
     except KeyboardInterrupt:
@@ -501,7 +530,7 @@ def serve(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = Non
 @app.command()
 def plant(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, run: RunOpt = None,
           method: MethodOpt = None, r: ROpt = None, trial: TrialOpt = None,
-          endpoint: EndpointOpt = "tcp://127.0.0.1:5555", token: TokenOpt = None,
+          endpoint: EndpointOpt = "tcp://127.0.0.1:5555", token: TokenOpt = None, keys: KeysOpt = None,
           steps: Annotated[Optional[int], typer.Option(help="ticks to run (default: the run's steps)")] = None,
           pace: Annotated[bool, typer.Option(help="tick in real time at dt (--no-pace: back to back)")] = True,
           timeout: Annotated[float, typer.Option(help="seconds to wait for each input")] = 1.0,
@@ -519,7 +548,9 @@ def plant(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = Non
         _one_core(cpu)
         st, job = _control_run(plan_file, set, store, run, method, r, trial)
         fem, dt = measured_plant(st, job)
-        client = Client(endpoint, token=token, timeout=timeout)
+        from .remote.security import client_keys
+
+        client = Client(endpoint, token=token, timeout=timeout, keys=None if keys is None else client_keys(keys))
         record = run_paced(fem, client, steps or job.config["mpc"]["steps"], dt, pace=pace, connect_seconds=connect)
         client.close()
     except EelromError as exc:
@@ -562,25 +593,32 @@ def export(out_file: Annotated[Path, typer.Argument(help="file to write: .npz, .
                                                    ".xdmf (a trial's deforming mesh)")],
            plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None,
            store: StoreOpt = DEFAULT_STORE,
-           trial: Annotated[Optional[int], typer.Option(help="the dataset trial to write")] = None,
-           run: RunOpt = None, quiet: QuietOpt = False):
-    """Write a trial (--trial N) or a closed-loop run (--run KEY) in the formats eelrom import reads,
-    or a trial's deforming mesh with its chamber pressures as an XDMF time series for ParaView."""
+           trial: Annotated[Optional[int], typer.Option(help="the dataset trial to write; with a control run's "
+                                                        "--method or --r: its feasible reference's trial")] = None,
+           run: RunOpt = None, method: MethodOpt = None, r: ROpt = None,
+           rom: Annotated[bool, typer.Option("--rom", help="write the control run's ROM as its controller uses it "
+                                             "(NPZ: A, B, C, D, dt, output_offset)")] = False,
+           quiet: QuietOpt = False):
+    """Write a trial (--trial N) or a closed-loop run (--run KEY, or --method/--r/--trial) in the formats
+    eelrom import reads, with the run's reference; a run's ROM (--rom); or a trial's deforming mesh with
+    its chamber pressures as an XDMF time series for ParaView."""
     config = plan_file or config
     from . import stages
-    from .stages.export import export_run, export_trial
+    from .stages.export import export_controller_rom, export_run, export_trial
 
     try:
         plan = load_plan(config, set)
-        st = ArtifactStore(store)
-        if (trial is None) == (run is None):
-            raise ConfigError("give one of --trial N and --run KEY")
-        if trial is not None:
+        st = _existing_store(store)
+        a_run = run is not None or method is not None or r is not None or rom
+        if not a_run and trial is None:
+            raise ConfigError("give a trial (--trial N) or a control run (--run KEY, or --method/--r/--trial)")
+        if not a_run:
             if trial not in plan.simulate.trial_numbers:
                 raise ConfigError(f"trial {trial} is not in plan '{plan.name}''s dataset")
             path = export_trial(st, stages.trial_job(plan, trial), out_file)
         else:
-            path = export_run(st, stages.select_control_run(plan, run=run), out_file)
+            job = stages.select_control_run(plan, run, method, r, trial)
+            path = (export_controller_rom if rom else export_run)(st, job, out_file)
     except EelromError as exc:
         _fail(exc)
     if not quiet:

@@ -710,7 +710,7 @@ PLAN_KEYS = set(Plan.model_fields)
 
 
 def package_data_dir(kind: str) -> Path:
-    """The ``configs`` or ``pipelines`` directory: bundled in a wheel, else the repo's."""
+    """The ``configs``, ``pipelines`` or ``examples`` directory: bundled in a wheel, else the repo's."""
     bundled = Path(__file__).parent / "_bundled" / kind
     if bundled.is_dir():
         return bundled

@@ -172,11 +172,13 @@ def _read_csv(path: Path, time: str, inputs, outputs) -> dict:
 
 
 def write_recording(path: str | Path, inputs: np.ndarray, outputs: np.ndarray, dt: float,
-                    states: np.ndarray | None = None, input_names=None, output_names=None) -> Path:
+                    states: np.ndarray | None = None, input_names=None, output_names=None,
+                    reference: np.ndarray | None = None) -> Path:
     """Write a trial as NPZ, HDF5 or CSV (by the suffix); CSV drops the states.
 
-    CSV columns are ``time``, ``u0``.. and ``y0``.. unless named; numbers are written with 17
-    significant digits, so :func:`read_recording` gets the same doubles back.
+    CSV columns are ``time``, ``u0``.. and ``y0``.. unless named, then ``r0``.. for a closed loop's
+    ``reference`` (p, K); numbers are written with 17 significant digits, so :func:`read_recording`
+    gets the same doubles back.
 
     Returns
     -------
@@ -195,12 +197,17 @@ def write_recording(path: str | Path, inputs: np.ndarray, outputs: np.ndarray, d
     if fmt == "csv":
         names = ["time", *(input_names or [f"u{i}" for i in range(len(inputs))]),
                  *(output_names or [f"y{i}" for i in range(len(outputs))])]
-        table = np.column_stack([np.arange(k) * dt, inputs.T, outputs.T])
+        columns = [np.arange(k) * dt, inputs.T, outputs.T]
+        if reference is not None:
+            names += [f"r{i}" for i in range(len(reference))]
+            columns.append(reference.T)
+        table = np.column_stack(columns)
         np.savetxt(path, table, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
         return path
     arrays = {"inputs": inputs, "outputs": outputs, "dt": np.array(dt)}
-    if states is not None:
-        arrays["states"] = states
+    for name, a in (("states", states), ("reference", reference)):
+        if a is not None:
+            arrays[name] = a
     if fmt == "npz":
         np.savez(path, **arrays)
     else:

@@ -126,9 +126,10 @@ def test_feasible_runs_keep_the_horizon_inside_the_trial_by_default():
 def test_plan_names_and_control_ref_resolve_on_the_command_line(tmp_path):
     """`eelrom status paper` finds the bundled plan by name; `control --ref bio` replaces the experiments
     (on an empty store it stops at the first missing upstream, naming the command that makes it)."""
+    (tmp_path / "s").mkdir()
     r = run_cli("status", "paper", "--store", str(tmp_path / "s"), "--quiet")
     assert r.returncode == 0, r.stderr
-    assert "missing" in r.stdout and "0 complete" in r.stdout and "does not exist yet" in " ".join(r.stdout.split())
+    assert "missing" in r.stdout and "0 complete" in r.stdout
     r = run_cli("control", "-c", "tiny", "--ref", "bio", "--store", str(tmp_path / "s"), "--quiet")
     assert r.returncode == 1
     assert "does not exist" in r.stderr and "make it with `eelrom" in r.stderr

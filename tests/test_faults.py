@@ -209,7 +209,7 @@ def test_sigkill_mid_stage_leaves_only_a_temporary_that_no_stage_reads(tmp_path,
     code, _, _, store, ref = _signal_mid_trial(tmp_path, tiny_mesh_store, signal.SIGKILL)
     assert code == -signal.SIGKILL
     assert not store.exists(ref) and store.partial(ref)
-    status = {(s, k): st for s, k, st in stages.plan_status(load_plan(TINY, [LONG,
+    status = {(s, k): st for s, k, st, _ in stages.plan_status(load_plan(TINY, [LONG,
                                                                            "simulate.run_trials=[40]"]), store)}
     assert status[("simulate", ref.key)] == "partial"
     rerun_completes(store, ref)

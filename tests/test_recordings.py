@@ -4,6 +4,8 @@ that trains the same ROMs."""
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -166,11 +168,12 @@ def test_a_trial_exports_as_an_xdmf_time_series_of_the_deforming_mesh(trained, t
         points, cells = reader.read_points_cells()
         assert reader.num_steps == states.shape[1]
         t, point_data, cell_data = reader.read_data(states.shape[1] - 1)
-    assert {c.type for c in cells} == {"tetra", "triangle", "vertex"} and len(points) == len(mesh.nodes) + 20
+    assert {c.type for c in cells} == {"tetra", "triangle"} and len(points) == len(mesh.nodes)
     last = states[:, -1].reshape(-1, 3)
-    assert np.allclose(point_data["displacement"][: len(mesh.nodes)], last - mesh.nodes)
+    assert np.allclose(point_data["displacement"], last - mesh.nodes)
     tri_p = (mesh.chamber_inputs @ inputs[:, -1])[mesh.tri_chamber.astype(int)]
     assert np.allclose(cell_data["pressure"][1], tri_p) and t == pytest.approx(0.01 * (states.shape[1] - 1))
+    _read_with_vtk(path, mesh, states)
     # a second export to the same name rewrites its own pair; no export writes over a file it was not named
     again = run_cli("export", str(path), "-c", str(plan_path()), *sets(), "--store", str(store.root), "--trial", "40")
     assert again.returncode == 0, again.stderr
@@ -185,6 +188,35 @@ def test_a_trial_exports_as_an_xdmf_time_series_of_the_deforming_mesh(trained, t
     r = run_cli("export", str(tmp_path / "trial40.h5"), "-c", str(plan_path()), *sets(), "--store",
                 str(store.root), "--trial", "40")
     assert r.returncode == 1 and "would break that XDMF" in r.stderr
+
+
+def _read_with_vtk(path, mesh, states):
+    """ParaView's reader (VTK's vtkXdmfReader, in its own process: a file it cannot parse may crash
+    it) reads every step: the points, the cells and the last step's displacement."""
+    script = f"""
+import sys
+import numpy as np
+from vtkmodules.vtkIOXdmf2 import vtkXdmfReader
+from vtkmodules.util.numpy_support import vtk_to_numpy
+r = vtkXdmfReader()
+r.SetFileName({str(path)!r})
+r.UpdateInformation()
+steps = r.GetOutputInformation(0).Get(r.GetExecutive().TIME_STEPS())
+r.UpdateTimeStep(steps[-1])
+grid = r.GetOutputDataObject(0).GetBlock(0)  # the time series (block 1: meshio's static mesh it includes)
+np.savez(sys.argv[1], steps=np.asarray(steps), points=vtk_to_numpy(grid.GetPoints().GetData()),
+         cell_types=np.array([grid.GetCellType(i) for i in range(grid.GetNumberOfCells())]),
+         displacement=vtk_to_numpy(grid.GetPointData().GetArray("displacement")))
+"""
+    out = path.with_name("vtk.npz")
+    r = subprocess.run([sys.executable, "-c", script, str(out)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    got = np.load(out)
+    assert len(got["steps"]) == states.shape[1] and np.allclose(got["points"], mesh.nodes)
+    vtk_tetra, vtk_triangle = 10, 5
+    assert np.sum(got["cell_types"] == vtk_tetra) == len(mesh.tets)
+    assert np.sum(got["cell_types"] == vtk_triangle) == len(mesh.tris)
+    assert np.allclose(got["displacement"], states[:, -1].reshape(-1, 3) - mesh.nodes)
 
 
 def test_a_recorded_dataset_runs_end_to_end_and_era_recovers_its_system(tmp_path):

@@ -18,7 +18,7 @@ from conftest import ROOT, TRAIN_SETS, run_cli
 from eelrom.control import MPC, Controller
 from eelrom.remote.client import Client, NoReply
 from eelrom.remote.protocol import decode, encode
-from eelrom.remote.server import ControllerServer, serve
+from eelrom.remote.server import ControllerServer, bind, serve
 from eelrom.rom import LinearROM
 
 zmq = pytest.importorskip("zmq")
@@ -147,6 +147,50 @@ def test_a_client_without_the_token_is_refused():
         running.stop()
 
 
+def test_a_curve_encrypted_loop_answers_its_plant_and_no_one_else(tmp_path):
+    from eelrom.remote.security import CurveKeys, client_keys, make_keys, server_keys
+
+    assert run_cli("serve", "--keygen", str(tmp_path / "keys")).returncode == 0
+    again = run_cli("serve", "--keygen", str(tmp_path / "keys"))
+    assert again.returncode == 1 and "already holds" in again.stderr
+    assert len(again.stderr.strip().splitlines()) == 1
+    make_keys(tmp_path / "other")
+    endpoint = free_endpoint()
+    listener = bind(endpoint, server_keys(tmp_path / "keys"))
+    server = ControllerServer(toy_controller())
+    running = Running(server, listener)
+    ours, theirs = client_keys(tmp_path / "keys"), client_keys(tmp_path / "other")
+    try:
+        c = Client(endpoint, keys=ours, timeout=2.0)
+        assert c.hello()["type"] == "hello"
+        assert c.measure([0.0], 0.0, 0)["u"] == pytest.approx([0.25, -0.25])
+        c.close()
+        strangers = {"no keys": None, "an unknown plant key": CurveKeys(theirs.public, theirs.secret,
+                                                                        server_public=ours.server_public),
+                     "another server's key": CurveKeys(ours.public, ours.secret, server_public=theirs.server_public)}
+        for who, keys in strangers.items():
+            c = Client(endpoint, keys=keys, timeout=0.5)
+            with pytest.raises(NoReply):
+                c.measure([0.0], 0.01, 1)
+            c.close()
+        assert server.stats.measurements == 1 and server.stats.errors == 0  # nothing reached the controller
+        c = Client(endpoint, keys=ours, timeout=2.0)
+        assert c.measure([0.0], 0.01, 1)["type"] == "input"  # still serving its plant
+        c.close()
+    finally:
+        running.stop()
+
+
+def test_an_endpoint_beyond_this_machine_needs_keys_or_insecure(tmp_path):
+    from eelrom.errors import InvalidArgument
+
+    with pytest.raises(InvalidArgument, match="can be reached from other machines"):
+        bind("tcp://0.0.0.0:5555")
+    r = run_cli("serve", "tiny", "--endpoint", "tcp://0.0.0.0:5555", "--store", str(tmp_path))
+    assert r.returncode == 1 and "--keys DIR" in r.stderr and "--insecure" in r.stderr
+    assert len((r.stdout + r.stderr).strip().splitlines()) == 1
+
+
 def test_a_silent_plant_gets_the_safe_input_when_it_returns():
     endpoint = free_endpoint()
     lines: list[str] = []
@@ -232,3 +276,27 @@ def test_two_processes_over_loopback_reproduce_the_in_process_loop(trained, tmp_
     u_max = float(np.abs(in_process).max())
     assert u_max > 0 and np.abs(log["inputs"] - in_process).max() <= 1e-6 * u_max, err
     assert not log["missed"].any() and not log["safe"].any()
+    # what the client can get beside the inputs: the run named as status -a names it, its ROM, its reference
+    status = run_cli("status", str(ROOT / "pipelines" / "tiny.yaml"), *sets, "--store", str(root), "-a",
+                     env={"COLUMNS": "200"})
+    assert status.returncode == 0 and job.ref.key in status.stdout
+    row = " ".join(line for line in status.stdout.splitlines() if job.ref.key in line)
+    assert "lopinf r=2 on 40,17, trial 17" in " ".join(row.split()), status.stdout
+    pick = [str(ROOT / "pipelines" / "tiny.yaml"), *sets, "--store", str(root), "--method", "lopinf", "--r", "2",
+            "--trial", "17"]
+    assert run_cli("export", str(tmp_path / "rom.npz"), *pick, "--rom").returncode == 0
+    controller = stages.deployed_controller(st, job)
+    rom = LinearROM.load(tmp_path / "rom.npz")
+    for name, a in controller.rom.arrays().items():
+        assert np.array_equal(getattr(rom, name), a), name
+    assert rom.dt == controller.dt
+    assert np.array_equal(np.load(tmp_path / "rom.npz")["output_offset"], controller.output_offset)
+    assert run_cli("export", str(tmp_path / "run.h5"), *pick).returncode == 0
+    import h5py
+
+    art, rest = st.open(job.ref), st.open(job.upstream["dataset"]).load("neutral_output")[:, None]
+    with h5py.File(tmp_path / "run.h5") as f:
+        assert np.array_equal(f["inputs"][()], in_process)
+        k = in_process.shape[1]
+        assert np.allclose(f["reference"][()], art.load("reference")[:, :k] + rest)
+    assert ControllerServer(controller).hello()["steps"] == controller.reference.shape[1]

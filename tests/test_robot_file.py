@@ -53,10 +53,14 @@ CAVITY = {"c": ((10, -2, -2), (30, 2, 2))}
 def finger_parts(tmp_path_factory) -> Path:
     """The finger example's robot file with its STEP parts, as `eelrom example finger` writes them."""
     d = tmp_path_factory.mktemp("finger")
-    shutil.copy(FINGER / "robot.yaml", d / "robot.yaml")
-    shutil.copy(FINGER / "plan.yaml", d / "plan.yaml")
-    r = run_cli("example", "finger", str(d / "parts"))
+    r = run_cli("example", "finger", str(d))
     assert r.returncode == 0, r.stderr
+    for name in ("robot.yaml", "plan.yaml"):
+        assert (d / name).read_text() == (FINGER / name).read_text()
+    (d / "plan.yaml").write_text("name: edited\n")
+    again = run_cli("example", "finger", str(d))
+    assert again.returncode == 0 and "kept" in again.stdout and (d / "plan.yaml").read_text() == "name: edited\n"
+    shutil.copy(FINGER / "plan.yaml", d / "plan.yaml")
     return d
 
 
@@ -317,7 +321,8 @@ def test_the_eel_example_plans_run_on_the_tiny_mesh(example, tmp_path):
     work = tmp_path / folder
     r = run_cli("example", example, str(work), "--preset", "tiny")
     assert r.returncode == 0, r.stderr[-2000:]
-    plan = yaml.safe_load((ROOT / "examples" / folder / "plan.yaml").read_text())
+    assert (work / "plan.yaml").read_text() == (ROOT / "examples" / folder / "plan.yaml").read_text()
+    plan = yaml.safe_load((work / "plan.yaml").read_text())
     plan["simulate"]["steps"] = 150
     plan["simulate"]["trials"]["amplitude_high"] = 20.0  # the tiny mesh's smooth chambers: 3 deg at 25 kPa
     plan["train"] = {"lopinf": {"r": [6], "trial_sets": [[40, 17]]}, "dmdc": {"r": [6], "trial_sets": [[40, 17]]},

@@ -82,7 +82,7 @@ def test_sigkill_mid_write_leaves_nothing_complete_and_rerun_completes(tmp_path,
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not store.exists(ref)
-    status = dict(((stage, key), state) for stage, key, state in stages.plan_status(plan, store))
+    status = dict(((stage, key), state) for stage, key, state, _ in stages.plan_status(plan, store))
     assert status[("simulate", ref.key)] == "partial"
     assert store.progress(ref) is None, "a dead writer's progress is not reported as running"
     with pytest.raises(MissingArtifactError, match="incomplete"):
@@ -293,9 +293,9 @@ def test_a_store_that_is_a_file_is_one_sentence_and_rc_1(tmp_path, command):
     assert "is a file, not a directory" in r.stderr
 
 
-def test_verify_of_a_missing_store_fails_and_status_sizes_a_plan_not_run_yet(tmp_path):
-    r = run_cli("verify", "--store", str(tmp_path / "nowhere"))
-    assert r.returncode == 1 and "does not exist" in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    r = run_cli("status", TINY, "--store", str(tmp_path / "nowhere"), "--quiet")
-    assert r.returncode == 0 and "does not exist yet" in " ".join(r.stdout.split()) and "0 complete" in r.stdout
-    assert not (tmp_path / "nowhere").exists()  # reading a plan's status makes no store
+@pytest.mark.parametrize("command", ["verify", "status"])
+def test_a_missing_store_is_one_sentence_and_rc_1(tmp_path, command):
+    r = run_cli(command, TINY, "--store", str(tmp_path / "nowhere"))
+    assert r.returncode == 1 and "does not exist" in r.stderr, r.stdout + r.stderr
+    assert len((r.stdout + r.stderr).strip().splitlines()) == 1, r.stdout + r.stderr
+    assert not (tmp_path / "nowhere").exists()  # reading a store makes none

@@ -11,6 +11,7 @@ import time
 
 from ..errors import EelromError, InvalidArgument
 from .protocol import decode, encode
+from .security import CurveKeys, secure_client
 
 
 class NoReply(EelromError):
@@ -25,6 +26,8 @@ class Client:
     endpoint : e.g. ``tcp://127.0.0.1:5555``
     token : the server's shared token, if it requires one
     timeout : seconds to wait for each reply
+    keys : the plant's CURVE keys and the server's public key (:func:`~eelrom.remote.security.client_keys`),
+        for a server started with keys
 
     Examples
     --------
@@ -37,10 +40,10 @@ class Client:
     >>> client.close()
     """
 
-    def __init__(self, endpoint: str, token: str | None = None, timeout: float = 1.0):
+    def __init__(self, endpoint: str, token: str | None = None, timeout: float = 1.0, keys: CurveKeys | None = None):
         import zmq
 
-        self.endpoint, self.token, self.timeout = endpoint, token, float(timeout)
+        self.endpoint, self.token, self.timeout, self.keys = endpoint, token, float(timeout), keys
         self._zmq, self._ctx = zmq, zmq.Context.instance()
         self._sock = None
         self._connect()
@@ -51,6 +54,8 @@ class Client:
             self._sock.close()
         self._sock = self._ctx.socket(zmq.REQ)
         self._sock.setsockopt(zmq.LINGER, 0)
+        if self.keys is not None:
+            secure_client(self._sock, self.keys)
         try:
             self._sock.connect(self.endpoint)
         except zmq.ZMQError as exc:

@@ -8,7 +8,7 @@ Requests (plant to controller)::
 
 Replies::
 
-    {"type": "hello", "version": 1, "p": 40, "m": 6, "dt": 0.01, "horizon": 499, "u_max": 104.3}
+    {"type": "hello", "version": 1, "p": 40, "m": 6, "dt": 0.01, "horizon": 499, "u_max": 104.3, "steps": 1001}
     {"type": "input", "seq": 17, "k": 17, "u": [m floats], "safe": false, "step_ms": 0.61}
     {"type": "error", "seq": 17, "field": "y", "message": "..."}
 

@@ -8,7 +8,8 @@ restarts the controller at that measurement's time, since the estimate no longer
 robot. A ``hello`` restarts the controller at step 0, so a restarted plant begins afresh,
 unless a plant has sent a measurement within ``silence`` seconds: one plant per controller,
 and a second plant's ``hello`` is refused. A measurement's ``t`` outside the reference is
-refused, naming ``t``. A restarted server is found again by the client's reconnection.
+refused, naming ``t``. A restarted server is found again by the client's reconnection. With CURVE
+keys (:mod:`eelrom.remote.security`) every message is encrypted and only known plants are answered.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 from ..control.controller import Controller
 from ..errors import InvalidArgument
 from .protocol import VERSION, ProtocolError, check_request, decode, encode
+from .security import CurveKeys, KeyCheck, check_endpoint, secure_server
 
 
 @dataclass
@@ -82,7 +84,8 @@ class ControllerServer:
         self._silent = False
 
     def hello(self) -> dict:
-        """The reply to ``hello``: the protocol version and the controller's sizes.
+        """The reply to ``hello``: the protocol version, the controller's sizes and the reference's
+        length (``steps``: a measurement's ``t`` may be 0..(steps - 1) dt).
 
         Returns
         -------
@@ -90,7 +93,7 @@ class ControllerServer:
         """
         c = self.controller
         return {"type": "hello", "version": VERSION, "p": c.rom.p, "m": c.rom.m, "dt": c.dt,
-                "horizon": c.mpc.T, "u_max": c.mpc.u_max}
+                "horizon": c.mpc.T, "u_max": c.mpc.u_max, "steps": int(c.reference.shape[1])}
 
     def poll_silence(self, now: float | None = None) -> bool:
         """Report the plant silent once it has sent nothing for ``silence`` seconds.
@@ -165,29 +168,65 @@ class ControllerServer:
         return encode({"type": "error", "seq": seq, "field": name, "message": message})
 
 
-def bind(endpoint: str = "tcp://127.0.0.1:5555"):
-    """A REP socket bound at ``endpoint``; a busy or bad endpoint raises InvalidArgument (one sentence).
+@dataclass
+class Listener:
+    """A bound REP socket and, with CURVE keys, the :class:`~eelrom.remote.security.KeyCheck` that
+    admits the known plants.
+
+    Attributes
+    ----------
+    socket : zmq.Socket
+    keys : KeyCheck or None
+    """
+
+    socket: object
+    keys: KeyCheck | None = None
+
+    @property
+    def endpoint(self) -> str:
+        """The address bound (with the port the system chose for ``:*``)."""
+        return self.socket.LAST_ENDPOINT.decode()
+
+    def close(self) -> None:
+        """Close the sockets (and end a keyed socket's own context)."""
+        self.socket.close()
+        if self.keys is not None:
+            self.keys.close()
+            self.socket.context.term()
+
+
+def bind(endpoint: str = "tcp://127.0.0.1:5555", keys: CurveKeys | None = None, insecure: bool = False) -> Listener:
+    """A REP socket bound at ``endpoint``, encrypted and authenticated with ``keys`` when given.
 
     Returns
     -------
-    zmq.Socket
+    Listener
+
+    Raises
+    ------
+    InvalidArgument
+        One sentence: a busy or bad endpoint, or one that other machines can reach without keys
+        (unless ``insecure``).
     """
     import zmq
 
-    sock = zmq.Context.instance().socket(zmq.REP)
+    check_endpoint(endpoint, keys, insecure)
+    # a keyed socket gets a context of its own: one authenticator per context, none shared between servers
+    sock = (zmq.Context.instance() if keys is None else zmq.Context()).socket(zmq.REP)
     sock.setsockopt(zmq.LINGER, 0)
+    listener = Listener(sock, None if keys is None else secure_server(sock, keys))
     try:
         sock.bind(endpoint)
     except zmq.ZMQError as exc:
-        sock.close()
+        listener.close()
         raise InvalidArgument(f"cannot listen at {endpoint}: {exc}") from None
-    return sock
+    return listener
 
 
-def serve(server: ControllerServer, endpoint="tcp://127.0.0.1:5555", *,
+def serve(server: ControllerServer, endpoint: str | Listener = "tcp://127.0.0.1:5555", *,
           stop: Callable[[], bool] = lambda: False, poll_ms: int = 50) -> None:
-    """Answer requests at ``endpoint`` (an address, or a socket from :func:`bind`) until ``stop()`` is
-    true (or Ctrl-C).
+    """Answer requests at ``endpoint`` (a loopback address, or a :class:`Listener` from :func:`bind`)
+    until ``stop()`` is true (or Ctrl-C).
 
     Examples
     --------
@@ -196,13 +235,21 @@ def serve(server: ControllerServer, endpoint="tcp://127.0.0.1:5555", *,
     """
     import zmq
 
-    sock = bind(endpoint) if isinstance(endpoint, str) else endpoint
+    listener = bind(endpoint) if isinstance(endpoint, str) else endpoint
+    sock, keys = listener.socket, listener.keys
+    poller = zmq.Poller()
+    for s in (sock, None if keys is None else keys.socket):
+        if s is not None:
+            poller.register(s, zmq.POLLIN)
     gc.freeze()  # the loaded libraries' objects out of the collector's way: no long collection mid-loop
     try:
         while not stop():
-            if sock.poll(poll_ms, zmq.POLLIN):
+            ready = dict(poller.poll(poll_ms))
+            if keys is not None and keys.socket in ready and not keys.handle():
+                server.log("refused a connection: its key is not in the server's key folder")
+            if sock in ready:
                 sock.send(server.handle(sock.recv()))
-            else:
+            elif not ready:
                 server.poll_silence()
     finally:
-        sock.close()
+        listener.close()

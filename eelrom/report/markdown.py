@@ -99,7 +99,7 @@ def estimation_table(plan: Plan, store: ArtifactStore) -> str:
 def results_markdown(plan: Plan, store: ArtifactStore) -> str:
     """The whole page (see the module docstring)."""
     status = stages.plan_status(plan, store)
-    done = sum(1 for *_, state in status if state == "complete")
+    done = sum(1 for _, _, state, _ in status if state == "complete")
     all_jobs = [j for _, jobs in stages.control_experiments(plan) for j in jobs]
     ours = _paper_control_numbers(store, all_jobs)
     rows = stages.estimation_rows(plan, store)

@@ -210,9 +210,9 @@ class LinearROM:
         """
         return {"A": self.A, "B": self.B, "C": self.C, "D": self.D}
 
-    def save(self, path) -> Path:
-        """Write the model to an NPZ file (``A``, ``B``, ``C``, ``D``, ``dt``, ``method`` and the
-        metadata as JSON); numpy adds ``.npz`` to a path without it.
+    def save(self, path, **extra) -> Path:
+        """Write the model to an NPZ file (``A``, ``B``, ``C``, ``D``, ``dt``, ``method``, the
+        metadata as JSON and the arrays ``extra`` names); numpy adds ``.npz`` to a path without it.
 
         Returns
         -------
@@ -231,7 +231,7 @@ class LinearROM:
         path = Path(path)
         path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
         meta = json.dumps(self.metadata, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
-        np.savez(path, **self.arrays(), dt=self.dt, method=self.method, metadata=meta)
+        np.savez(path, **extra, **self.arrays(), dt=self.dt, method=self.method, metadata=meta)
         return path
 
     @classmethod

@@ -12,7 +12,7 @@ from ..errors import EelromError, StoreIOError, describe_os_error
 from ..parallel import Executor
 from ..store import Artifact, ArtifactRef, ArtifactStore
 from .closed_loop import make_control_run
-from .jobs import Job, available_stages, mesh_jobs, stage_jobs, train_jobs
+from .jobs import Job, available_stages, describe_job, mesh_jobs, stage_jobs, train_jobs
 from .models import make_estimate, make_estimate_table, make_pod, make_rom
 from .testbench import make_calibration, make_mesh, make_trial
 
@@ -142,7 +142,7 @@ def stage_progress(plan: Plan, store: ArtifactStore) -> list[dict]:
     them (``machines``, a set of 'host (N CPUs, platform)'), and ``running``: the fraction done of
     each partial artifact whose job records its progress (sorted)."""
     out: dict[str, dict] = {}
-    for name, key, state in plan_status(plan, store):
+    for name, key, state, _ in plan_status(plan, store):
         row = out.setdefault(name, {"stage": name, "complete": 0, "partial": 0, "missing": 0, "seconds": [],
                                     "running": [], "invalid": "", "machines": set()})
         if state.startswith("invalid"):
@@ -165,8 +165,9 @@ def stage_progress(plan: Plan, store: ArtifactStore) -> list[dict]:
     return list(out.values())
 
 
-def plan_status(plan: Plan, store: ArtifactStore) -> list[tuple[str, str, str]]:
-    """(stage, key, state) for every artifact of the plan; state: complete | partial | missing.
+def plan_status(plan: Plan, store: ArtifactStore) -> list[tuple[str, str, str, str]]:
+    """(stage, key, state, what) for every artifact of the plan; state: complete | partial | missing;
+    what: :func:`describe_job`'s words for it.
 
     A stage whose jobs cannot be formed (e.g. its sweep needs trials the dataset lacks)
     gets one row with key '-' and the reason, so status always answers.
@@ -176,7 +177,7 @@ def plan_status(plan: Plan, store: ArtifactStore) -> list[tuple[str, str, str]]:
         try:
             groups = stage_jobs(plan, stage)
         except EelromError as exc:
-            rows.append((stage, "-", f"invalid: {exc}"))
+            rows.append((stage, "-", f"invalid: {exc}", ""))
             continue
         for name, jobs in groups.items():
             for j in jobs:
@@ -184,5 +185,5 @@ def plan_status(plan: Plan, store: ArtifactStore) -> list[tuple[str, str, str]]:
                     continue
                 seen.add(j.ref)
                 state = "complete" if store.exists(j.ref) else ("partial" if store.partial(j.ref) else "missing")
-                rows.append((name, j.ref.key, state))
+                rows.append((name, j.ref.key, state, describe_job(j)))
     return rows

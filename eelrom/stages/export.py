@@ -54,8 +54,9 @@ def export_trial(store: ArtifactStore, job: Job, path: Path) -> Path:
 
 
 def export_run(store: ArtifactStore, job: Job, path: Path) -> Path:
-    """Write a closed-loop run as a recording: inputs u_0..u_{K-1} and the outputs measured with them
-    (y_0..y_{K-1}, as measured: the dataset's rest outputs added back).
+    """Write a closed-loop run as a recording: inputs u_0..u_{K-1}, the outputs measured with them
+    (y_0..y_{K-1}) and the reference they tracked (``reference`` in NPZ and HDF5, columns ``r0..`` in
+    CSV), outputs and reference as measured (the dataset's rest outputs added back).
 
     Returns
     -------
@@ -69,16 +70,38 @@ def export_run(store: ArtifactStore, job: Job, path: Path) -> Path:
         raise EelromError(f"control run {job.ref.key} has no loop ({art.attrs.get('controller_error', 'no controller')})")
     data = store.open(job.upstream["dataset"])
     dt = float(data.load("time")[1] - data.load("time")[0])
+    rest = data.load("neutral_output")[:, None]
     u = art.load("inputs")
-    y = art.load("outputs")[:, : u.shape[1]] + data.load("neutral_output")[:, None]
-    return _write(path, u, y, dt, None)
+    k = u.shape[1]
+    y = art.load("outputs")[:, :k] + rest
+    return _write(path, u, y, dt, None, reference=art.load("reference")[:, :k] + rest)
 
 
-def _write(path, u, y, dt, states) -> Path:
+def export_controller_rom(store: ArtifactStore, job: Job, path: Path) -> Path:
+    """Write the ROM a control run's controller predicts with (stabilized where its fit was not), in
+    :meth:`LinearROM.save`'s layout plus ``output_offset`` (p,): the rest outputs the controller
+    subtracts from every measurement.
+
+    Returns
+    -------
+    Path
+    """
+    from .closed_loop import deployed_controller
+
+    if Path(path).suffix.lower() != ".npz":
+        raise EelromError(f"a ROM is written as .npz, not '{Path(path).suffix}'")
+    controller = deployed_controller(store, job)
+    try:
+        return controller.rom.save(path, output_offset=controller.output_offset)
+    except OSError as exc:
+        raise EelromError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+def _write(path, u, y, dt, states, reference=None) -> Path:
     from ..recordings import write_recording
 
     try:
-        return write_recording(path, u, y, dt, states)
+        return write_recording(path, u, y, dt, states, reference=reference)
     except OSError as exc:
         raise EelromError(f"cannot write {path}: {exc.strerror or exc}") from None
 
@@ -86,9 +109,9 @@ def _write(path, u, y, dt, states) -> Path:
 def write_xdmf(path: Path, mesh, states: np.ndarray, inputs: np.ndarray, dt: float) -> Path:
     """The deforming mesh as an XDMF time series (ParaView: *Warp By Vector* on ``displacement``).
 
-    Point data ``displacement`` (mm) on the nodes and on the output points (appended as vertex
-    cells, at their nodes' mean); cell data ``pressure`` (kPa) on the chamber walls, ``region``
-    on the tetrahedra.
+    Point data ``displacement`` (mm) on the nodes; cell data ``pressure`` (kPa) on the chamber
+    walls and ``region`` on the tetrahedra. Only cells VTK's ``vtkXdmfReader`` reads are written
+    (tetrahedra and triangles: meshio writes vertex cells without the node count VTK expects).
 
     Returns
     -------
@@ -97,25 +120,19 @@ def write_xdmf(path: Path, mesh, states: np.ndarray, inputs: np.ndarray, dt: flo
     """
     import meshio
 
-    n_nodes, n_pts = len(mesh.nodes), len(mesh.output_nodes)
-    rest_pts = mesh.nodes[mesh.output_nodes].mean(axis=1)
-    points = np.vstack([mesh.nodes, rest_pts])
-    cells = [("tetra", mesh.tets), ("triangle", mesh.tris), ("vertex", n_nodes + np.arange(n_pts)[:, None])]
+    cells = [("tetra", mesh.tets), ("triangle", mesh.tris)]
     chamber_pressure = mesh.chamber_inputs @ inputs  # (C, K)
     tri_chamber = mesh.tri_chamber.astype(int)
+    region = [mesh.region.astype(float), np.full(len(mesh.tris), -1.0)]
     path = Path(path).resolve()
     try:  # meshio writes the .h5 beside the working directory's name for it: write from the file's directory
         with contextlib.chdir(path.parent), meshio.xdmf.TimeSeriesWriter(path.name) as w:
-            w.write_points_cells(points, cells)
+            w.write_points_cells(mesh.nodes, cells)
             for k in range(states.shape[1]):
-                x = states[:, k].reshape(-1, 3)
-                disp = x - mesh.nodes
-                disp_pts = x[mesh.output_nodes].mean(axis=1) - rest_pts
-                w.write_data(k * dt, point_data={"displacement": np.vstack([disp, disp_pts])},
-                             cell_data={"pressure": [np.zeros(len(mesh.tets)), chamber_pressure[tri_chamber, k],
-                                                     np.zeros(n_pts)],
-                                        "region": [mesh.region.astype(float), np.full(len(mesh.tris), -1.0),
-                                                   np.full(n_pts, -1.0)]})
+                disp = states[:, k].reshape(-1, 3) - mesh.nodes
+                w.write_data(k * dt, point_data={"displacement": disp},
+                             cell_data={"pressure": [np.zeros(len(mesh.tets)), chamber_pressure[tri_chamber, k]],
+                                        "region": region})
     except OSError as exc:
         raise EelromError(f"cannot write {path}: {exc.strerror or exc}") from None
     return path

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from ..config import ControlConfig, Plan, artifact_key, canonical_json
 from ..errors import EelromError
@@ -238,7 +239,6 @@ def reference_specs(c: ControlConfig) -> list[dict]:
     elif c.physical.marker_csv:
         g = c.physical
         import hashlib
-        from pathlib import Path
 
         specs = []
         for path in g.marker_csv:
@@ -294,6 +294,48 @@ def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
                     runs.append(_job("control", {**cfg, **plant_cfg}, upstream, "eelrom control"))
         out.append((name, runs))
     return out
+
+
+def describe_reference(ref: dict) -> str:
+    """A reference spec in a few words: ``trial 39``, ``bio f=1 Hz alpha=0.5 k=1``, ``physical wave 1 ...``.
+
+    Returns
+    -------
+    str
+    """
+    kind = ref.get("kind")
+    if kind == "feasible":
+        return f"trial {ref['trial']}"
+    if kind == "bio":
+        return f"bio f={ref['frequency']:g} Hz alpha={ref['alpha']:g} k={ref['wavenumber']:g}"
+    if kind == "physical":
+        return f"physical k={ref['wavenumber']:g} {ref['profile']}"
+    return f"markers {Path(ref.get('path', '?')).name}"
+
+
+def describe_job(job: Job) -> str:
+    """What one artifact holds, as a person would name it (``eelrom status -a``).
+
+    Returns
+    -------
+    str
+        e.g. ``trial 39``, ``lopinf r=18 on 40,17,36``, ``lopinf r=18 on 40,17,36, trial 39, plant lag50``.
+    """
+    c, stage = job.config, job.ref.stage
+    if stage == "simulate":
+        return f"trial {c.get('trial')}"
+    if stage == "pod":
+        return f"POD rank {c['rank']} on {','.join(map(str, c['trials']))}"
+    if stage == "train":
+        return f"{c['method']} r={c['r']} on {','.join(map(str, c['trials']))}"
+    if stage == "estimate":
+        return f"its ROM on {len(c['test_trials'])} test trials"
+    if stage == "control":
+        s = c["controller"]
+        plant = c.get("plant", {}).get("name", "nominal")
+        return (f"{s['method']} r={s['r']} on {','.join(map(str, s['trials']))}, {describe_reference(c['reference'])}"
+                + ("" if plant == "nominal" else f", plant {plant}"))
+    return ""
 
 
 def control_jobs(plan: Plan) -> tuple[list[Job], list[Job], list[Job]]:

@@ -1,4 +1,4 @@
-# The finger from CAD to a tracking controller:  eelrom example finger examples/finger/parts
+# The finger from CAD to a tracking controller:  eelrom example finger examples/finger
 #                                                eelrom run examples/finger/plan.yaml
 name: finger
 description: a pneumatic finger from STEP parts (two chambers on one input), its ROMs and a reduced-order MPC

@@ -1,7 +1,7 @@
 # A pneumatic bending finger: a silicone body with a strain-limiting plate set into a pocket
 # near its bottom face, clamped at its base, with two chambers in a row above the plate that
 # one input pressurizes. Pressure lengthens the top and the finger curls toward -z.
-# The parts are STEP files made by `eelrom example finger examples/finger/parts`.
+# The parts are STEP files made by `eelrom example finger examples/finger`.
 name: finger
 units: mm                       # lengths in this file and in the STEP files
 parts:                          # body parts: each a region with its material
