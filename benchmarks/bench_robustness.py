@@ -35,7 +35,7 @@ from eelrom.store import ArtifactStore
 TUNING_TRIALS = [13, 20, 37]
 STUDY = ["control.observer=luenberger", "control.weights=study", "control.disturbance_gain=0.0",
          "control.disturbance_model=constant", "control.max_spectral_radius=null", "control.back_off=false",
-         "control.guard_window=0"]
+         "control.guard_window=0", "control.guard_start_factor=1"]
 CANDIDATES = {
     "study": STUDY,
     "luenberger+constant-0.3": ["control.observer=luenberger", "control.disturbance_gain=0.3"],
@@ -48,6 +48,9 @@ CANDIDATES = {
                             "control.kalman.disturbance_noise=0.3"],
     "kalman-periodic-input-0.1": ["control.observer=kalman", "control.disturbance_model=periodic",
                                   "control.kalman.input_noise=0.1"],
+    "guard-start-1": ["control.guard_start_factor=1"],
+    "guard-start-10": ["control.guard_start_factor=10"],
+    "guard-start-100": ["control.guard_start_factor=100"],
 }
 
 

@@ -632,6 +632,9 @@ class ControlConfig(Strict):
                                 "when the measured outputs over the last this many seconds are further from the "
                                 "reference than zero input would leave them, the input and rate weights grow "
                                 "tenfold; 0: no guard")
+    guard_start_factor: float = Field(1.0, ge=1, description="the guard's factor on the input and rate weights at "
+                                      "the start: a controller earns its nominal weights (each window that tracks "
+                                      "with e_r <= 0.5 divides the factor by 10, never below a factor that did harm)")
     back_off_threshold: float = Field(1.0, gt=0, description="the predicted e_r that makes a controller back off "
                                       "(1: no better than zero input)")
     plants: PlantSet = Field(

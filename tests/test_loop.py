@@ -166,3 +166,28 @@ def test_the_harm_guard_backs_off_a_controller_whose_model_is_wrong_and_leaves_a
     assert good < 0.05 and ctl.guard.events == 0
     with pytest.raises(InvalidArgument, match="backed_off"):
         Controller(mpc_of(1.0), luenberger_gain(rom), ref, guard=HarmGuard(np.ones(40), window=30))
+
+
+def test_a_guarded_controller_that_starts_careful_earns_its_nominal_weights_on_a_good_model():
+    from eelrom.control.guard import HarmGuard
+
+    rom = plant_rom(4)
+    steps, horizon = 300, 20
+    t = np.arange(steps + horizon + 1) * 0.01
+    ref = rom.simulate(antagonistic_map(6) @ (0.3 * np.stack([np.sin(2 * np.pi * t + ph) for ph in (0, 1, 2)])))
+    built = []
+
+    def mpc_of(factor):
+        built.append(factor)
+        return MPC(rom, horizon=horizon, output_weights=np.ones(40), input_weight=1e-3 * factor,
+                   rate_weight=1e-3 * factor, u_max=1.0)
+
+    free = run_closed_loop(LinearPlant(rom), Controller(mpc_of(1.0), luenberger_gain(rom), ref), steps)
+    guard = HarmGuard(np.ones(40), window=20, start_factor=100.0)
+    ctl = Controller(mpc_of(100.0), luenberger_gain(rom), ref, guard=guard, backed_off=mpc_of)
+    log = run_closed_loop(LinearPlant(rom), ctl, steps)
+    assert guard.factor == 1.0 and guard.events == 0 and built[-2:] == [10.0, 1.0]
+    e_free, e_careful = (tracking_error(ref[:, : steps + 1], lg.outputs) for lg in (free, log))
+    assert e_careful < 0.1 and e_careful < e_free + 0.05, (e_free, e_careful)
+    late = slice(100, steps)  # from the fourth window on, the loop is the unguarded one's
+    assert np.abs(log.inputs[:, late] - free.inputs[:, late]).max() < 0.05

@@ -192,7 +192,9 @@ class Controller:
         if not self.guard.stopped:
             self._earlier_failures += self.mpc.stats.failures
             self.mpc = self._backed_off(self.guard.factor)
-        self.disturbance.reset()
+            self.mpc.reset()
+        if self.guard.harmed:
+            self.disturbance.reset()
 
     def step_of(self, t: float) -> int:
         """The step ``round(t / dt)`` of a plant's time ``t`` (s); InvalidArgument, naming ``t``, for a

@@ -32,6 +32,10 @@ class HarmGuard:
     severe : the ratio of error to reference energy that stops the controller at once
     floor : the least reference energy a step counts with, so that the still start of a reference
         (y* near 0, where any error looks large beside it) is no harm
+    start_factor : the factor at the start; a window whose error energy is at most ``relax`` times
+        the reference's divides it by 10, down to 1 or to the lowest factor at which harm was seen
+        times 10
+    relax : see ``start_factor`` (0.25: a windowed e_r of 0.5)
 
     Examples
     --------
@@ -44,17 +48,22 @@ class HarmGuard:
     [False, False, False, True]
     >>> g.factor, g.events
     (100.0, 2)
+    >>> g = HarmGuard(np.ones(1), window=2, start_factor=10.0)
+    >>> [g.observe(np.array([1.1]), np.array([1.0])) for _ in range(3)], g.factor  # tracks: earns factor 1
+    ([False, True, False], 1.0)
     """
 
     def __init__(self, weights: np.ndarray, window: int, max_factor: float = 1e4, severe: float = 4.0,
-                 floor: float = 0.0):
+                 floor: float = 0.0, start_factor: float = 1.0, relax: float = 0.25):
         self.weights, self.window, self.max_factor = np.asarray(weights, float), int(window), float(max_factor)
-        self.severe, self.floor = float(severe), float(floor)
+        self.severe, self.floor, self.start_factor, self.relax = float(severe), float(floor), float(start_factor), relax
         self.reset()
 
     def reset(self) -> None:
-        """Factor 1, an empty window."""
-        self.factor, self.events, self.stopped, self._grace = 1.0, 0, False, 0
+        """The start factor, an empty window."""
+        self.factor, self.events, self.stopped, self._grace = self.start_factor, 0, False, 0
+        self.harmed = False  # whether the last change of factor was harm (the disturbance estimate restarts)
+        self._lowest = 1.0
         self._err, self._ref = deque(maxlen=max(self.window, 1)), deque(maxlen=max(self.window, 1))
 
     def observe(self, y: np.ndarray, reference: np.ndarray) -> bool:
@@ -63,7 +72,8 @@ class HarmGuard:
         Returns
         -------
         bool
-            True when the controller must back off now (``factor`` raised, or ``stopped``).
+            True when the factor changed now (raised after harm, or ``stopped``; or lowered after
+            good tracking); ``harmed`` says which.
         """
         if self.window <= 0 or self.stopped:
             return False
@@ -72,13 +82,20 @@ class HarmGuard:
             return False
         self._err.append(float(self.weights @ (y - reference) ** 2))
         self._ref.append(max(float(self.weights @ reference ** 2), self.floor))
-        if len(self._err) < self.window or sum(self._err) <= sum(self._ref):
+        if len(self._err) < self.window:
             return False
-        if self.factor >= self.max_factor or sum(self._err) > self.severe * sum(self._ref):
-            self.stopped = True
-        self.factor = min(10.0 * self.factor, self.max_factor)
-        self.events += 1
+        err, ref = sum(self._err), sum(self._ref)
+        if err <= ref:
+            if self.factor <= self._lowest or err > self.relax * ref:
+                return False
+            self.factor, self.harmed = max(self.factor / 10.0, self._lowest), False
+        else:
+            if self.factor >= self.max_factor or err > self.severe * ref:
+                self.stopped = True
+            self.factor = min(10.0 * self.factor, self.max_factor)
+            self._lowest, self.harmed = self.factor, True
+            self.events += 1
+            self._grace = self.window
         self._err.clear()
         self._ref.clear()
-        self._grace = self.window
         return True

@@ -144,12 +144,20 @@ class ControlProblem:
         steps = int(round(mpc_cfg["guard_window"] / self.rom.dt))
         # a step's reference energy counts as at least a tenth of the reference's mean
         floor = 0.1 * float(np.mean(self.weights @ self.reference ** 2))
-        guard = HarmGuard(self.weights, steps, floor=floor) if steps else None
+        guard = HarmGuard(self.weights, steps, floor=floor, start_factor=mpc_cfg["guard_start_factor"]) \
+            if steps else None
         gain, disturbance = self.estimator(mpc_cfg)
-        return Controller(mpc_of(weights_factor), gain, self.reference, output_offset=output_offset,
-                          disturbance=disturbance, previous_input=mpc_cfg["previous_input"],
-                          observer_timing=mpc_cfg["observer_timing"], guard=guard,
-                          backed_off=lambda f: mpc_of(weights_factor * f))
+        mpcs: dict[float, MPC] = {}  # one MPC per factor the guard switches to
+
+        def backed_off(factor: float) -> MPC:
+            if factor not in mpcs:
+                mpcs[factor] = mpc_of(weights_factor * factor)
+            return mpcs[factor]
+
+        return Controller(backed_off(guard.factor if guard else 1.0), gain, self.reference,
+                          output_offset=output_offset, disturbance=disturbance,
+                          previous_input=mpc_cfg["previous_input"], observer_timing=mpc_cfg["observer_timing"],
+                          guard=guard, backed_off=backed_off)
 
     def estimator(self, mpc_cfg: dict):
         """The observer gain and the output-disturbance model of ``mpc_cfg``: the Luenberger gain beside

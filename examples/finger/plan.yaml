@@ -26,7 +26,7 @@ control:
   reference: feasible
   feasible_trials: [5, 7]
   controllers:
-    - {method: lopinf, r: 6, trials: [3, 1]}
+    - {method: lopinf, r: 4, trials: [3, 1]}     # the lowest held-out e_y of the sweep, open and closed loop
     - {method: dmdc, r: 4, trials: [3, 1]}
     - {method: era, r: 4, trials: [3, 1]}
   horizon: 100
