@@ -106,6 +106,28 @@ def test_a_cavity_in_a_block_from_closed_surfaces(tmp_path):
     assert tet_volumes(m.nodes, m.tets).sum() == pytest.approx(40 * 10 * 10 - 20 * 4 * 4)
 
 
+def _obj_split_at_seams(mesh: trimesh.Trimesh, path: Path) -> None:
+    """``mesh`` as an OBJ whose every face corner has its own texture coordinate, as an exporter
+    writes a textured surface: read corner by corner, no two faces share a vertex."""
+    lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in mesh.vertices]
+    for i, face in enumerate(mesh.faces):
+        lines += [f"vt {i / len(mesh.faces):.6f} {j / 3:.6f}" for j in range(3)]
+    lines += ["f " + " ".join(f"{v + 1}/{3 * i + j + 1}" for j, v in enumerate(face)) for i, face in enumerate(mesh.faces)]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_an_obj_chamber_split_at_texture_seams_is_merged_by_position(tmp_path):
+    path = _robot(tmp_path, BLOCK, CAVITY)
+    split = trimesh.load(str(tmp_path / "c.stl"), force="mesh")
+    _obj_split_at_seams(split, tmp_path / "c.obj")
+    assert len(trimesh.load(str(tmp_path / "c.obj"), force="mesh", process=True).vertices) == 36  # split as read
+    robot = yaml.safe_load(path.read_text())
+    robot["chambers"] = [{"name": "c", "file": "c.obj"}]
+    path.write_text(yaml.safe_dump(robot))
+    m = build_robot(path)
+    assert cavity_volumes(m.nodes.ravel(), m.tris, m.tri_chamber.astype(int), 1) == pytest.approx([20 * 4 * 4])
+
+
 def test_volume_mesh_with_chamber_surfaces_matches_the_cad_path(finger, tmp_path):
     """The SOFA convention (a volume mesh and one closed STL per chamber): the walls located on the
     mesh give the same cavity volumes and total pressure load as the CAD path."""
@@ -130,6 +152,8 @@ def test_volume_mesh_with_chamber_surfaces_matches_the_cad_path(finger, tmp_path
     (tmp_path / "robot.yaml").write_text(yaml.safe_dump(robot, sort_keys=False))
     v = build_robot(tmp_path / "robot.yaml")
     assert len(v.nodes) == len(m.nodes) and v.region_names == m.region_names
+    # the imported elements' quality is what gmsh gave the same elements when it made them
+    assert len(v.quality) == len(v.tets) and np.allclose(np.sort(v.quality), np.sort(m.quality), atol=1e-9)
     cav = cavity_volumes(v.nodes.ravel(), v.tris, v.tri_chamber.astype(int), 2)
     assert cav == pytest.approx(cavity_volumes(m.nodes.ravel(), m.tris, m.tri_chamber.astype(int), 2), rel=1e-9)
     for c in range(2):
@@ -291,9 +315,13 @@ def test_a_one_input_robot_runs_from_cad_to_a_tracking_controller(finger_parts, 
     assert trial.load("inputs").min() >= 0.0  # the schedule's offset keeps the chambers out of vacuum
     runs = {a.attrs["controller"]["method"]: a for a in (st.open(j.ref) for j in stages.control_jobs(p)[2])}
     assert runs["lopinf"].load("inputs").shape[0] == 1 and runs["lopinf"].load("inputs").min() >= -1e-12
-    assert runs["dmdc"].attrs["e_r"] < 0.2  # DMDc tracks; LOpInf and ERA oscillate on the finger (docs)
+    assert runs["dmdc"].attrs["e_r"] < 0.2  # DMDc tracks the finger best (docs/robot-file.md)
     assert all(np.isfinite(a.attrs["e_r"]) and a.attrs["failures"] == 0 for a in runs.values())
     assert (tmp_path / "report" / "index.html").is_file()
+    from eelrom.report.build import _point_names
+
+    names = _point_names(p, stages.load_mesh(st.open(stages.mesh_jobs(p)[0].ref)))  # the time series' titles
+    assert list(names) == [0, 4, 7] and all(v.startswith("at (") and v.endswith(") mm") for v in names.values())
 
 
 def test_the_eel_as_step_parts_and_as_sofa_files_matches_the_parametric_mesh(tmp_path):

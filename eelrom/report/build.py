@@ -336,8 +336,9 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
     mesh = stages.load_mesh(store.open(stages.mesh_jobs(plan)[0].ref))
     axis = plan.control.tracked_axis
     plane, channels = centerline_plane(mesh, axis), input_channels(mesh)
+    names = _point_names(plan, mesh)
     fg.timeseries_figure(t, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / f"{name}_z.png",
-                         f"{axis} at head, middle, tail: reference {first_ref}", plane)
+                         f"{axis} at {', '.join(names.values())}: reference {first_ref}", plane, names)
     data = store.open(runs[0].upstream["dataset"])
     neutral = data.load("neutral_output")
     steps, freq = None, _reference_frequency(store, a0)
@@ -435,6 +436,16 @@ def _grid_maps(arts, planned: list, fig_dir: Path, row_keys: tuple, col_key: str
                           [f"{col_key}={x}" for x in cols], f"e_r: {c}", fig_dir / name)
         out.append(name)
     return out
+
+
+def _point_names(plan: Plan, mesh) -> dict[int, str]:
+    """{point: name} of the points a time-series figure shows: the eel's head, middle and tail; a
+    robot file's points by their rest position (mm)."""
+    points = fg.shown_points(len(mesh.output_nodes))
+    if plan.mesh.robot is None:
+        return dict(zip(points, ("head", "middle", "tail") if len(points) == 3 else ("head", "tail")))
+    rest = mesh.nodes[mesh.output_nodes].mean(axis=1)
+    return {j: "at (" + ", ".join(f"{v:.0f}" for v in rest[j]) + ") mm" for j in points}
 
 
 def _table(head: list[str], rows: list[list]) -> str:

@@ -160,19 +160,38 @@ def pointwise_figure(curves: dict[str, np.ndarray], ylabel: str, title: str, pat
     return _save(fig, path)
 
 
+def shown_points(n_points: int) -> list[int]:
+    """The distinct output points a time-series figure shows: the first, the middle and the last.
+
+    Returns
+    -------
+    list of int
+
+    Examples
+    --------
+    >>> shown_points(20), shown_points(2), shown_points(1)
+    ([0, 10, 19], [0, 1], [0])
+    """
+    last = n_points - 1
+    return sorted({0, (last + 1) // 2, last})
+
+
 def timeseries_figure(t, reference, runs: dict[str, np.ndarray], path: Path, title: str,
-                      plane: Plane = EEL) -> Path:
-    """The tracked coordinate over time at head, middle and tail: the reference (black) and each
-    controller."""
+                      plane: Plane = EEL, names: dict[int, str] | None = None) -> Path:
+    """The tracked coordinate over time at the points of :func:`shown_points`: the reference
+    (black) and each controller. ``names`` says what each point is (the eel's head, middle and
+    tail; a robot file's point by its position)."""
     coord, n = plane.across, plane.n
-    last = reference.shape[0] // n - 1
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3), sharey=False)
-    for ax, j, name in zip(axes, (0, (last + 1) // 2, last), ("head", "middle", "tail")):
+    points = shown_points(reference.shape[0] // n)
+    names = names or {}
+    fig, axes = plt.subplots(1, len(points), figsize=(4 * len(points), 3), sharey=False, squeeze=False)
+    for ax, j in zip(axes[0], points):
         ax.plot(t, reference[n * j + coord], "k", lw=1.5, label="reference")
         for lab, y in runs.items():
             ax.plot(t, y[n * j + coord], lw=1, color=COLORS.get(lab.split()[0], None), label=lab)
-        ax.set_title(f"point {j} ({name})")
+        ax.set_title(f"point {j}" + (f" ({names[j]})" if j in names else ""))
         ax.set_xlabel("t (s)")
+    axes = axes[0]
     axes[0].set_ylabel(f"{plane.names[1]} (mm, centered)")
     axes[0].legend(fontsize=7)
     fig.suptitle(title)

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..errors import RobotFileError
 from ..robot_file import AXES_INDEX, UNIT_MM, RobotFile, load_robot_file
+from .gmsh_mesh import tet_quality
 from .robot_mesh import (RobotMesh, connected_parts, nodes_near, orient_tets, orient_tris_out_of_cavity,
                          tet_volumes)
 
@@ -37,12 +38,14 @@ def build_robot(path: str | Path, verbose: bool = False) -> RobotMesh:
         nodes, tets, region, names = read_volume_mesh(robot, base)
         tets = _checked_orientation(nodes, tets, path)
         tris, tri_chamber = locate_walls(robot, base, nodes, tets)
-        quality, part_of_tet = np.zeros(0), np.zeros(len(tets), int)
+        quality, part_of_tet = None, np.zeros(len(tets), int)
     scale = UNIT_MM[robot.units]
     nodes = nodes * scale
     _check_size(nodes, robot, path)
     _check_connected(nodes, tets, part_of_tet, robot, path)
     tets = orient_tets(nodes, tets)
+    if quality is None:  # an imported volume mesh: its elements' quality, as the mesher's carry theirs
+        quality = tet_quality(nodes, tets)
     tris = orient_tris_out_of_cavity(nodes, tets, tris)
     materials = _materials(robot, names, nodes, tets, region)
     fixed = select_fixed(robot, nodes, path)

@@ -98,6 +98,31 @@ def read_mesh(gmsh, vol_region: dict[int, int], surf_chamber: dict[int, int]):
             np.concatenate(tri_ch) if tri_ch else np.zeros(0, np.int64), quality)
 
 
+def tet_quality(nodes: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """gmsh's minSICN of linear tetrahedra given as arrays (an imported volume mesh), the measure
+    the mesher's own elements carry: 1 for a regular tetrahedron, near 0 for a sliver, negative
+    for an inverted one.
+
+    Returns
+    -------
+    (E,) float
+
+    Examples
+    --------
+    >>> regular = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float)
+    >>> flat = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.3, 0.3, 0.01]])
+    >>> q = tet_quality(np.vstack([regular, flat]), np.array([[0, 2, 1, 3], [4, 5, 6, 7]]))
+    >>> bool(abs(q[0] - 1) < 1e-9), bool(0 < q[1] < 0.1)
+    (True, True)
+    """
+    with gmsh_model("quality") as gmsh:
+        vol = gmsh.model.addDiscreteEntity(3)
+        gmsh.model.mesh.addNodes(3, vol, np.arange(1, len(nodes) + 1), np.asarray(nodes, float).ravel())
+        tags = np.arange(1, len(tets) + 1)
+        gmsh.model.mesh.addElementsByType(vol, 4, tags, (np.asarray(tets) + 1).ravel())
+        return np.asarray(gmsh.model.mesh.getElementQualities(tags, "minSICN"))
+
+
 @contextmanager
 def quiet_stdout():
     """Silence what C++ libraries (OpenCASCADE's STEP writer) print on file descriptor 1."""

@@ -10,7 +10,9 @@ from ..errors import RobotFileError
 
 
 def read_closed_surface(path: Path, what: str):
-    """A watertight, consistently wound trimesh.Trimesh read from ``path``.
+    """A watertight, consistently wound trimesh.Trimesh read from ``path``, its vertices merged by
+    position as SOFA's loaders merge them (an OBJ's vertices split at texture seams or normals are
+    one vertex).
 
     Raises
     ------
@@ -26,6 +28,7 @@ def read_closed_surface(path: Path, what: str):
         raise RobotFileError(f"{what} {path} could not be read as a surface: {exc}") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise RobotFileError(f"{what} {path} holds no triangles")
+    mesh.merge_vertices(merge_tex=True, merge_norm=True)
     edges = np.sort(mesh.edges, axis=1)
     uniq, counts = np.unique(edges, axis=0, return_counts=True)
     if (counts > 2).any():
