@@ -16,7 +16,7 @@ each step of ``factor`` is judged on its own.
 
 from __future__ import annotations
 
-from collections import deque
+import collections
 
 import numpy as np
 
@@ -64,7 +64,8 @@ class HarmGuard:
         self.factor, self.events, self.stopped, self._grace = self.start_factor, 0, False, 0
         self.harmed = False  # whether the last change of factor was harm (the disturbance estimate restarts)
         self._lowest = 1.0
-        self._err, self._ref = deque(maxlen=max(self.window, 1)), deque(maxlen=max(self.window, 1))
+        n = max(self.window, 1)
+        self._err, self._ref = collections.deque(maxlen=n), collections.deque(maxlen=n)
 
     def observe(self, y: np.ndarray, reference: np.ndarray) -> bool:
         """Take step k's centered measurement ``y`` (p,) and reference ``y*_k`` (p,).

@@ -23,7 +23,7 @@ what the controller is given.
 from __future__ import annotations
 
 import math
-from collections import deque
+import collections
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,11 +109,11 @@ class Rig:
         self.gain = gain.copy()
         self._a = model.lag_factor(self.dt)
         self._rng = np.random.default_rng(model.noise_seed)
-        self._commands = deque([np.zeros(n_inputs)] * model.input_delay)
+        self._commands = collections.deque([np.zeros(n_inputs)] * model.input_delay)
         self._pressure = np.zeros(n_inputs)
         self._k = 0
         first = self._sample()
-        self._samples = deque([first] * (model.measurement_delay + 1), maxlen=model.measurement_delay + 1)
+        self._samples = collections.deque([first] * (model.measurement_delay + 1), maxlen=model.measurement_delay + 1)
 
     @property
     def pressure(self) -> np.ndarray:

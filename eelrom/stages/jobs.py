@@ -297,7 +297,7 @@ def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
 
 
 def describe_reference(ref: dict) -> str:
-    """A reference spec in a few words: ``trial 39``, ``bio f=1 Hz alpha=0.5 k=1``, ``physical wave 1 ...``.
+    """A reference spec in a few words: ``trial 39``, ``bio f=1 Hz alpha=0.5 k=1``, ``physical k=1 AF``.
 
     Returns
     -------
