@@ -452,7 +452,8 @@ TokenOpt = Annotated[Optional[str], typer.Option("--token", envvar="EELROM_TOKEN
 
 CpuOpt = Annotated[Optional[int], typer.Option("--cpu", help="run on this CPU core alone (one thread)")]
 KeysOpt = Annotated[Optional[Path], typer.Option("--keys", help="CURVE key folder (eelrom serve --keygen DIR): "
-                                                 "encrypt, and answer only the plants whose keys it holds")]
+                                                 "serve uses server.key_secret and answers only the plants whose "
+                                                 "*.key it holds; plant uses client.key_secret and server.key")]
 
 
 def _one_core(cpu: int | None) -> None:

@@ -244,8 +244,8 @@ def test_the_client_reconnects_to_a_restarted_server_and_a_restarted_plant_start
 
 
 def test_two_processes_over_loopback_reproduce_the_in_process_loop(trained, tmp_path):
-    """`eelrom serve` and `eelrom plant` (back to back, no real-time pacing) apply the inputs the
-    control stage's in-process loop applied, to within the FEM's linear-solver tolerance."""
+    """`eelrom serve` and `eelrom plant` (back to back, no real-time pacing, CURVE-encrypted) apply the
+    inputs the control stage's in-process loop applied, to within the FEM's linear-solver tolerance."""
     from eelrom import stages
     from eelrom.parallel import Executor
     from eelrom.store import ArtifactStore
@@ -260,8 +260,9 @@ def test_two_processes_over_loopback_reproduce_the_in_process_loop(trained, tmp_
     in_process = st.open(job.ref).load("inputs")
     endpoint = free_endpoint()
     sets = [a for s in TRAIN_SETS for a in ("--set", s)]
+    assert run_cli("serve", "--keygen", str(tmp_path / "keys")).returncode == 0  # the loop runs encrypted
     args = [str(ROOT / "pipelines" / "tiny.yaml"), *sets, "--store", str(root), "--run", job.ref.key,
-            "--endpoint", endpoint]
+            "--endpoint", endpoint, "--keys", str(tmp_path / "keys")]
     server = subprocess.Popen([sys.executable, "-m", "eelrom.cli", "serve", *args, "-q"],
                               env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True)
