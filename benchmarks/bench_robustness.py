@@ -51,6 +51,7 @@ CANDIDATES = {
     "guard-start-1": ["control.guard_start_factor=1"],
     "guard-start-10": ["control.guard_start_factor=10"],
     "guard-start-100": ["control.guard_start_factor=100"],
+    "guard-start-auto": ["control.guard_start_factor=auto"],
 }
 
 
@@ -63,6 +64,9 @@ def tuning_plan(controllers: str, candidate: list[str]):
                             f"control.controllers=[{specs}]", *candidate])
 
 
+FITS: dict[str, float] = {}  # controller: the training e_y its runs record (what guard_start_factor: auto reads)
+
+
 def rows(plan, store: ArtifactStore, candidate: str, experiment: str | None = None) -> list[tuple]:
     """(controller, candidate, robot, {reference trial: e_r}) of the plan's complete feasible runs."""
     out: dict[tuple, dict] = {}
@@ -73,8 +77,11 @@ def rows(plan, store: ArtifactStore, candidate: str, experiment: str | None = No
             continue
         c = job.config["controller"]
         robot = job.config.get("plant", {}).get("name", "nominal")
+        attrs = store.open(job.ref).attrs
         out.setdefault((f"{c['method']} r={c['r']}", candidate, robot), {})[job.config["reference"]["trial"]] = \
-            float(store.open(job.ref).attrs["e_r"])
+            float(attrs["e_r"])
+        if attrs.get("training_e_y") is not None:
+            FITS[f"{c['method']} r={c['r']}"] = float(attrs["training_e_y"])
     return [(*k, v) for k, v in out.items()]
 
 
@@ -93,6 +100,9 @@ def print_table(table: list[tuple]) -> None:
     for (ctrl, cand), values in by_cand.items():
         print(f"{ctrl:<11} {cand:<26} mean {np.nanmean(values):6.3f}  worst {np.nanmax(values):6.3f}  "
               f"({len(values)} runs)")
+    if FITS:
+        print("\ntraining e_y (closed loop, the estimate stage's default observer): "
+              + ", ".join(f"{c} {e:.3f}" for c, e in FITS.items()))
 
 
 def main() -> None:

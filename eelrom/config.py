@@ -632,9 +632,13 @@ class ControlConfig(Strict):
                                 "when the measured outputs over the last this many seconds are further from the "
                                 "reference than zero input would leave them, the input and rate weights grow "
                                 "tenfold; 0: no guard")
-    guard_start_factor: float = Field(1.0, ge=1, description="the guard's factor on the input and rate weights at "
-                                      "the start: a controller earns its nominal weights (each window that tracks "
-                                      "with e_r <= 0.5 divides the factor by 10, never below a factor that did harm)")
+    guard_start_factor: Annotated[float, Field(ge=1)] | Literal["auto"] = Field(
+        "auto", description="the guard's factor on the input and rate weights at the start: a controller earns its "
+        "nominal weights (each window that tracks with e_r <= 0.5 divides the factor by 10, never below a factor "
+        "that did harm); auto: 100 for a ROM that follows its training trials with e_y above guard_trusted_fit "
+        "(closed loop, the estimate stage's default observer), else 1")
+    guard_trusted_fit: float = Field(0.05, gt=0, description="the training e_y up to which guard_start_factor: "
+                                     "auto trusts a ROM from the start")
     back_off_threshold: float = Field(1.0, gt=0, description="the predicted e_r that makes a controller back off "
                                       "(1: no better than zero input)")
     plants: PlantSet = Field(

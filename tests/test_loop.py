@@ -191,3 +191,23 @@ def test_a_guarded_controller_that_starts_careful_earns_its_nominal_weights_on_a
     assert e_careful < 0.1 and e_careful < e_free + 0.05, (e_free, e_careful)
     late = slice(100, steps)  # from the fourth window on, the loop is the unguarded one's
     assert np.abs(log.inputs[:, late] - free.inputs[:, late]).max() < 0.05
+
+
+def test_the_guard_trusts_from_the_start_only_a_rom_that_follows_its_training_trials():
+    from eelrom.stages.closed_loop import guard_start_factor, training_fit
+
+    rom = plant_rom(5)
+    rng = np.random.default_rng(1)
+    trials = []
+    for _ in range(2):
+        u = rng.standard_normal((6, 200))
+        trials.append({"inputs": u, "outputs": rom.simulate(u)})
+    cfg = {"guard_start_factor": "auto", "guard_trusted_fit": 0.05}
+    exact = training_fit(rom, trials)
+    assert exact < 1e-10 and guard_start_factor(cfg, exact) == 1.0
+    # the same dynamics with a tenth of the input gain on one channel: the observer cannot follow
+    b = rom.B.copy()
+    b[:, 0] *= 0.1
+    wrong = training_fit(LinearROM(rom.A, b, rom.C, rom.D, rom.dt), trials)
+    assert wrong > 0.05 and guard_start_factor(cfg, wrong) == 100.0
+    assert guard_start_factor({**cfg, "guard_start_factor": 1.0}, wrong) == 1.0

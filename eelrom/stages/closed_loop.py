@@ -9,7 +9,7 @@ from typing import Callable
 import numpy as np
 
 from ..config import MeshConfig, PlantConfig, SimulateConfig
-from ..errors import EelromError
+from ..errors import EelromError, NumericalFailure
 from ..rom.base import LinearROM
 from ..store import ArtifactStore
 from .jobs import Job
@@ -102,7 +102,8 @@ class ControlProblem:
     u_max : input bound (kPa)
     kind : the reference's kind (feasible, bio, physical, physical_csv)
     steps : the run's steps
-    notes : what was done to the ROM before control (``stabilized``: the radius before and after)
+    notes : what was done to the ROM before control (``stabilized``: the radius before and after) and
+        what was measured of it (``training_e_y``: :func:`training_fit`; ``output_spread``)
     """
 
     rom: LinearROM
@@ -144,8 +145,9 @@ class ControlProblem:
         steps = int(round(mpc_cfg["guard_window"] / self.rom.dt))
         # a step's reference energy counts as at least a tenth of the reference's mean
         floor = 0.1 * float(np.mean(self.weights @ self.reference ** 2))
-        guard = HarmGuard(self.weights, steps, floor=floor, start_factor=mpc_cfg["guard_start_factor"]) \
-            if steps else None
+        fit = self.notes.get("training_e_y", 0.0)
+        start = guard_start_factor(mpc_cfg, float("inf") if fit is None else fit)
+        guard = HarmGuard(self.weights, steps, floor=floor, start_factor=start) if steps else None
         gain, disturbance = self.estimator(mpc_cfg)
         mpcs: dict[float, MPC] = {}  # one MPC per factor the guard switches to
 
@@ -233,11 +235,13 @@ def control_problem(store: ArtifactStore, job: Job) -> ControlProblem:
     rom = load_rom(store.open(job.upstream["rom"]))
     notes = {}
     limit = mpc_cfg["max_spectral_radius"]
+    training = [centered_trial(store.open(ref), states=False) for name, ref in sorted(job.upstream.items())
+                if name.startswith("training")]
     if limit is not None and spectral_radius(rom.A) > 1.0:  # an unstable fit; a marginal mode (a pivot) is kept
-        training = [centered_trial(store.open(ref), states=False) for name, ref in sorted(job.upstream.items())
-                    if name.startswith("training")]
         rom = stabilize(rom, [t["inputs"] for t in training], [t["outputs"] for t in training], limit)
         notes["stabilized"] = rom.metadata["stabilized"]
+    fit = training_fit(rom, training)
+    notes["training_e_y"] = fit if np.isfinite(fit) else None  # None: no observer follows its training trials
     data = store.open(job.upstream["dataset"])
     dt = dataset_sim_config(data).integrator.dt
     mesh_art = store.open(job.upstream["mesh"])
@@ -251,9 +255,8 @@ def control_problem(store: ArtifactStore, job: Job) -> ControlProblem:
                                   mesh_cfg.geometry)
     u_max = float(data.attrs["u_max"])
     if mpc_cfg["weights"] == "relative":  # the same rule for any robot: outputs by their spread, inputs by u_max
-        training = [centered_trial(store.open(ref), states=False)["outputs"][layout[0]::layout[1]]
-                    for name, ref in sorted(job.upstream.items()) if name.startswith("training")]
-        spread = float(np.sqrt(np.mean(np.concatenate([y.ravel() for y in training]) ** 2)))
+        tracked = [t["outputs"][layout[0]::layout[1]] for t in training]
+        spread = float(np.sqrt(np.mean(np.concatenate([y.ravel() for y in tracked]) ** 2)))
         c_z = mpc_cfg["output_weight_relative"] / spread ** 2 if spread > 0 else 0.0
         weights_cfg = {**mpc_cfg, "output_weight": c_z,
                        "posterior_weight": c_z * mpc_cfg["posterior_weight"] / max(mpc_cfg["output_weight"], 1e-300)}
@@ -264,6 +267,44 @@ def control_problem(store: ArtifactStore, job: Job) -> ControlProblem:
         weights_cfg, c_u, c_du = mpc_cfg, mpc_cfg["input_weight"] * scale, mpc_cfg["rate_weight"] * scale
     return ControlProblem(rom, reference, control_weights(weights_cfg, spec["kind"], rom.p, layout), layout,
                           mesh.input_pairs, mesh.input_lower, c_u, c_du, u_max, spec["kind"], mpc_cfg["steps"], notes)
+
+
+def training_fit(rom: LinearROM, training: list[dict]) -> float:
+    """How well a ROM follows its own training trials: the largest closed-loop output error e_y
+    over them, with the estimate stage's default observer (Luenberger, poles in [-0.5, 0.5]); inf
+    when no such observer exists.
+
+    Returns
+    -------
+    float
+    """
+    from ..estimation import closed_loop, luenberger_gain
+    from ..estimation.evaluate import relative_error
+
+    try:
+        gain = luenberger_gain(rom)
+    except NumericalFailure:
+        return float("inf")
+    return max(relative_error(t["outputs"], closed_loop(rom, t["inputs"], t["outputs"], gain)) for t in training)
+
+
+def guard_start_factor(mpc_cfg: dict, fit: float) -> float:
+    """``control.guard_start_factor``; ``auto``: 100 for a ROM whose :func:`training_fit` exceeds
+    ``control.guard_trusted_fit``, else 1.
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> cfg = {"guard_start_factor": "auto", "guard_trusted_fit": 0.05}
+    >>> guard_start_factor(cfg, 0.02), guard_start_factor(cfg, 0.13), guard_start_factor({**cfg, "guard_start_factor": 10}, 0.13)
+    (1.0, 100.0, 10.0)
+    """
+    if mpc_cfg["guard_start_factor"] != "auto":
+        return float(mpc_cfg["guard_start_factor"])
+    return 100.0 if not fit <= mpc_cfg["guard_trusted_fit"] else 1.0
 
 
 def select_control_run(plan, run: str | None = None, method: str | None = None, r: int | None = None,
