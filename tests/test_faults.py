@@ -124,10 +124,19 @@ def test_a_damaged_artifact_stops_the_run_naming_it_and_verify_remove_lets_a_rer
 @pytest.mark.parametrize("code, phrase", [(errno.ENOSPC, "no space is left on the device"),
                                           (errno.EACCES, "permission is denied"),
                                           (errno.EROFS, "the file system is read-only")])
+def test_an_os_error_is_one_phrase_naming_the_file(code, phrase):
+    from eelrom.errors import describe_os_error
+
+    assert describe_os_error(OSError(code, os.strerror(code), "/s/a.zarr")) == f"{phrase} (/s/a.zarr)"
+
+
 def test_an_os_error_while_writing_names_the_artifact_and_keeps_the_complete_ones(
-        tmp_path, reference_store, monkeypatch, code, phrase):
-    """The OS refuses the third array write of the run (a patched write: a small tmpfs needs a mount)."""
+        tmp_path, reference_store, monkeypatch):
+    """The OS refuses the third array write of the run (a patched write: a small tmpfs needs a mount);
+    the other errors take the same path with their own phrase (the test above)."""
     from eelrom.store import ArtifactWriter
+
+    code, phrase = errno.ENOSPC, "no space is left on the device"
 
     root = tmp_path / "s"
     store = upstream_only(reference_store, root)

@@ -62,6 +62,9 @@ def mesh_parts(robot: RobotFile, base: Path, verbose: bool = False):
         occ = gmsh.model.occ
         gmsh.option.setNumber("Geometry.ToleranceBoolean", m.tolerance)
         gmsh.option.setNumber("Geometry.OCCFixSmallFaces", 1)
+        # a part's solids only, without the names and colours of its STEP assembly structure (XCAF),
+        # whose transfer takes most of an import: 0.27 s instead of 1.6 s for one of the eel's parts
+        gmsh.option.setNumber("Geometry.OCCImportLabels", 0)
         part_vols = [_import(occ, base / p.file, f"part {p.region}") for p in robot.parts]
         chamber_vols = [_import(occ, base / c.file, f"chamber {c.name}") for c in robot.chambers]
         inputs = [(i, t) for i, vols in enumerate(part_vols) for t in vols]
