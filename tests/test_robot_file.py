@@ -358,6 +358,11 @@ def test_the_eel_example_plans_run_on_the_tiny_mesh(example, tmp_path):
     plan["train"] = {"lopinf": {"r": [6], "trial_sets": [[40, 17]]}, "dmdc": {"r": [6], "trial_sets": [[40, 17]]},
                      "era": {"r": [6], "trial_sets": [[40]]}}
     plan["control"].update(horizon=20, controllers=[{"method": "lopinf", "r": 6, "trials": [40, 17]}])
+    if example == "eel":  # the gaits on a robot file's robot: along its chain of output points
+        plan["control"].update(steps=30, feasible_steps=130, physical={"wavenumber": [1.0], "profile": ["B"]}, experiments=[
+            {"name": "feasible"}, {"name": "bio", "reference": "bio",
+                                   "bio": {"alpha": [1.0], "frequency": [1.0], "wavenumber": [1.0]}},
+            {"name": "physical", "reference": "physical"}])
     (work / "plan.yaml").write_text(yaml.safe_dump(plan, sort_keys=False))
     store = tmp_path / "store"
     r = run_cli("run", str(work / "plan.yaml"), "--store", str(store), "--out", str(tmp_path / "report"), "-q",
@@ -370,9 +375,28 @@ def test_the_eel_example_plans_run_on_the_tiny_mesh(example, tmp_path):
     assert trial.load("inputs").shape == (6, 151) and trial.load("outputs").shape == (40, 151)
     u = trial.load("inputs")
     assert np.allclose(u[1], -u[0]) and 0 < np.abs(u).max() <= 20.0 * (1 + 1e-9)
-    (run,) = [st.open(j.ref) for j in stages.control_jobs(p)[2]]
-    assert run.attrs["e_r"] < 0.5
+    runs = {j.config["reference"]["kind"]: st.open(j.ref) for j in stages.control_jobs(p)[2]}
+    assert runs["feasible"].attrs["e_r"] < 0.5
     assert (tmp_path / "report" / "index.html").is_file()
+    if example == "eel":
+        # the robot file's eel asks of its points what the gaits ask of the parametric eel's (the
+        # physical recipe on the study's body plan: a robot file has no couples to place its arcs)
+        from eelrom.control import references as refs
+        from eelrom.stages.closed_loop import control_reference
+
+        geometry = load_plan(None, ["mesh.base=mesh/tiny"]).mesh.geometry
+        for kind, run in runs.items():
+            ref, spec = run.load("reference"), run.attrs["reference_spec"]
+            if kind == "bio":
+                eel = control_reference(spec, None, None, ref.shape[1], 0.01, geometry)
+            elif kind == "physical":
+                eel = refs.physical_reference(ref.shape[1], 0.01, wavenumber=1.0, profile="B", frequency=spec["frequency"],
+                                              lag=spec["lag"]) - refs.rest_outputs()[:, None]
+            else:
+                continue
+            assert ref.shape == eel.shape == (40, 31) and np.isfinite(run.attrs["e_r"])
+            assert np.abs(ref[1::2] - eel[1::2]).max() < 0.03 * np.abs(eel[1::2]).max()  # z, within 3%
+            assert np.abs(ref[0::2] - eel[0::2]).max() < 1.0  # x, within 1 mm
 
 
 def test_schedule_trials_are_keyed_by_their_own_entry_and_csv_content(tmp_path):

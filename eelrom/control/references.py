@@ -61,17 +61,18 @@ def rest_outputs(length: float = 1117.0, n_points: int = 20) -> np.ndarray:
 
 def bio_reference(n_steps: int, dt: float, *, amplitude: float = 30.0, alpha: float = 1.0, frequency: float = 0.5,
                   wavenumber: float = 1.0, length: float = 1117.0, n_points: int = 20,
-                  wavenumber_unit: str = "waves_per_body_length") -> np.ndarray:
+                  wavenumber_unit: str = "waves_per_body_length", s_points: np.ndarray | None = None) -> np.ndarray:
     """Tytell's traveling wave as outputs.
 
     Parameters
     ----------
     wavenumber : k in ``wavenumber_unit``: waves_per_body_length (phase ``2 pi k s / L``; the crest
         travels head to tail at ``f L / k`` mm/s), rad_per_body_length (``k s / L``) or rad_per_mm (``k s``)
+    s_points : (n_points,) the points' arc lengths from the head tip; None: equal spacing over ``length``
 
     Returns
     -------
-    (2 n_points, n_steps) outputs ``[x_0, z_0, ...]``, points at equal arc length from the head tip
+    (2 n_points, n_steps) outputs ``[x_0, z_0, ...]`` at the points' arc lengths along the curve
     """
     t = np.arange(n_steps) * dt
     radians_per_mm = {"waves_per_body_length": 2 * np.pi / length, "rad_per_body_length": 1.0 / length,
@@ -84,7 +85,7 @@ def bio_reference(n_steps: int, dt: float, *, amplitude: float = 30.0, alpha: fl
     def z_of_s(s):
         return amplitude * np.exp(alpha * (s[:, None] / length - 1)) * np.sin(phase_s(s)[:, None] - 2 * np.pi * frequency * t[None, :])
 
-    s_pts = np.linspace(0.0, length, n_points)
+    s_pts = np.linspace(0.0, length, n_points) if s_points is None else np.asarray(s_points, float)
     x, z = _curve_points(z_of_s, s_pts, length)
     return _interleave(x, z)
 
@@ -95,6 +96,16 @@ class BodyPlan:
 
     length: float = 1117.0
     segments: tuple = ((135.0, 335.0), (349.0, 549.0), (563.0, 763.0))  # (s_start, s_end) of each arc
+
+    def scaled(self, length: float) -> "BodyPlan":
+        """The same plan on a body of ``length``: each arc at the same share of the body.
+
+        Returns
+        -------
+        BodyPlan
+        """
+        f = length / self.length
+        return BodyPlan(length=length, segments=tuple((a * f, b * f) for a, b in self.segments))
 
     @classmethod
     def from_geometry(cls, g) -> "BodyPlan":
@@ -164,7 +175,7 @@ def resample_centerlines(frame_times: np.ndarray, x: np.ndarray, z: np.ndarray, 
 
 def physical_reference(n_steps: int, dt: float, *, wavenumber: float, profile: str, frequency: float = 0.5,
                        lag: float = 0.15, camera_hz: float = 12.0, body: BodyPlan = BodyPlan(),
-                       n_points: int = 20) -> np.ndarray:
+                       n_points: int = 20, s_points: np.ndarray | None = None) -> np.ndarray:
     """A SYNTHETIC physical-robot reference (2 n_points, n_steps), by the study's recipe.
 
     Square-wave bend commands and a first-order actuator lag give segment bends,
@@ -172,24 +183,32 @@ def physical_reference(n_steps: int, dt: float, *, wavenumber: float, profile: s
     constant-curvature arcs (head clamped, tail straight from the last couple),
     cut into 17 equal-arc pieces for points 2..19 (the physical robot is 1/3 scale:
     the recipe is applied to the 3x lengths directly); frames are interpolated
-    linearly in time to ``dt``. Points 0 and 1 stay at rest (clamped head).
+    linearly in time to ``dt``. Points 0 and 1 stay at rest (clamped head). ``s_points``
+    (n_points,): the points' arc lengths instead (points 2.. at their own).
     """
     frames = np.arange(0.0, n_steps * dt + 1.0 / camera_hz, 1.0 / camera_hz)
     fine = np.arange(0.0, frames[-1] + dt, dt / 4)
     bends_fine = physical_bends(fine, wavenumber, profile, frequency, lag, body)
     bends = np.stack([np.interp(frames, fine, b) for b in bends_fine])
-    return reference_from_bends(frames, bends, n_steps, dt, body, n_points)
+    return reference_from_bends(frames, bends, n_steps, dt, body, n_points, s_points)
 
 
 def reference_from_bends(frame_times: np.ndarray, bends_deg: np.ndarray, n_steps: int, dt: float,
-                         body: BodyPlan = BodyPlan(), n_points: int = 20) -> np.ndarray:
+                         body: BodyPlan = BodyPlan(), n_points: int = 20,
+                         s_points: np.ndarray | None = None) -> np.ndarray:
     """Shared path of synthetic and measured references: bends per frame -> outputs (2 n_points, n_steps).
 
     Points 2..19 come from the arcs (17 equal-arc pieces from point 2's rest arc length
-    to the tail tip); points 0 and 1 stay at rest (the physical robot's head is clamped).
+    to the tail tip, or the arc lengths ``s_points``); points 0 and 1 stay at rest (the physical
+    robot's head is clamped).
     """
-    s_rest = np.linspace(0.0, body.length, n_points)
-    x, z = centerline_from_bends(bends_deg, body, np.linspace(s_rest[2], body.length, n_points - 2))
+    if s_points is None:
+        s_rest = np.linspace(0.0, body.length, n_points)
+        s_arc = np.linspace(s_rest[2], body.length, n_points - 2)
+    else:
+        s_rest = np.asarray(s_points, float)
+        s_arc, n_points = s_rest[2:], len(s_rest)
+    x, z = centerline_from_bends(bends_deg, body, s_arc)
     xs, zs = resample_centerlines(frame_times, x, z, n_steps, dt)
     full_x = np.concatenate([np.repeat(-s_rest[:2, None], n_steps, axis=1), xs])
     full_z = np.concatenate([np.zeros((2, n_steps)), zs])
@@ -234,3 +253,67 @@ def load_marker_csv(path: str | Path, n_steps: int, dt: float, body: BodyPlan = 
         raise InvalidArgument(f"marker file {path} needs 7 columns (time and x, y of three couple markers), got {data.shape[1]}")
     bends = bends_from_markers(data[:, 1:].reshape(-1, 3, 2), body)
     return reference_from_bends(data[:, 0] - data[0, 0], bends, n_steps, dt, body)
+
+
+def chain_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The direction of a chain of output points (P, 3) and their positions along it.
+
+    The direction is the coordinate axis the chain extends furthest along, pointing from its first
+    point to its last (a centerline's own axis, whatever the body's taper does to the points).
+
+    Returns
+    -------
+    axis : (3,) unit vector
+    s : (P,) distance of each point from the first along ``axis``
+
+    Examples
+    --------
+    >>> axis, s = chain_axis(np.array([[0.0, 8, 0], [-10.0, 7, 0], [-20.0, 5, 0]]))
+    >>> axis.tolist(), s.tolist()
+    ([-1.0, 0.0, 0.0], [0.0, 10.0, 20.0])
+    """
+    points = np.asarray(points, float)
+    i = int(np.argmax(np.ptp(points, axis=0)))
+    axis = np.zeros(3)
+    axis[i] = np.sign(points[-1, i] - points[0, i])
+    return axis, (points - points[0]) @ axis
+
+
+def on_robot_points(y: np.ndarray, points: np.ndarray, lateral: int, output_axes) -> np.ndarray:
+    """A centerline reference of the eel's frame placed on another robot's chain of output points.
+
+    ``y`` (2P, n) is ``[x_0, z_0, ...]`` with the body along -x and its lateral motion in z, at the
+    points' distances along the chain (:func:`chain_axis`): the gait's displacement from the straight
+    rest body is carried to the robot, the body's direction becoming the chain's axis and z the
+    robot's axis ``lateral``.
+
+    Parameters
+    ----------
+    points : (P, 3) the robot's output points at rest
+    lateral : 0, 1 or 2, the robot's axis the gait moves the points along
+    output_axes : the robot's output coordinates per point (indices into x, y, z)
+
+    Returns
+    -------
+    (P len(output_axes), n) displacements of the robot's outputs from rest
+
+    Raises
+    ------
+    InvalidArgument
+        When the lateral axis is the chain's.
+
+    Examples
+    --------
+    >>> pts = np.array([[0.0, 0, 0], [10.0, 0, 0], [20.0, 0, 0]])  # a chain along +x
+    >>> y = np.array([[0.0], [0.0], [-10.0], [1.0], [-19.0], [2.0]])  # points 1 and 2 moved in z
+    >>> on_robot_points(y, pts, 2, [0, 2])[:, 0].tolist()  # its tip drawn in by 1 mm
+    [0.0, 0.0, 0.0, 1.0, -1.0, 2.0]
+    """
+    axis, s = chain_axis(points)
+    if axis[lateral] != 0:
+        raise InvalidArgument(f"the gait moves the points along {'xyz'[lateral]}, the axis of the robot's chain of "
+                              "output points; track another axis (control.tracked_axis)")
+    side = np.eye(3)[lateral]
+    along, across = y[0::2] + s[:, None], y[1::2]  # displacement from the straight body: -x is the body's direction
+    disp = -along[:, None, :] * axis[None, :, None] + across[:, None, :] * side[None, :, None]  # (P, 3, n)
+    return disp[:, list(output_axes), :].reshape(-1, y.shape[1])

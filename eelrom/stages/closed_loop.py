@@ -30,7 +30,8 @@ class FullOrderPlant:
         self.sim.step(u)
 
 
-def control_reference(spec: dict, store: ArtifactStore, job: Job, n: int, dt: float, geometry) -> np.ndarray:
+def control_reference(spec: dict, store: ArtifactStore, job: Job, n: int, dt: float, geometry,
+                      robot=None) -> np.ndarray:
     """The centered reference (p, n) of a control run.
 
     A feasible reference is its trial's centered outputs. Bio and physical references are
@@ -38,6 +39,10 @@ def control_reference(spec: dict, store: ArtifactStore, job: Job, n: int, dt: fl
     the displacement the gait asks of each point. They are not centered on the mesh's neutral
     output: its control points sit up to 3 mm off the midline in z, an artifact of averaging an
     unstructured mesh's nodes, which a controller would then be asked to undo.
+
+    ``robot`` = (output points (P, 3) at rest, tracked axis index, output axes) of a robot file's
+    robot: the gait runs along its chain of points (the study's body plan scaled to the chain's
+    length, :func:`references.on_robot_points`); None: the parametric eel of ``geometry``.
     """
     from ..control import references as refs
 
@@ -46,16 +51,26 @@ def control_reference(spec: dict, store: ArtifactStore, job: Job, n: int, dt: fl
         if y.shape[1] < n:  # hold the last sample beyond the trial's end
             y = np.concatenate([y, np.repeat(y[:, -1:], n - y.shape[1], axis=1)], axis=1)
         return y[:, :n]
-    body = refs.BodyPlan.from_geometry(geometry)
+    if robot is None:
+        s, length, body = None, geometry.length, refs.BodyPlan.from_geometry(geometry)
+    else:
+        s = refs.chain_axis(robot[0])[1]
+        length = float(s[-1])
+        body = refs.BodyPlan().scaled(length)
     if spec["kind"] == "bio":
         y = refs.bio_reference(n, dt, amplitude=spec["amplitude"], alpha=spec["alpha"], frequency=spec["frequency"],
-                               wavenumber=spec["wavenumber"], length=geometry.length,
-                               wavenumber_unit=spec["wavenumber_unit"])
+                               wavenumber=spec["wavenumber"], length=length,
+                               wavenumber_unit=spec["wavenumber_unit"], s_points=s)
     elif spec["kind"] == "physical":
         y = refs.physical_reference(n, dt, wavenumber=spec["wavenumber"], profile=spec["profile"],
-                                    frequency=spec["frequency"], lag=spec["lag"], body=body)
-    else:
+                                    frequency=spec["frequency"], lag=spec["lag"], body=body, s_points=s)
+    elif robot is None:
         y = refs.load_marker_csv(spec["path"], n, dt, body)
+    else:
+        raise EelromError("marker CSV references hold the eel's three segment markers; a robot file's robot "
+                          "tracks bio, physical or feasible references")
+    if robot is not None:
+        return refs.on_robot_points(y, robot[0], robot[1], robot[2])
     return y - refs.rest_outputs(geometry.length, y.shape[0] // 2)[:, None]
 
 
@@ -246,13 +261,16 @@ def control_problem(store: ArtifactStore, job: Job) -> ControlProblem:
     dt = dataset_sim_config(data).integrator.dt
     mesh_art = store.open(job.upstream["mesh"])
     mesh_cfg = MeshConfig.model_validate(mesh_art.config)
-    if spec["kind"] != "feasible" and mesh_cfg.robot is not None:
-        raise EelromError(f"{spec['kind']} references follow the parametric eel's centerline; a robot file's "
-                          "robot tracks feasible references (control.reference: feasible)")
     mesh = load_mesh(mesh_art)
     layout = tracked_layout(mesh, mpc_cfg["tracked_axis"])
+    robot = None
+    if mesh_cfg.robot is not None and spec["kind"] != "feasible":
+        if len(mesh.output_points) < 3:
+            raise EelromError(f"{spec['kind']} references travel along a chain of output points and this robot "
+                              f"has {len(mesh.output_points)}; give it a centerline of at least 3 (outputs.centerline)")
+        robot = (mesh.output_points, "xyz".index(mpc_cfg["tracked_axis"]), [int(a) for a in mesh.output_axes])
     reference = control_reference(spec, store, job, mpc_cfg["steps"] + mpc_cfg["horizon"] + 1, dt,
-                                  mesh_cfg.geometry)
+                                  mesh_cfg.geometry, robot)
     u_max = float(data.attrs["u_max"])
     if mpc_cfg["weights"] == "relative":  # the same rule for any robot: outputs by their spread, inputs by u_max
         tracked = [t["outputs"][layout[0]::layout[1]] for t in training]
