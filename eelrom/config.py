@@ -641,6 +641,11 @@ class ControlConfig(Strict):
                                      "auto trusts a ROM from the start")
     back_off_threshold: float = Field(1.0, gt=0, description="the predicted e_r that makes a controller back off "
                                       "(1: no better than zero input)")
+    u_max: float | None = Field(None, gt=0, description="recorded plans: the input bound (null: the largest "
+                                "|u| of the ROM's training trials); a simulated robot's bound is its trials'")
+    input_pairs: list[tuple[int, int]] = Field(
+        default=[], description="recorded plans: antagonistic input pairs [a, b] with u_b = -u_a (default "
+        "none); a simulated robot's come from its robot")
     plants: PlantSet = Field(
         default=[PlantConfig()], description="the robots every controller runs against: the nominal one, "
         "or robots as built, as a list or a bundled set's name (robustness, rig, tuning); each run designs "
@@ -707,6 +712,15 @@ class Plan(Strict):
     train: TrainConfig = TrainConfig()
     estimate: EstimateConfig = EstimateConfig()
     control: ControlConfig = ControlConfig()
+
+    @model_validator(mode="after")
+    def _recorded_only_settings(self) -> "Plan":
+        if not self.simulate.recorded:
+            given = [k for k in ("u_max", "input_pairs") if getattr(self.control, k)]
+            if given:
+                raise ValueError(f"control.{given[0]} is for recorded plans (simulate.recorded); a simulated "
+                                 "robot's input bound and pairs come from its robot and trials")
+        return self
 
 
 STAGE_SECTIONS = ("mesh", "simulate", "train", "estimate", "control")

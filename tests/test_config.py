@@ -160,3 +160,11 @@ def test_every_command_takes_the_plan_as_an_argument_and_as_c(command, tmp_path)
         r = run_cli(command, *args, "--store", str(tmp_path / "s"))
         assert r.returncode != 0 and "no-such-plan" in r.stderr, (command, args, r.stderr)
         assert "unexpected extra argument" not in r.stderr and "No such option" not in r.stderr
+
+
+def test_a_recorded_plans_control_settings_are_refused_on_a_simulated_plan():
+    from eelrom.config import load_plan
+
+    for setting in ("control.u_max=5", "control.input_pairs=[[0,1]]"):
+        with pytest.raises(Exception, match=f"{setting.split('=')[0]} is for recorded plans"):
+            load_plan(None, [setting])

@@ -301,3 +301,80 @@ def test_two_processes_over_loopback_reproduce_the_in_process_loop(trained, tmp_
         k = in_process.shape[1]
         assert np.allclose(f["reference"][()], art.load("reference")[:, :k] + rest)
     assert ControllerServer(controller).hello()["steps"] == controller.reference.shape[1]
+
+
+def test_a_recorded_plan_serves_a_controller_that_tracks_its_known_system(tmp_path):
+    """Recordings of a known 2-state, 2-input system with a rest offset, one input never negative:
+    the plan's control section (ERA r = 2, a recorded trial as the reference) gives a controller that
+    `eelrom serve` serves; a plant simulating the true system over loopback gets the inputs the
+    in-process controller gives, within u_max and the input's no-vacuum bound, and tracks."""
+    from eelrom import stages
+    from eelrom.config import load_plan
+    from eelrom.control.metrics import tracking_error
+    from eelrom.recordings import write_recording
+    import yaml
+
+    from eelrom.remote.client import Client, wait_for_server
+    from eelrom.store import ArtifactStore
+
+    rng = np.random.default_rng(1)
+    a = np.array([[0.9, 0.2], [-0.2, 0.9]])
+    b, c = np.array([[1.0, 0.3], [0.2, 1.0]]), rng.standard_normal((3, 2))
+    offset = np.array([1.0, -2.0, 0.5])
+
+    def simulate(u):
+        x = np.zeros((2, u.shape[1]))
+        for k in range(u.shape[1] - 1):
+            x[:, k + 1] = a @ x[:, k] + b @ u[:, k]
+        return c @ x + offset[:, None]
+
+    for i in range(3):
+        t = np.arange(300) * 0.01
+        u = np.stack([2.0 + np.sin(2 * np.pi * (0.7 + i) * t) + 0.5 * rng.standard_normal(300),  # never below 0
+                      np.sin(2 * np.pi * (1.3 + 0.5 * i) * t + i) + 0.5 * rng.standard_normal(300)])
+        write_recording(tmp_path / f"run{i}.csv", u, simulate(u), 0.01)
+    entries = [{"file": f"run{i}.csv", "inputs": ["u0", "u1"], "outputs": ["y0", "y1", "y2"]} for i in range(3)]
+    plan = {"name": "rig", "simulate": {"recorded": entries},
+            "train": {"lopinf": {"r": []}, "dmdc": {"r": []}, "era": {"r": [2], "trial_sets": [[1]]}},
+            "control": {"controllers": [{"method": "era", "r": 2, "trials": [1]}], "feasible_trials": [3],
+                        "horizon": 20}}
+    (tmp_path / "rig.yaml").write_text(yaml.safe_dump(plan))
+    assert run_cli("run", str(tmp_path / "rig.yaml"), "--store", str(tmp_path / "s"), "-q", cwd=tmp_path).returncode == 0
+    p, st = load_plan(tmp_path / "rig.yaml"), ArtifactStore(tmp_path / "s")
+    job = stages.select_control_run(p)
+    controller = stages.deployed_controller(st, job)
+    ref = controller.reference[:, :job.config["mpc"]["steps"] + 1]
+
+    def loop(step):  # the true system under a controller given measured outputs
+        x, us, ys = np.zeros(2), [], []
+        for k in range(ref.shape[1]):
+            y = c @ x + offset
+            u = np.asarray(step(y, k), float)
+            x = a @ x + b @ u
+            us.append(u)
+            ys.append(y - offset)
+        return np.array(us).T, np.array(ys).T
+
+    in_process, y_in = loop(lambda y, k: controller.step(y))
+    e_r = tracking_error(ref, y_in, layout=(0, 1))
+    u_max = float(np.abs(np.concatenate([st.open(stages.trial_job(p, 1).ref).load("inputs")], axis=1)).max())
+    assert e_r < 0.05 and np.abs(in_process).max() <= u_max * (1 + 1e-9) and in_process[0].min() >= -1e-9
+    # with no input or rate weight, an exact ROM tracks a feasible reference to round-off
+    free = load_plan(tmp_path / "rig.yaml", ["control.input_weight_relative=0", "control.rate_weight_relative=0"])
+    exact = stages.deployed_controller(st, stages.select_control_run(free))
+    assert tracking_error(ref, loop(lambda y, k: exact.step(y))[1], layout=(0, 1)) < 1e-9
+    endpoint = free_endpoint()
+    server = subprocess.Popen([sys.executable, "-m", "eelrom.cli", "serve", str(tmp_path / "rig.yaml"), "--store",
+                               str(tmp_path / "s"), "--endpoint", endpoint, "-q"], cwd=tmp_path,
+                              env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        client = Client(endpoint, timeout=30.0)
+        hello = wait_for_server(client, 60.0)
+        assert (hello["p"], hello["m"], hello["steps"]) == (3, 2, controller.reference.shape[1])
+        served, _ = loop(lambda y, k: client.measure(y, k * 0.01, k)["u"])
+        client.close()
+    finally:
+        server.terminate()
+        _, err = server.communicate(timeout=30)
+    assert np.abs(served - in_process).max() <= 1e-9 * u_max, err

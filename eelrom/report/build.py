@@ -87,7 +87,7 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
     # mesh and trials
     mesh_jobs = stages.mesh_jobs(plan)  # none for a recorded dataset
     mesh_ref = mesh_jobs[0].ref if mesh_jobs else None
-    plane, channels = fg.EEL, None
+    plane, channels = (None, None) if plan.simulate.recorded else (fg.EEL, None)
     if mesh_ref is not None and store.exists(mesh_ref):
         m = store.open(mesh_ref)
         mesh = stages.load_mesh(m)
@@ -107,8 +107,9 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
                      if "recorded_from" in a.attrs else
                      f"trial {a.attrs['trial']}: f = {a.attrs['frequency']} Hz, pattern {a.attrs['pattern']}, "
                      f"A_H = {a.attrs['amplitude_high']:.3g} kPa ({a.attrs['amplitude_high_source']})")
-            fg.trial_figure(a.load("time"), a.load("inputs"), a.load("outputs"), a.load("neutral_output"), title,
-                            fig_dir / name, plane, channels)
+            u = a.load("inputs")
+            fg.trial_figure(a.load("time"), u, a.load("outputs"), a.load("neutral_output"), title,
+                            fig_dir / name, plane, range(len(u)) if plan.simulate.recorded else channels)
             trial_imgs.append(name)
             trial_keys.append(job.ref.key)
     if trial_imgs:

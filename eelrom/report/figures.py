@@ -86,17 +86,27 @@ def mesh_figure(mesh, path: Path) -> Path:
     return _save(fig, path, svg=False)  # thousands of points: PNG only
 
 
-def trial_figure(t, inputs, outputs, neutral, title: str, path: Path, plane: Plane = EEL,
+def trial_figure(t, inputs, outputs, neutral, title: str, path: Path, plane: Plane | None = EEL,
                  channels=None) -> Path:
     """Inputs ``channels`` (default every other one: the eel's pairs) of a trial (m, K) and
     centerline snapshots: the tracked displacement from the neutral output (p,) along the body
-    (absolute positions would show mostly the mesh's few-mm neutral offsets)."""
+    (absolute positions would show mostly the mesh's few-mm neutral offsets). ``plane`` None (a
+    recorded trial, whose outputs are not known to be points): each output's change over time."""
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 3.5))
     for i in range(0, inputs.shape[0], 2) if channels is None else channels:
         a0.plot(t, inputs[i], label=f"u{i}")
     a0.set_xlabel("t (s)")
     a0.set_ylabel("pressure (kPa)")
     a0.legend(fontsize=7)
+    if plane is None:
+        for i, row in enumerate(outputs - neutral[:, None]):
+            a1.plot(t, row, lw=1, label=f"y{i}" if i < 10 else None)
+        a1.set_xlabel("t (s)")
+        a1.set_ylabel("output - first sample")
+        a1.set_title("outputs")
+        a1.legend(fontsize=6, ncol=2)
+        fig.suptitle(title)
+        return _save(fig, path)
     x, z = plane.split(neutral, outputs - neutral[:, None])
     for k in np.linspace(0, outputs.shape[1] - 1, 8).astype(int):
         a1.plot(x[:, k], z[:, k], "-o", ms=2, lw=1, color=plt.cm.viridis(k / outputs.shape[1]), label=f"t = {t[k]:.3g} s")

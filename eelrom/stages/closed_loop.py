@@ -258,6 +258,8 @@ def control_problem(store: ArtifactStore, job: Job) -> ControlProblem:
     fit = training_fit(rom, training)
     notes["training_e_y"] = fit if np.isfinite(fit) else None  # None: no observer follows its training trials
     data = store.open(job.upstream["dataset"])
+    if "mesh" not in job.upstream:
+        return _recorded_problem(store, job, rom, training, notes)
     dt = dataset_sim_config(data).integrator.dt
     mesh_art = store.open(job.upstream["mesh"])
     mesh_cfg = MeshConfig.model_validate(mesh_art.config)
@@ -272,19 +274,59 @@ def control_problem(store: ArtifactStore, job: Job) -> ControlProblem:
     reference = control_reference(spec, store, job, mpc_cfg["steps"] + mpc_cfg["horizon"] + 1, dt,
                                   mesh_cfg.geometry, robot)
     u_max = float(data.attrs["u_max"])
-    if mpc_cfg["weights"] == "relative":  # the same rule for any robot: outputs by their spread, inputs by u_max
-        tracked = [t["outputs"][layout[0]::layout[1]] for t in training]
-        spread = float(np.sqrt(np.mean(np.concatenate([y.ravel() for y in tracked]) ** 2)))
-        c_z = mpc_cfg["output_weight_relative"] / spread ** 2 if spread > 0 else 0.0
-        weights_cfg = {**mpc_cfg, "output_weight": c_z,
-                       "posterior_weight": c_z * mpc_cfg["posterior_weight"] / max(mpc_cfg["output_weight"], 1e-300)}
-        c_u, c_du = mpc_cfg["input_weight_relative"] / u_max ** 2, mpc_cfg["rate_weight_relative"] / u_max ** 2
-        notes["output_spread"] = spread
+    if mpc_cfg["weights"] == "relative":
+        weights_cfg, c_u, c_du = relative_weights(mpc_cfg, training, layout, u_max, notes)
     else:  # the study's weights are on inputs where A_H = 0.08
         scale = (mpc_cfg["study_input_scale"] / float(data.attrs["amplitude_high"])) ** 2
         weights_cfg, c_u, c_du = mpc_cfg, mpc_cfg["input_weight"] * scale, mpc_cfg["rate_weight"] * scale
     return ControlProblem(rom, reference, control_weights(weights_cfg, spec["kind"], rom.p, layout), layout,
                           mesh.input_pairs, mesh.input_lower, c_u, c_du, u_max, spec["kind"], mpc_cfg["steps"], notes)
+
+
+def relative_weights(mpc_cfg: dict, training: list[dict], layout: tuple[int, int], u_max: float,
+                     notes: dict) -> tuple[dict, float, float]:
+    """The same rule for any robot: the tracked outputs weighted by their spread over the training
+    trials (RMS, recorded in ``notes["output_spread"]``), the inputs by ``u_max``.
+
+    Returns
+    -------
+    (dict, float, float)
+        ``mpc_cfg`` with its output weights set, c_u and c_du.
+    """
+    tracked = [t["outputs"][layout[0]::layout[1]] for t in training]
+    spread = float(np.sqrt(np.mean(np.concatenate([y.ravel() for y in tracked]) ** 2)))
+    c_z = mpc_cfg["output_weight_relative"] / spread ** 2 if spread > 0 else 0.0
+    weights_cfg = {**mpc_cfg, "output_weight": c_z,
+                   "posterior_weight": c_z * mpc_cfg["posterior_weight"] / max(mpc_cfg["output_weight"], 1e-300)}
+    notes["output_spread"] = spread
+    return weights_cfg, mpc_cfg["input_weight_relative"] / u_max ** 2, mpc_cfg["rate_weight_relative"] / u_max ** 2
+
+
+def _recorded_problem(store: ArtifactStore, job: Job, rom: LinearROM, training: list[dict],
+                      notes: dict) -> ControlProblem:
+    """The control problem of a recorded plan's controller: every output tracked with equal weight,
+    the inputs bounded by ``control.u_max`` (default: the largest |u| of the training trials) and,
+    on an input that the training trials never drove negative, from below by 0."""
+    spec, mpc_cfg = job.config["reference"], job.config["mpc"]
+    if mpc_cfg["weights"] != "relative":
+        raise EelromError("a recorded plan's controller takes relative weights (control.weights: relative); the "
+                          "study's weights are on the eel's input scale")
+    if spec["kind"] != "feasible":
+        raise EelromError(f"a recorded plan's controller tracks a recorded trial, not a {spec['kind']} reference")
+    inputs = np.concatenate([t["inputs"] for t in training], axis=1)
+    u_max = mpc_cfg["u_max"] or float(np.abs(inputs).max())
+    if not u_max > 0:
+        raise EelromError("the training trials' inputs are all zero: give control.u_max")
+    pairs = np.array(mpc_cfg["input_pairs"], int).reshape(-1, 2)
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= rom.m):
+        raise EelromError(f"control.input_pairs {pairs.tolist()} names inputs beyond the recordings' {rom.m}")
+    lower = np.where(inputs.min(axis=1) >= 0, 0.0, -np.inf)
+    layout = (0, 1)  # every recorded output is a tracked coordinate
+    reference = control_reference(spec, store, job, mpc_cfg["steps"] + mpc_cfg["horizon"] + 1,
+                                  float(store.open(job.upstream["dataset"]).config["dt"]), None)
+    weights_cfg, c_u, c_du = relative_weights(mpc_cfg, training, layout, u_max, notes)
+    return ControlProblem(rom, reference, control_weights(weights_cfg, "feasible", rom.p, layout), layout,
+                          pairs, lower, c_u, c_du, u_max, "feasible", mpc_cfg["steps"], notes)
 
 
 def training_fit(rom: LinearROM, training: list[dict]) -> float:
@@ -339,9 +381,12 @@ def select_control_run(plan, run: str | None = None, method: str | None = None, 
     EelromError
         When no run or several match; the message lists them.
     """
-    from .jobs import control_jobs
+    from .jobs import control_experiments, control_jobs
 
-    runs = control_jobs(plan)[2]
+    if plan.simulate.recorded:  # controllers to serve, none to run
+        runs = list({j.ref.key: j for _, exp in control_experiments(plan) for j in exp}.values())
+    else:
+        runs = control_jobs(plan)[2]
     hits = [j for j in runs
             if (run is None or j.ref.key.startswith(run))
             and (method is None or j.config["controller"]["method"] == method)

@@ -267,20 +267,29 @@ def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
     """(name, control runs) of each experiment of the plan; a run shared by experiments appears in each.
 
     A run's ``mpc`` settings hold the steps it runs: ``steps`` for bio and physical references,
-    :func:`feasible_steps` for feasible ones. A recorded dataset has none: its robot is not in eelrom.
+    :func:`feasible_steps` for feasible ones. A recorded dataset's robot is not in eelrom: its runs
+    are controllers to serve (``eelrom serve``) on its recorded feasible references, none to run, and
+    only when the plan names its controllers and references.
     """
     out = []
-    if plan.simulate.recorded:
+    recorded = bool(plan.simulate.recorded)
+    if recorded and not {"controllers", "feasible_trials"} <= plan.control.model_fields_set:
         return out
+    trial_steps = recorded_shape(plan)[0] - 1 if recorded else plan.simulate.steps
     for name, c in plan.control.experiment_configs():
-        mpc_cfg = c.model_dump(mode="json", exclude={"reference", "controllers", "feasible_trials", "bio",
-                                                      "physical", "experiments", "feasible_steps", "plants"})
-        feasible_cfg = {**mpc_cfg, "steps": feasible_steps(c, plan.simulate.steps)}
+        mpc_cfg = c.model_dump(mode="json", exclude={"reference", "controllers", "feasible_trials", "bio", "physical",
+                                                      "experiments", "feasible_steps", "plants", "u_max", "input_pairs"})
+        if recorded:
+            if c.reference != "feasible":
+                raise EelromError("a recorded plan's controllers track its recorded trials (control.reference: "
+                                  f"feasible), not {c.reference} references of the eel's centerline")
+            mpc_cfg.update(u_max=c.u_max, input_pairs=[list(p) for p in c.input_pairs])
+        feasible_cfg = {**mpc_cfg, "steps": feasible_steps(c, trial_steps)}
         runs = []
         for spec in c.controllers:
             rj = rom_job(plan, spec.method, spec.r, list(spec.trials), {})
             for ref in reference_specs(c):
-                upstream = {"rom": rj.ref, "mesh": mesh_jobs(plan)[0].ref,
+                upstream = {"rom": rj.ref, **({} if recorded else {"mesh": mesh_jobs(plan)[0].ref}),
                             "dataset": trial_job(plan, spec.trials[0]).ref,
                             **{f"training{i}": trial_job(plan, t).ref for i, t in enumerate(spec.trials)}}
                 if ref["kind"] == "feasible":
