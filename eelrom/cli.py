@@ -110,8 +110,13 @@ def mesh(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None
          force: ForceOpt = False,
          quiet: QuietOpt = False,
          preset: Annotated[Optional[str], typer.Option(help="tiny | quick | desktop | paper (configs/mesh/)")] = None,
-         export: Annotated[Optional[Path], typer.Option(help="also write the mesh to this file (.vtu, .xdmf, .msh) via meshio")] = None):
+         export: Annotated[Optional[Path], typer.Option(help="also write the mesh to this file (.vtu, .xdmf, .msh) via meshio")] = None,
+         list_solids: Annotated[Optional[Path], typer.Option(
+             "--list-solids", help="instead: list the solids of this CAD file (an assembly) by index, name, "
+             "volume and bounding box in mm, as a robot file's solids: take them")] = None):
     """Mesh the plan's robot: the parametric eel, or the robot file that mesh.robot names."""
+    if list_solids is not None:
+        return _list_solids(list_solids)
     config = plan_file or config
     sets = list(set or [])
     if preset:
@@ -130,6 +135,25 @@ def mesh(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None
             _fail(exc)
         if not quiet:
             out.print(f"wrote {export}")
+
+
+def _list_solids(path: Path) -> None:
+    from .robot.cad import list_solids
+    from .robot_file import CAD_SUFFIXES
+
+    if path.suffix.lower() not in CAD_SUFFIXES:
+        _fail(EelromError(f"{path} is not a CAD file ({', '.join(CAD_SUFFIXES)})"))
+    if not path.is_file():
+        _fail(EelromError(f"{path} does not exist"))
+    try:
+        rows = list_solids(path)
+    except EelromError as exc:
+        _fail(exc)
+    out.print(f"{path}: {len(rows)} solids (mm)", highlight=False)
+    out.print(f"{'index':>5}  {'name':<24} {'volume':>12}  bounding box", highlight=False)
+    for r in rows:
+        box = ", ".join(f"{a:.4g}..{b:.4g}" for a, b in zip(r["min"], r["max"]))
+        out.print(f"{r['index']:>5}  {r['name'] or '-':<24} {r['volume']:>12.6g}  {box}", highlight=False)
 
 
 def _export_mesh(plan: Plan, st: ArtifactStore, path: Path) -> None:

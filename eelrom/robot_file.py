@@ -55,12 +55,20 @@ class Material(Strict):
         return self
 
 
+#: the solids of a CAD file with several (an exported assembly) that a part or chamber takes: names
+#: as the STEP file gives them, or indices in the file's order (eelrom mesh --list-solids FILE); None: all
+Solids = Annotated[list[Annotated[str, Field(min_length=1)] | Annotated[int, Field(ge=0)]] | None,
+                   Field(None, min_length=1, description="the file's solids it takes, by name or index "
+                         "(eelrom mesh --list-solids FILE); default all")]
+
+
 class Part(Strict):
     """A body part: a CAD solid (STEP, IGES, BREP) or a closed surface (STL, OBJ, PLY, OFF)."""
 
     file: SolidFile
     region: str = Name
     material: Material
+    solids: Solids = None
 
 
 class VolumeMesh(Strict):
@@ -76,6 +84,7 @@ class Chamber(Strict):
 
     name: str = Name
     file: SolidFile
+    solids: Solids = None
 
 
 class Input(Strict):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -434,3 +435,73 @@ def test_a_robot_file_that_does_not_parse_and_a_surface_that_is_not_manifold(tmp
     shutil.copy(tmp_path / "c.stl", tmp_path / "x" / "c.stl")
     with pytest.raises(RobotFileError, match="is not manifold: 1 edges have more than two faces"):
         build_robot(tmp_path / "x" / "robot.yaml")
+
+
+def _step_assembly(path: Path, boxes: dict, inches: bool = False) -> None:
+    """One STEP file with a named solid per box {name: (lo, hi)}, as CAD programs export an assembly
+    (the product names are the solids' names); ``inches``: its header's length unit is the inch."""
+    import re
+
+    import gmsh
+
+    gmsh.initialize()
+    gmsh.option.setNumber("General.Terminal", 0)
+    gmsh.model.add("assembly")
+    for lo, hi in boxes.values():
+        gmsh.model.occ.addBox(*lo, *(b - a for a, b in zip(lo, hi)))
+    gmsh.model.occ.synchronize()
+    gmsh.write(str(path))
+    gmsh.finalize()
+    text = path.read_text()
+    products = sorted(set(re.findall(r"PRODUCT\('([^']*\.\d+)'", text)), key=lambda n: int(n.rsplit(".", 1)[1]))
+    for label, name in zip(products, boxes):
+        text = text.replace(f"'{label}'", f"'{name}'")
+    if inches:  # a conversion-based unit in every context, as CAD programs write a part drawn in inches
+        def inch(match, ids=iter(range(9001, 99999, 3))):
+            i = next(ids)
+            return (f"#{match.group(1)} = ( CONVERSION_BASED_UNIT('INCH',#{i}) LENGTH_UNIT() NAMED_UNIT(#{i + 1}) );\n"
+                    f"#{i} = LENGTH_MEASURE_WITH_UNIT(LENGTH_MEASURE(25.4),#{i + 2});\n"
+                    f"#{i + 1} = DIMENSIONAL_EXPONENTS(1.,0.,0.,0.,0.,0.,0.);\n"
+                    f"#{i + 2} = ( LENGTH_UNIT() NAMED_UNIT(*) SI_UNIT(.MILLI.,.METRE.) );")
+
+        text = re.sub(r"#(\d+) = \( LENGTH_UNIT\(\) NAMED_UNIT\(\*\) SI_UNIT\(\.MILLI\.,\.METRE\.\) \);", inch, text)
+    path.write_text(text)
+
+
+@pytest.mark.parametrize("inches", [False, True])
+def test_one_step_assembly_maps_its_named_solids_to_parts_and_chambers(tmp_path, inches):
+    """A body, a plate touching it and a chamber solid inside the body, all in one STEP file with
+    named solids (in mm, or in inches in its header for a robot file in mm): `eelrom mesh --list-solids`
+    lists them; parts and the chamber take them by name and index; the regions' volumes and the cavity
+    are the solids' (boxes: exact) in the robot file's mm."""
+    scale = 25.4 if inches else 1.0
+    boxes = {"body": ((0, -5, -5), (40, 5, 5)), "plate": ((0, -5, -7), (40, 5, -5)),
+             "chamber": ((10, -2, -2), (30, 2, 2)), "spare": ((60, 0, 0), (61, 1, 1))}
+    boxes = {k: tuple(tuple(v / scale for v in corner) for corner in box) for k, box in boxes.items()}
+    _step_assembly(tmp_path / "robot.step", boxes, inches)
+    listed = run_cli("mesh", "--list-solids", str(tmp_path / "robot.step"))
+    assert listed.returncode == 0, listed.stderr
+    rows = [line.split() for line in listed.stdout.splitlines() if line.split() and line.split()[0].isdigit()]
+    assert [r[1] for r in rows] == ["body", "plate", "chamber", "spare"]
+    assert float(rows[0][2]) == pytest.approx(4000.0, rel=1e-6)  # mm^3 whatever the file's unit
+    data = {"name": "assembly", "units": "mm",
+            "parts": [{"file": "robot.step", "solids": ["body"], "region": "silicone", "material": SILICONE},
+                      {"file": "robot.step", "solids": [1], "region": "layer", "material": SILICONE}],
+            "chambers": [{"name": "c", "file": "robot.step", "solids": ["chamber"]}],
+            "inputs": [{"chambers": ["c"]}], "fixed": {"plane": {"axis": "x", "side": "min"}},
+            "outputs": {"centerline": {"n": 4, "axis": "x", "start": "min"}}, "mesh": {"size": 4.0}}
+    (tmp_path / "robot.yaml").write_text(yaml.safe_dump(data))
+    m = build_robot(tmp_path / "robot.yaml")
+    vol = np.bincount(m.region, weights=tet_volumes(m.nodes, m.tets))
+    assert vol == pytest.approx([4000.0 - 20 * 4 * 4, 40 * 10 * 2], rel=1e-9)
+    assert cavity_volumes(m.nodes.ravel(), m.tris, m.tri_chamber.astype(int), 1) == pytest.approx([320.0], rel=1e-9)
+    assert m.nodes[:, 0].max() == pytest.approx(40.0)  # the spare solid is left out
+    for solids, phrase in ((["lid"], "no solid named 'lid'"), ([7], "has 4 solids (0..3), not 7")):
+        data["parts"][1]["solids"] = solids
+        (tmp_path / "robot.yaml").write_text(yaml.safe_dump(data))
+        with pytest.raises(RobotFileError, match=re.escape(phrase)):
+            build_robot(tmp_path / "robot.yaml")
+    data["parts"][1]["solids"] = ["body"]
+    (tmp_path / "robot.yaml").write_text(yaml.safe_dump(data))
+    with pytest.raises(RobotFileError, match="take the same solid"):
+        build_robot(tmp_path / "robot.yaml")

@@ -22,8 +22,58 @@ from ..robot_file import CAD_SUFFIXES, RobotFile
 from .surfaces import add_surface_solid, read_closed_surface
 
 
-def _import(occ, path: Path, what: str) -> list[int]:
-    """Volume tags of one CAD file or closed surface."""
+STEP_UNITS = {"mm": "MM", "m": "M"}  # OpenCASCADE's names of the robot file's units
+
+
+class _Solids:
+    """The solids of each CAD file, imported once however many parts and chambers take from it."""
+
+    def __init__(self, occ):
+        self.occ, self.files, self.taken = occ, {}, {}
+
+    def of(self, path: Path, what: str) -> list[tuple[int, str]]:
+        """(volume tag, name or '') of each solid of ``path``, in the file's order."""
+        if path not in self.files:
+            self.files[path] = _import(self.occ, path, what)
+        return self.files[path]
+
+    def take(self, path: Path, what: str, solids: list | None) -> list[int]:
+        """The volume tags of ``solids`` (names or indices; None: all) of ``path``, each taken once."""
+        have = self.of(path, what)
+        if solids is None:
+            picked = [t for t, _ in have]
+        else:
+            picked = []
+            names = [n for _, n in have]
+            for s in solids:
+                if isinstance(s, int):
+                    if not 0 <= s < len(have):
+                        raise RobotFileError(f"{what}: {path.name} has {len(have)} solids (0..{len(have) - 1}), "
+                                             f"not {s}; eelrom mesh --list-solids {path} lists them")
+                    picked.append(have[s][0])
+                elif names.count(s) == 1:
+                    picked.append(have[names.index(s)][0])
+                else:
+                    known = ", ".join(repr(n) for n in names if n) or "none"
+                    raise RobotFileError(f"{what}: {path.name} has {'several solids' if s in names else 'no solid'} "
+                                         f"named {s!r} (names: {known}); choose by index (eelrom mesh --list-solids)")
+        for t in picked:
+            if (path, t) in self.taken:
+                raise RobotFileError(f"{what} and {self.taken[path, t]} take the same solid of {path.name}")
+            self.taken[path, t] = what
+        return picked
+
+    def drop_untaken(self) -> None:
+        """Remove the solids of the files that no part or chamber took."""
+        rest = [(3, t) for path, have in self.files.items() for t, _ in have if (path, t) not in self.taken]
+        if rest:
+            self.occ.remove(rest, recursive=True)
+
+
+def _import(occ, path: Path, what: str) -> list[tuple[int, str]]:
+    """(volume tag, name) of each solid of one CAD file or closed surface (names: '' where none)."""
+    import gmsh
+
     if path.suffix.lower() in CAD_SUFFIXES:
         try:
             ents = occ.importShapes(str(path), highestDimOnly=True)
@@ -33,8 +83,31 @@ def _import(occ, path: Path, what: str) -> list[int]:
         if not vols:
             raise RobotFileError(f"{what} {path} holds no solid (only {sorted({d for d, _ in ents})}-dimensional "
                                  "shapes); export the part as a solid")
-        return vols
-    return [add_surface_solid(occ, read_closed_surface(path, what))]
+        occ.synchronize()
+        return [(t, gmsh.model.getEntityName(3, t).rsplit("/", 1)[-1]) for t in vols]
+    return [(add_surface_solid(occ, read_closed_surface(path, what)), "")]
+
+
+def list_solids(path: Path, units: str = "mm") -> list[dict]:
+    """The solids of a CAD file (an exported assembly): index, name (from the STEP file where it
+    names them), volume and bounding box, in ``units``.
+
+    Returns
+    -------
+    list of dict
+        ``index``, ``name``, ``volume``, ``min`` (3,), ``max`` (3,).
+    """
+    from .gmsh_mesh import gmsh_model
+
+    with gmsh_model("solids") as gmsh:
+        gmsh.option.setString("Geometry.OCCTargetUnit", STEP_UNITS[units])
+        gmsh.option.setNumber("Geometry.OCCImportLabels", 1)
+        out = []
+        for i, (t, name) in enumerate(_import(gmsh.model.occ, Path(path), "file")):
+            box = gmsh.model.occ.getBoundingBox(3, t)
+            out.append({"index": i, "name": name, "volume": gmsh.model.occ.getMass(3, t),
+                        "min": box[:3], "max": box[3:]})
+    return out
 
 
 def mesh_parts(robot: RobotFile, base: Path, verbose: bool = False):
@@ -62,11 +135,15 @@ def mesh_parts(robot: RobotFile, base: Path, verbose: bool = False):
         occ = gmsh.model.occ
         gmsh.option.setNumber("Geometry.ToleranceBoolean", m.tolerance)
         gmsh.option.setNumber("Geometry.OCCFixSmallFaces", 1)
-        # a part's solids only, without the names and colours of its STEP assembly structure (XCAF),
-        # whose transfer takes most of an import: 0.27 s instead of 1.6 s for one of the eel's parts
-        gmsh.option.setNumber("Geometry.OCCImportLabels", 0)
-        part_vols = [_import(occ, base / p.file, f"part {p.region}") for p in robot.parts]
-        chamber_vols = [_import(occ, base / c.file, f"chamber {c.name}") for c in robot.chambers]
+        gmsh.option.setString("Geometry.OCCTargetUnit", STEP_UNITS[robot.units])  # what the STEP header says, in file units
+        # the names and colours of a STEP assembly (XCAF) only where solids are chosen by name: their
+        # transfer takes most of an import (0.27 s instead of 1.6 s for one of the eel's parts)
+        named = any(isinstance(s, str) for x in (*robot.parts, *robot.chambers) for s in (x.solids or []))
+        gmsh.option.setNumber("Geometry.OCCImportLabels", int(named))
+        solids = _Solids(occ)
+        part_vols = [solids.take(base / p.file, f"part {p.region}", p.solids) for p in robot.parts]
+        chamber_vols = [solids.take(base / c.file, f"chamber {c.name}", c.solids) for c in robot.chambers]
+        solids.drop_untaken()
         inputs = [(i, t) for i, vols in enumerate(part_vols) for t in vols]
         inputs += [(len(robot.parts) + c, t) for c, vols in enumerate(chamber_vols) for t in vols]
         try:
