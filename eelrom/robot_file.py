@@ -80,11 +80,22 @@ class VolumeMesh(Strict):
 
 
 class Chamber(Strict):
-    """A pressure chamber: the cavity as a solid or a closed surface."""
+    """A pressure chamber: the cavity as a solid or a closed surface, or a cavity the parts already
+    have (the one the solid overlaps most, or the one containing ``point``)."""
 
     name: str = Name
-    file: SolidFile
+    file: SolidFile | None = None
     solids: Solids = None
+    point: Point | None = Field(None, description="instead of a file: the part's cavity that contains this "
+                                "point (file units)")
+
+    @model_validator(mode="after")
+    def _file_or_point(self) -> "Chamber":
+        if (self.file is None) == (self.point is None):
+            raise ValueError(f"chamber {self.name} needs a file or a point inside a part's cavity (one of them)")
+        if self.solids is not None and self.file is None:
+            raise ValueError(f"chamber {self.name}: solids choose from a file")
+        return self
 
 
 class Input(Strict):
@@ -221,6 +232,8 @@ class RobotFile(Strict):
     def _consistent(self) -> "RobotFile":
         if bool(self.parts) == (self.volume_mesh is not None):
             raise ValueError("give either parts or volume_mesh")
+        if self.volume_mesh is not None and any(c.file is None for c in self.chambers):
+            raise ValueError("with a volume_mesh every chamber needs its closed surface (file)")
         names = [c.name for c in self.chambers]
         if len(set(names)) != len(names):
             raise ValueError(f"chamber names must be unique, got {names}")
@@ -260,7 +273,7 @@ class RobotFile(Strict):
         out = [(f"part:{p.region}:{i}", p.file) for i, p in enumerate(self.parts)]
         if self.volume_mesh is not None:
             out.append(("volume_mesh", self.volume_mesh.file))
-        return out + [(f"chamber:{c.name}", c.file) for c in self.chambers]
+        return out + [(f"chamber:{c.name}", c.file) for c in self.chambers if c.file is not None]
 
 
 def load_robot_file(path: str | Path) -> RobotFile:
@@ -324,5 +337,6 @@ def _digest(path: Path, stamps: tuple) -> str:
 
     data = load_robot_file(path).model_dump(mode="json")
     for entry in data["parts"] + data["chambers"] + ([data["volume_mesh"]] if data["volume_mesh"] else []):
-        entry["file"] = file_digest(path.parent / entry["file"])
+        if entry["file"] is not None:
+            entry["file"] = file_digest(path.parent / entry["file"])
     return blake3.blake3(canonical_json(data).encode()).hexdigest()[:32]

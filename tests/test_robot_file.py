@@ -505,3 +505,66 @@ def test_one_step_assembly_maps_its_named_solids_to_parts_and_chambers(tmp_path,
     (tmp_path / "robot.yaml").write_text(yaml.safe_dump(data))
     with pytest.raises(RobotFileError, match="take the same solid"):
         build_robot(tmp_path / "robot.yaml")
+
+
+def _step(path: Path, build) -> None:
+    """One STEP file of the solids ``build(occ)`` makes with gmsh's OpenCASCADE kernel."""
+    import gmsh
+
+    gmsh.initialize()
+    gmsh.option.setNumber("General.Terminal", 0)
+    gmsh.model.add("part")
+    build(gmsh.model.occ)
+    gmsh.model.occ.synchronize()
+    gmsh.write(str(path))
+    gmsh.finalize()
+
+
+def test_cavities_the_parts_already_have_take_a_chamber_by_overlap_or_by_point(tmp_path):
+    """A body with a chamber cavity and an inlet stub cut, as CAD exports a segment, and a chamber
+    solid that lacks the stub and has filleted edges (smaller than the cavity, its faces nowhere on
+    the cavity's): the chamber takes the cavity, the walls are the part's (a closed surface: its
+    pressure load sums to zero, its volume is the cavity's to round-off), and the mesh summary says
+    how far the solid and the cavity differ. A point inside the cavity selects it without a file."""
+    from eelrom.robot.pressure import pressure_force
+    from eelrom.stages.testbench import mesh_summary
+
+    def body(occ):
+        hole = occ.addBox(10, -2, -2, 20, 4, 4)
+        stub = occ.addBox(12, -0.5, 2, 1, 1, 2)  # the inlet, closed inside the body
+        cavity, _ = occ.fuse([(3, hole)], [(3, stub)])
+        occ.cut([(3, occ.addBox(0, -5, -5, 40, 10, 10))], cavity)
+
+    def chamber(occ):
+        box = occ.addBox(10, -2, -2, 20, 4, 4)
+        occ.synchronize()
+        occ.fillet([box], [abs(e) for _, e in occ.getEntities(1)][:4], [0.5])
+
+    _step(tmp_path / "body.step", body)
+    _step(tmp_path / "chamber.step", chamber)
+    data = {"name": "segment", "units": "mm",
+            "parts": [{"file": "body.step", "region": "silicone", "material": SILICONE}],
+            "chambers": [{"name": "c", "file": "chamber.step"}],
+            "inputs": [{"chambers": ["c"]}], "fixed": {"plane": {"axis": "x", "side": "min"}},
+            "outputs": {"centerline": {"n": 4, "axis": "x", "start": "min"}}, "mesh": {"size": 3.0}}
+    cavity = 20 * 4 * 4 + 1 * 1 * 2
+    for chamber_entry in ({"name": "c", "file": "chamber.step"}, {"name": "c", "point": [20.0, 0.0, 0.0]}):
+        data["chambers"] = [chamber_entry]
+        (tmp_path / "robot.yaml").write_text(yaml.safe_dump(data))
+        m = build_robot(tmp_path / "robot.yaml")
+        vol = tet_volumes(m.nodes, m.tets).sum()
+        assert vol == pytest.approx(4000 - cavity, rel=1e-9)
+        assert cavity_volumes(m.nodes.ravel(), m.tris, m.tri_chamber.astype(int), 1) == pytest.approx([cavity], rel=1e-9)
+        f = pressure_force(m.nodes.ravel(), m.tris, np.ones(len(m.tris)), m.n_dof).reshape(-1, 3).sum(0)
+        wall_area = 2 * (20 * 4 + 20 * 4 + 4 * 4) + 4 * 1 * 2
+        assert np.abs(f).max() < 1e-6 * wall_area  # a closed surface: the pressure's net force is zero
+        fit = mesh_summary(m)["cavity_fit"]
+        if "file" in chamber_entry:
+            assert fit["c"]["volume_cavity"] == pytest.approx(cavity, rel=1e-9)
+            assert 0 < cavity - fit["c"]["volume_solid"] < 3.0  # the stub's 2 and the fillets' few tenths
+        else:
+            assert fit == {}
+    data["chambers"] = [{"name": "c", "point": [2.0, 0.0, 0.0]}]
+    (tmp_path / "robot.yaml").write_text(yaml.safe_dump(data))
+    with pytest.raises(RobotFileError, match="no cavity of the parts contains the point"):
+        build_robot(tmp_path / "robot.yaml")

@@ -96,6 +96,9 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
         s = m.attrs["summary"]
         quality = ("" if s.get("quality_mean") is None else f", quality (minSICN) min {s['quality_min']:.2g}, "
                    f"mean {s['quality_mean']:.3f}, {s['quality_below_0.1']} tetrahedra below 0.1")
+        quality += "".join(f"; chamber {n}: its solid {f['volume_solid']:.4g} mm³ and {f['area_solid']:.4g} mm² "
+                           f"against the part's cavity {f['volume_cavity']:.4g} mm³ and {f['area_cavity']:.4g} mm² "
+                           "(the walls are the cavity's)" for n, f in s.get("cavity_fit", {}).items())
         sections.append(_section("The testbench mesh", f"mesh {mesh_ref.key}: {s['nodes']} nodes, {s['dof']} DOF, "
                                  f"{s['tets']} tetrahedra" + quality, ["mesh.png"]))
     trial_imgs, trial_keys = [], []

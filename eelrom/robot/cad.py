@@ -142,8 +142,10 @@ def mesh_parts(robot: RobotFile, base: Path, verbose: bool = False):
         gmsh.option.setNumber("Geometry.OCCImportLabels", int(named))
         solids = _Solids(occ)
         part_vols = [solids.take(base / p.file, f"part {p.region}", p.solids) for p in robot.parts]
-        chamber_vols = [solids.take(base / c.file, f"chamber {c.name}", c.solids) for c in robot.chambers]
+        chamber_vols = [None if c.file is None else solids.take(base / c.file, f"chamber {c.name}", c.solids)
+                        for c in robot.chambers]
         solids.drop_untaken()
+        chamber_vols, cavity_fit = _cavities_of_parts(gmsh, robot, part_vols, chamber_vols)
         inputs = [(i, t) for i, vols in enumerate(part_vols) for t in vols]
         inputs += [(len(robot.parts) + c, t) for c, vols in enumerate(chamber_vols) for t in vols]
         try:
@@ -194,7 +196,83 @@ def mesh_parts(robot: RobotFile, base: Path, verbose: bool = False):
         nodes, tets, vol_of_tet, tris, tri_chamber, quality = read_mesh(gmsh, vol_index, walls)
     part_of_tet = np.array([vol_part[t] for t in vol_index])[vol_of_tet]
     region = np.array([regions.index(p.region) for p in robot.parts])[part_of_tet]
-    return nodes, tets, region, regions, tris, tri_chamber, quality, part_of_tet
+    return nodes, tets, region, regions, tris, tri_chamber, quality, part_of_tet, cavity_fit
+
+
+def _cavities_of_parts(gmsh, robot: RobotFile, part_vols: list[list[int]],
+                       chamber_vols: list[list[int] | None]) -> tuple[list[list[int]], dict]:
+    """Each chamber's solid, where the parts already have its cavity replaced by that cavity.
+
+    A part's inner shells are its cavities. A chamber given by a point takes the cavity containing
+    it; a chamber given by a solid takes the cavity it overlaps most, if any (its own solid, which
+    may lack the cavity's fillets or inlet, is then dropped and the walls are the part's), else it
+    stays a solid for the fragment to cut out of the parts. Cavities no chamber takes stay holes.
+
+    Returns
+    -------
+    chamber_vols : the volume tags of each chamber
+    cavity_fit : {chamber name: {volume_solid, volume_cavity, area_solid, area_cavity}} for the
+        chambers whose solid was replaced by a cavity (file units)
+    """
+    occ = gmsh.model.occ
+    occ.synchronize()
+    cavities = []  # (part, volume tag of the cavity's solid)
+    for p, vols in enumerate(part_vols):
+        for t in vols:
+            _, shells = occ.getSurfaceLoops(t)
+            if len(shells) < 2:
+                continue
+            size = [np.prod(np.subtract(*np.split(np.array(_box_of(gmsh, s)), 2)[::-1])) for s in shells]
+            outer = int(np.argmax(size))
+            for i, faces in enumerate(shells):
+                if i != outer:
+                    cavities.append((p, occ.addVolume([occ.addSurfaceLoop(list(faces), sewing=False)])))
+    occ.synchronize()
+    out, fit, taken = [], {}, {}
+
+    def area(tag):
+        return sum(occ.getMass(2, s) for _, s in gmsh.model.getBoundary([(3, tag)], oriented=False))
+
+    for c, vols in zip(robot.chambers, chamber_vols):
+        pick = None
+        if vols is None:
+            inside = [t for _, t in cavities if gmsh.model.isInside(3, t, list(c.point))]
+            if not inside:
+                raise RobotFileError(f"chamber {c.name}: no cavity of the parts contains the point "
+                                     f"({', '.join(f'{v:.4g}' for v in c.point)})")
+            pick = inside[0]
+        elif cavities:
+            overlaps = []
+            for _, t in cavities:
+                common, _ = occ.intersect([(3, v) for v in vols], [(3, t)], removeObject=False, removeTool=False)
+                occ.synchronize()
+                overlaps.append(sum(occ.getMass(3, x) for d, x in common if d == 3))
+                occ.remove(common, recursive=True)
+            best = int(np.argmax(overlaps))
+            if overlaps[best] > 0:
+                pick = cavities[best][1]
+                fit[c.name] = {"volume_solid": sum(occ.getMass(3, v) for v in vols),
+                               "volume_cavity": occ.getMass(3, pick),
+                               "area_solid": sum(area(v) for v in vols), "area_cavity": area(pick)}
+                occ.remove([(3, v) for v in vols], recursive=True)
+        if pick is None:
+            out.append(vols)
+            continue
+        if pick in taken:
+            raise RobotFileError(f"chambers {taken[pick]} and {c.name} are the same cavity")
+        taken[pick] = c.name
+        out.append([pick])
+    spare = [(3, t) for _, t in cavities if t not in taken]
+    if spare:
+        occ.remove(spare)
+    occ.synchronize()
+    return out, fit
+
+
+def _box_of(gmsh, surfaces) -> list[float]:
+    """The bounding box (6,) of surfaces."""
+    boxes = np.array([gmsh.model.getBoundingBox(2, s) for s in surfaces])
+    return [*boxes[:, :3].min(0), *boxes[:, 3:].max(0)]
 
 
 def _chamber_walls(gmsh, robot: RobotFile, vol_part: dict, vol_chamber: dict) -> dict[int, int]:

@@ -31,14 +31,14 @@ def build_robot(path: str | Path, verbose: bool = False) -> RobotMesh:
     if robot.parts:
         from .cad import mesh_parts
 
-        nodes, tets, region, names, tris, tri_chamber, quality, part_of_tet = mesh_parts(robot, base, verbose)
+        nodes, tets, region, names, tris, tri_chamber, quality, part_of_tet, cavity_fit = mesh_parts(robot, base, verbose)
     else:
         from .volume_import import locate_walls, read_volume_mesh
 
         nodes, tets, region, names = read_volume_mesh(robot, base)
         tets = _checked_orientation(nodes, tets, path)
         tris, tri_chamber = locate_walls(robot, base, nodes, tets)
-        quality, part_of_tet = None, np.zeros(len(tets), int)
+        quality, part_of_tet, cavity_fit = None, np.zeros(len(tets), int), {}
     scale = UNIT_MM[robot.units]
     nodes = nodes * scale
     _check_size(nodes, robot, path)
@@ -63,7 +63,9 @@ def build_robot(path: str | Path, verbose: bool = False) -> RobotMesh:
                      input_pairs=np.array(robot.antagonistic, np.int64).reshape(-1, 2),
                      input_lower=np.array([-np.inf if i.min_pressure is None else i.min_pressure
                                            for i in robot.inputs]), materials=materials,
-                     chamber_names=tuple(c.name for c in robot.chambers), quality=quality)
+                     chamber_names=tuple(c.name for c in robot.chambers), quality=quality,
+                     cavity_fit={n: {k: v * (scale ** 3 if k.startswith("volume") else scale ** 2) for k, v in f.items()}
+                                 for n, f in cavity_fit.items()})
 
 
 def _checked_orientation(nodes: np.ndarray, tets: np.ndarray, path: Path) -> np.ndarray:

@@ -58,6 +58,9 @@ class RobotMesh:
     chamber_names : tuple of str
     quality : (E,) float
         gmsh's minSICN quality per element (empty when unknown).
+    cavity_fit : dict
+        Per chamber whose solid stood for a cavity the parts have: the solid's and the cavity's
+        volume (mm^3) and area (mm^2) (not stored with the mesh arrays; the mesh summary has it).
     """
 
     nodes: np.ndarray
@@ -76,6 +79,7 @@ class RobotMesh:
     materials: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     chamber_names: tuple[str, ...] = ()
     quality: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    cavity_fit: dict = field(default_factory=dict)
 
     @property
     def n_dof(self) -> int:

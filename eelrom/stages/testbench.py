@@ -53,7 +53,8 @@ def mesh_summary(mesh) -> dict:
             "tets_per_region": {name: int((mesh.region == i).sum()) for i, name in enumerate(mesh.region_names)},
             "quality_min": float(q.min()) if len(q) else None,
             "quality_mean": float(q.mean()) if len(q) else None,
-            "quality_below_0.1": int((q < 0.1).sum()) if len(q) else None}
+            "quality_below_0.1": int((q < 0.1).sum()) if len(q) else None,
+            "cavity_fit": getattr(mesh, "cavity_fit", {})}
 
 
 def load_mesh(art: Artifact):
