@@ -7,6 +7,9 @@
 2. SOFA files: the CAD path's volume mesh as ``volume.msh`` and each chamber's solid tessellated
    to an STL on its own; printed: cavity volumes and total pressure load per chamber against the
    CAD path.
+3. One STEP assembly: every body piece in one file (parts take their solids by index), no
+   chamber files (each chamber is the cavity containing a point); printed: region and cavity
+   volumes and the segment bend against the parametric mesh.
 
     python benchmarks/bench_robot_roundtrip.py [--mesh tiny|quick]
 """
@@ -31,7 +34,8 @@ def main() -> None:
     target = args.target or (3.0 if args.mesh == "tiny" else 15.0)
     print(f"machine: {platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}")
     with tempfile.TemporaryDirectory() as d:
-        r = eel_round_trip(load_plan(None, [f"mesh.base=mesh/{args.mesh}"]).mesh.params(), Path(d), target)
+        r = eel_round_trip(load_plan(None, [f"mesh.base=mesh/{args.mesh}"]).mesh.params(), Path(d), target,
+                           assembly=True)
     print(f"mesh {args.mesh}: parametric {r['param_nodes']} nodes in {r['param_s']:.1f} s, "
           f"CAD parts {r['cad_nodes']} nodes in {r['cad_s']:.1f} s")
     print("region volume, CAD / parametric - 1: " + ", ".join(f"{v:.2e}" for v in r["region_rel"]))
@@ -40,6 +44,10 @@ def main() -> None:
           f"CAD {r['bend_cad']:.3f} deg, ratio - 1 = {r['bend_rel']:.2e}")
     print(f"SOFA files (volume.msh + chamber STL) against CAD: cavity volume {r['cavity_sofa_rel']:.2e}, "
           f"total pressure load {r['load_sofa_rel']:.2e}")
+    print(f"one STEP assembly, chambers as cavities by point ({r['assembly_nodes']} nodes): region volume / "
+          "parametric - 1: " + ", ".join(f"{v:.2e}" for v in r["assembly_region_rel"])
+          + f"; cavity volume, largest |ratio - 1|: {r['assembly_cavity_rel']:.2e}; segment 1 bend "
+          f"{r['bend_assembly']:.3f} deg, ratio - 1 = {r['bend_assembly_rel']:.2e}")
 
 
 if __name__ == "__main__":

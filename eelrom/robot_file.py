@@ -86,8 +86,9 @@ class Chamber(Strict):
     name: str = Name
     file: SolidFile | None = None
     solids: Solids = None
-    point: Point | None = Field(None, description="instead of a file: the part's cavity that contains this "
-                                "point (file units)")
+    point: Point | list[Point] | None = Field(
+        None, description="instead of a file: the parts' cavity that contains this point, or the cavities "
+        "that contain these (a chamber of several slots; file units)")
 
     @model_validator(mode="after")
     def _file_or_point(self) -> "Chamber":

@@ -203,10 +203,14 @@ def _cavities_of_parts(gmsh, robot: RobotFile, part_vols: list[list[int]],
                        chamber_vols: list[list[int] | None]) -> tuple[list[list[int]], dict]:
     """Each chamber's solid, where the parts already have its cavity replaced by that cavity.
 
-    A part's inner shells are its cavities. A chamber given by a point takes the cavity containing
-    it; a chamber given by a solid takes the cavity it overlaps most, if any (its own solid, which
-    may lack the cavity's fillets or inlet, is then dropped and the walls are the part's), else it
-    stays a solid for the fragment to cut out of the parts. Cavities no chamber takes stay holes.
+    A part's inner shells are its cavities. A chamber given by points takes the cavities containing
+    them (inner shells of the parts' union: a pocket a plate closes counts); each solid of a chamber
+    given by a file takes the part cavity it overlaps most, if any (the solid, which may lack the
+    cavity's fillets or inlet, is then dropped and the walls are the part's), else it stays a solid
+    for the fragment to cut out of the parts. Cavities no chamber takes stay holes.
+
+    A solid that fills its cavity exactly (to 1e-6 of its volume) is kept: the fragment fuses its
+    faces with the parts', as it does for a chamber the parts still fill.
 
     Returns
     -------
@@ -215,58 +219,96 @@ def _cavities_of_parts(gmsh, robot: RobotFile, part_vols: list[list[int]],
         chambers whose solid was replaced by a cavity (file units)
     """
     occ = gmsh.model.occ
-    occ.synchronize()
-    cavities = []  # (part, volume tag of the cavity's solid)
-    for p, vols in enumerate(part_vols):
-        for t in vols:
-            _, shells = occ.getSurfaceLoops(t)
-            if len(shells) < 2:
-                continue
-            size = [np.prod(np.subtract(*np.split(np.array(_box_of(gmsh, s)), 2)[::-1])) for s in shells]
-            outer = int(np.argmax(size))
-            for i, faces in enumerate(shells):
-                if i != outer:
-                    cavities.append((p, occ.addVolume([occ.addSurfaceLoop(list(faces), sewing=False)])))
-    occ.synchronize()
+    every = [t for vols in part_vols for t in vols]
+    if any(v is None for v in chamber_vols):  # a cavity by point may be closed by several parts: their union's
+        found = _enclosed_cavities(gmsh, every)
+    else:  # a chamber solid stands for a cavity cut in its part (no boolean of the whole assembly)
+        found = [c for t in every for c in _enclosed_cavities(gmsh, [t])]
+    cavities = [(None, t) for t in found]
     out, fit, taken = [], {}, {}
 
     def area(tag):
         return sum(occ.getMass(2, s) for _, s in gmsh.model.getBoundary([(3, tag)], oriented=False))
 
+    def overlap(v, t):
+        a, b = occ.getBoundingBox(3, v), occ.getBoundingBox(3, t)
+        if any(a[i] > b[i + 3] or b[i] > a[i + 3] for i in range(3)):
+            return 0.0
+        common, _ = occ.intersect([(3, v)], [(3, t)], removeObject=False, removeTool=False)
+        occ.synchronize()
+        out = sum(occ.getMass(3, x) for d, x in common if d == 3)
+        occ.remove(common, recursive=True)
+        return out
+
     for c, vols in zip(robot.chambers, chamber_vols):
-        pick = None
+        picks, replaced = [], []
         if vols is None:
-            inside = [t for _, t in cavities if gmsh.model.isInside(3, t, list(c.point))]
-            if not inside:
-                raise RobotFileError(f"chamber {c.name}: no cavity of the parts contains the point "
-                                     f"({', '.join(f'{v:.4g}' for v in c.point)})")
-            pick = inside[0]
-        elif cavities:
-            overlaps = []
-            for _, t in cavities:
-                common, _ = occ.intersect([(3, v) for v in vols], [(3, t)], removeObject=False, removeTool=False)
-                occ.synchronize()
-                overlaps.append(sum(occ.getMass(3, x) for d, x in common if d == 3))
-                occ.remove(common, recursive=True)
-            best = int(np.argmax(overlaps))
-            if overlaps[best] > 0:
-                pick = cavities[best][1]
-                fit[c.name] = {"volume_solid": sum(occ.getMass(3, v) for v in vols),
-                               "volume_cavity": occ.getMass(3, pick),
-                               "area_solid": sum(area(v) for v in vols), "area_cavity": area(pick)}
-                occ.remove([(3, v) for v in vols], recursive=True)
-        if pick is None:
-            out.append(vols)
-            continue
-        if pick in taken:
-            raise RobotFileError(f"chambers {taken[pick]} and {c.name} are the same cavity")
-        taken[pick] = c.name
-        out.append([pick])
+            points = [c.point] if isinstance(c.point[0], (int, float)) else list(c.point)
+            for pt in points:
+                inside = [t for _, t in cavities if gmsh.model.isInside(3, t, list(pt))]
+                if not inside:
+                    raise RobotFileError(f"chamber {c.name}: no cavity of the parts contains the point "
+                                         f"({', '.join(f'{v:.4g}' for v in pt)})")
+                picks.append(inside[0])
+            keep = []
+        else:
+            keep = []
+            for v in vols:  # each solid of the chamber (a slot) and the cavity it overlaps most
+                shares = [overlap(v, t) for _, t in cavities]
+                best = int(np.argmax(shares)) if shares else -1
+                own = occ.getMass(3, v)
+                if best < 0 or shares[best] <= 0:
+                    keep.append(v)
+                    continue
+                cavity = cavities[best][1]
+                exact = abs(shares[best] - own) <= 1e-6 * own and abs(occ.getMass(3, cavity) - own) <= 1e-6 * own
+                if exact:  # a solid that fills its cavity exactly stays itself
+                    keep.append(v)
+                else:
+                    picks.append(cavity)
+                    replaced.append(v)
+            if replaced:
+                fit[c.name] = {"volume_solid": sum(occ.getMass(3, v) for v in replaced),
+                               "volume_cavity": sum(occ.getMass(3, t) for t in picks),
+                               "area_solid": sum(area(v) for v in replaced), "area_cavity": sum(area(t) for t in picks)}
+                occ.remove([(3, v) for v in replaced], recursive=True)
+        for t in picks:
+            if t in taken:
+                raise RobotFileError(f"chambers {taken[t]} and {c.name} are the same cavity"
+                                     if taken[t] != c.name else f"chamber {c.name} takes one cavity twice")
+            taken[t] = c.name
+        out.append(keep + picks)
     spare = [(3, t) for _, t in cavities if t not in taken]
     if spare:
-        occ.remove(spare)
+        occ.remove(spare, recursive=True)
     occ.synchronize()
     return out, fit
+
+
+def _enclosed_cavities(gmsh, volumes: list[int]) -> list[int]:
+    """Solids (new volume tags) of the cavities the parts enclose: the inner shells of their union,
+    whether one part has the cavity cut or several bound it (a pocket closed by a plate)."""
+    occ = gmsh.model.occ
+    if len(volumes) == 1 and len(occ.getSurfaceLoops(volumes[0])[1]) < 2:
+        return []  # one solid, one shell: nothing enclosed
+    union = occ.copy([(3, t) for t in volumes])
+    if len(union) > 1:
+        union, _ = occ.fuse(union[:1], union[1:])
+    occ.synchronize()
+    out, scratch = [], []
+    for _, t in union:
+        _, shells = occ.getSurfaceLoops(t)
+        if len(shells) < 2:
+            continue
+        size = [np.prod(np.subtract(*np.split(np.array(_box_of(gmsh, s)), 2)[::-1])) for s in shells]
+        for i, faces in enumerate(shells):
+            if i != int(np.argmax(size)):
+                v = occ.addVolume([occ.addSurfaceLoop(list(faces), sewing=False)])
+                out.append(occ.copy([(3, v)])[0][1])  # its own faces, apart from the union's
+                scratch.append((3, v))
+    occ.remove(scratch + list(union), recursive=True)
+    occ.synchronize()
+    return out
 
 
 def _box_of(gmsh, surfaces) -> list[float]:

@@ -58,11 +58,13 @@ def write_finger(out: Path) -> list[Path]:
     return write_parts(FINGER_PARTS, Path(out))
 
 
-def write_eel(g: EelGeometry, sizes: MeshSizes, out: Path) -> Path:
+def write_eel(g: EelGeometry, sizes: MeshSizes, out: Path, assembly: bool = False) -> Path:
     """The parametric eel ``g``, meshed at ``sizes``, as a CAD user would export it: one STEP file per
     body piece (silicone between the couples and layer slabs, the layer slabs, the couples; the
     silicone pieces have their cavities cut), one per chamber (its slots), and the robot file that
-    imports them with the eel's materials, pivots, inputs and dorsal output points.
+    imports them with the eel's materials, pivots, inputs and dorsal output points. ``assembly``:
+    instead one STEP file of every body piece (``parts/eel.step``) whose parts take their solids by
+    index, and chambers given by a point inside each cavity (no chamber files).
 
     Returns
     -------
@@ -95,8 +97,11 @@ def write_eel(g: EelGeometry, sizes: MeshSizes, out: Path) -> Path:
         return build
 
     names = [f"{REGIONS[r]}_{k:02d}" for k, r in enumerate(regions)]
-    write_parts({n: piece(k) for k, n in enumerate(names)}, out / "parts")
-    write_parts({f"chamber_{c}": chamber(c) for c in range(n_chambers)}, out / "parts")
+    if assembly:
+        points = _eel_assembly(g, out / "parts" / "eel.step", n_chambers)
+    else:
+        write_parts({n: piece(k) for k, n in enumerate(names)}, out / "parts")
+        write_parts({f"chamber_{c}": chamber(c) for c in range(n_chambers)}, out / "parts")
     mat = Material()
     young = {"silicone": mat.young_silicone, "layer": mat.young_layer, "couple": mat.young_couple}
     with gmsh_model("eel-volume") as gmsh:
@@ -118,10 +123,41 @@ def write_eel(g: EelGeometry, sizes: MeshSizes, out: Path) -> Path:
         "mesh": {"size": sizes.size, "size_chamber": sizes.size_chamber, "refine_distance": sizes.refine_distance,
                  "tolerance": 1e-3, "optimize": sizes.optimize},
     }
+    if assembly:
+        for k, part in enumerate(robot["parts"]):
+            part.update(file="parts/eel.step", solids=[k])
+        robot["chambers"] = [{"name": f"chamber{c}", "point": p} for c, p in enumerate(points)]
     path = out / "robot.yaml"
     path.write_text("# the parametric eel as STEP parts, written by `eelrom example eel DIR`\n"
                     + yaml.safe_dump(robot, sort_keys=False))
     return path
+
+
+def _eel_assembly(g: EelGeometry, path: Path, n_chambers: int) -> list[list[float]]:
+    """Every body piece of the eel in one STEP file, head first (a solid's index is its piece's in
+    :func:`write_eel`'s order); returns a point inside each slot of each chamber."""
+    from .geometry import body_pieces, chamber_solids
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with gmsh_model("eel-assembly") as gmsh:
+        occ = gmsh.model.occ
+        tags = body_pieces(occ, g)
+        order = sorted(tags, key=lambda t: -occ.getCenterOfMass(3, t)[0])
+        copies = [occ.copy([(3, t)]) for t in order]  # new tags in head-first order: the file's order
+        occ.remove([(3, t) for t in tags], recursive=True)
+        occ.synchronize()
+        del copies
+        with quiet_stdout():
+            gmsh.write(str(path))
+    with gmsh_model("eel-chambers") as gmsh:
+        occ = gmsh.model.occ
+        points = []
+        for c, slots in enumerate(chamber_solids(occ, g)[:n_chambers]):
+            occ.synchronize()
+            points.append([[float(x) for x in occ.getCenterOfMass(3, v)] for _, v in slots])
+            if not all(gmsh.model.isInside(3, v, p) for (_, v), p in zip(slots, points[-1])):
+                raise RuntimeError(f"a slot of chamber {c} does not contain its centre")
+    return points
 
 
 def write_sofa(robot_yaml: Path, out: Path, mesh=None, stl_size: float | None = None) -> Path:
@@ -172,11 +208,13 @@ def write_sofa(robot_yaml: Path, out: Path, mesh=None, stl_size: float | None = 
     return path
 
 
-def eel_round_trip(sizes: MeshSizes, work: Path, target_deg: float = 15.0) -> dict:
+def eel_round_trip(sizes: MeshSizes, work: Path, target_deg: float = 15.0, assembly: bool = False) -> dict:
     """The parametric eel meshed at ``sizes`` against itself through the CAD and SOFA paths.
 
     Writes the eel's STEP parts and robot file (:func:`write_eel`) and its SOFA files
-    (:func:`write_sofa`) under ``work`` and meshes all three at the same sizes.
+    (:func:`write_sofa`) under ``work`` and meshes all three at the same sizes; ``assembly``: also
+    the eel as one STEP file whose chambers are its cavities, given by points (``assembly_*`` keys:
+    node count, region and cavity volumes against the parametric mesh, segment bend).
 
     Returns
     -------
@@ -222,9 +260,19 @@ def eel_round_trip(sizes: MeshSizes, work: Path, target_deg: float = 15.0) -> di
     cal = calibrate_high_amplitude(build_simulator(param), param, g, target_deg)
     u = np.zeros(6)
     u[0], u[1] = cal["amplitude_high"], -cal["amplitude_high"]
+    meshes = [param, cad]
+    if assembly:
+        one = build_robot(write_eel(g, sizes, work / "assembly", assembly=True))
+        meshes.append(one)
+        vols = [np.bincount(m.region, weights=tet_volumes(m.nodes, m.tets)) for m in (param, one)]
+        out.update(assembly_nodes=len(one.nodes), assembly_region_rel=[float(abs(b / a - 1)) for a, b in zip(*vols)],
+                   assembly_cavity_rel=float(np.abs(cavity_volumes(one.nodes.ravel(), one.tris, one.tri_chamber.astype(int), n)
+                                                    / cav[0] - 1).max()))
     bends = []
-    for m in (param, cad):
+    for m in meshes:
         sim = build_simulator(m)
         bends.append(abs(segment_bend_deg(sim.static_solve(u, tol=1e-6), m, 0, g)))
     out.update(a_high=cal["amplitude_high"], bend_param=bends[0], bend_cad=bends[1], bend_rel=abs(bends[1] / bends[0] - 1))
+    if assembly:
+        out.update(bend_assembly=bends[2], bend_assembly_rel=abs(bends[2] / bends[0] - 1))
     return out
