@@ -77,6 +77,8 @@ class VolumeMesh(Strict):
     file: VolumeFile
     regions: dict[str, Material] = Field(description="material per cell group (gmsh physical name, or "
                                          "'all' for a mesh without groups)")
+    remesh: bool = Field(False, description="mesh the volume anew (gmsh, elements of mesh.size, optimized) "
+                         "inside the file's own boundary and chamber faces, kept as they are; one region only")
 
 
 class Chamber(Strict):

@@ -568,3 +568,49 @@ def test_cavities_the_parts_already_have_take_a_chamber_by_overlap_or_by_point(t
     (tmp_path / "robot.yaml").write_text(yaml.safe_dump(data))
     with pytest.raises(RobotFileError, match="no cavity of the parts contains the point"):
         build_robot(tmp_path / "robot.yaml")
+
+
+def test_a_poor_volume_mesh_is_remeshed_inside_its_own_boundary_and_simulates(tmp_path):
+    """A block with a box cavity as an unoptimized tetrahedral mesh (slivers) and its cavity STL:
+    as it is, its minimum shape quality is low; with volume_mesh.remesh it is meshed anew inside the
+    same boundary faces (volume and cavity to round-off, quality above 0.3) and steps under pressure."""
+    import gmsh
+    import meshio
+
+    from eelrom.robot.trials import build_simulator
+
+    gmsh.initialize()
+    gmsh.option.setNumber("General.Terminal", 0)
+    occ = gmsh.model.occ
+    occ.cut([(3, occ.addBox(0, -5, -5, 40, 10, 10))], [(3, occ.addBox(10, -2, -2, 20, 4, 4))])
+    occ.synchronize()
+    gmsh.option.setNumber("Mesh.MeshSizeMax", 3.0)
+    gmsh.option.setNumber("Mesh.Optimize", 0)
+    gmsh.model.mesh.generate(3)
+    tags, xyz, _ = gmsh.model.mesh.getNodes()
+    _, conn = gmsh.model.mesh.getElementsByType(4)
+    gmsh.finalize()
+    index = {t: i for i, t in enumerate(tags)}
+    meshio.write(tmp_path / "poor.vtu", meshio.Mesh(xyz.reshape(-1, 3), [("tetra", np.vectorize(index.get)(conn.reshape(-1, 4)))]))
+    _box((10, -2, -2), (30, 2, 2)).export(tmp_path / "cavity.stl")
+    data = {"name": "block", "units": "mm", "volume_mesh": {"file": "poor.vtu", "regions": {"all": SILICONE}},
+            "chambers": [{"name": "c", "file": "cavity.stl"}], "inputs": [{"chambers": ["c"]}],
+            "fixed": {"plane": {"axis": "x", "side": "min"}},
+            "outputs": {"centerline": {"n": 4, "axis": "x", "start": "min"}}, "mesh": {"size": 3.0}}
+    meshes = {}
+    for remesh in (False, True):
+        data["volume_mesh"]["remesh"] = remesh
+        (tmp_path / "robot.yaml").write_text(yaml.safe_dump(data))
+        meshes[remesh] = m = build_robot(tmp_path / "robot.yaml")
+        assert tet_volumes(m.nodes, m.tets).sum() == pytest.approx(4000 - 320, rel=1e-9)
+        assert cavity_volumes(m.nodes.ravel(), m.tris, m.tri_chamber.astype(int), 1) == pytest.approx([320.0], rel=1e-9)
+    assert meshes[False].quality.min() < 0.1 < 0.3 < meshes[True].quality.min()
+    sim = build_simulator(meshes[True])
+    for _ in range(5):
+        sim.step(np.array([10.0]))
+    moved = sim.state.x - meshes[True].nodes.ravel()
+    assert np.isfinite(moved).all() and np.abs(moved).max() > 1e-3
+    data["volume_mesh"]["regions"] = {"all": SILICONE, "other": SILICONE}
+    (tmp_path / "robot.yaml").write_text(yaml.safe_dump(data))
+    with pytest.raises((RobotFileError, ConfigError)):
+        build_robot(tmp_path / "robot.yaml")

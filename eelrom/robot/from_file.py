@@ -33,10 +33,16 @@ def build_robot(path: str | Path, verbose: bool = False) -> RobotMesh:
 
         nodes, tets, region, names, tris, tri_chamber, quality, part_of_tet, cavity_fit = mesh_parts(robot, base, verbose)
     else:
-        from .volume_import import locate_walls, read_volume_mesh
+        from .volume_import import locate_walls, read_volume_mesh, remesh_volume
 
         nodes, tets, region, names = read_volume_mesh(robot, base)
         tets = _checked_orientation(nodes, tets, path)
+        if robot.volume_mesh.remesh:
+            if len(names) > 1:
+                raise RobotFileError(f"{path.name}: volume_mesh.remesh keeps the mesh's boundary, not the interfaces "
+                                     f"between its {len(names)} regions; remesh a one-region mesh, or give CAD parts")
+            nodes, tets = remesh_volume(nodes, tets, robot.mesh.size, robot.mesh.optimize)
+            tets, region = _checked_orientation(nodes, tets, path), np.zeros(len(tets), int)
         tris, tri_chamber = locate_walls(robot, base, nodes, tets)
         quality, part_of_tet, cavity_fit = None, np.zeros(len(tets), int), {}
     scale = UNIT_MM[robot.units]

@@ -143,3 +143,54 @@ def _check_closed(tris: np.ndarray, name: str, nodes: np.ndarray) -> None:
 def _enclosed_volume(nodes: np.ndarray, tris: np.ndarray) -> float:
     p = nodes[tris]
     return float(np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0)
+
+
+def remesh_volume(nodes: np.ndarray, tets: np.ndarray, size: float, optimize: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """New tetrahedra of ``size`` (gmsh, Netgen-optimized where ``optimize``) filling the volume the
+    boundary faces of ``tets`` enclose: the outer shell and each cavity's, their triangles kept.
+
+    Returns
+    -------
+    nodes : (N', 3) float
+    tets : (E', 4) int
+
+    Raises
+    ------
+    RobotFileError
+        When gmsh cannot mesh the enclosed volume.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    from .gmsh_mesh import gmsh_model
+
+    faces = boundary_faces(tets)[0]
+    incidence = sp.csr_matrix((np.ones(faces.size), (np.repeat(np.arange(len(faces)), 3), faces.ravel())),
+                              shape=(len(faces), len(nodes)))
+    n_shells, shell = connected_components(incidence @ incidence.T, directed=False)
+    with gmsh_model("remesh") as gmsh:
+        surfaces, extent = [], []
+        for c in range(n_shells):
+            f = faces[shell == c]
+            used = np.unique(f)
+            s = gmsh.model.addDiscreteEntity(2)
+            gmsh.model.mesh.addNodes(2, s, (used + 1).tolist(), nodes[used].ravel().tolist())
+            gmsh.model.mesh.addElementsByType(s, 2, [], (f + 1).ravel().tolist())
+            surfaces.append(s)
+            extent.append(np.ptp(nodes[used], axis=0).prod())
+        outer_first = np.argsort(extent)[::-1]  # the outer shell encloses the cavities' boxes
+        gmsh.model.geo.addVolume([gmsh.model.geo.addSurfaceLoop([surfaces[i]]) for i in outer_first])
+        gmsh.model.geo.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+        gmsh.option.setNumber("Mesh.Optimize", int(optimize))
+        gmsh.option.setNumber("Mesh.OptimizeNetgen", int(optimize))
+        try:
+            gmsh.model.mesh.generate(3)
+        except Exception as exc:
+            raise RobotFileError(f"gmsh could not remesh the volume mesh inside its boundary: "
+                                 f"{str(exc).splitlines()[0]}") from None
+        tags, xyz, _ = gmsh.model.mesh.getNodes()
+        _, conn = gmsh.model.mesh.getElementsByType(4)
+    index = np.zeros(int(tags.max()) + 1, np.int64)
+    index[tags.astype(np.int64)] = np.arange(len(tags))
+    return xyz.reshape(-1, 3), index[conn.astype(np.int64)].reshape(-1, 4)
