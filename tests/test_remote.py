@@ -378,3 +378,52 @@ def test_a_recorded_plan_serves_a_controller_that_tracks_its_known_system(tmp_pa
         server.terminate()
         _, err = server.communicate(timeout=30)
     assert np.abs(served - in_process).max() <= 1e-9 * u_max, err
+
+
+def test_a_recorded_plan_of_exported_trials_serves_a_controller_to_the_fem_robot(trained, tmp_path):
+    """The tiny plan's trials 40 and 17 exported (NPZ with states) and imported as a recorded plan
+    whose control section names LOpInf r = 4 and recorded trial 2 (trial 17) as the reference, with
+    the simulated robot's u_max and antagonistic pairs: `eelrom serve` serves its controller and
+    `eelrom plant` runs the tiny plan's FEM robot against it over loopback, every reply in time, and
+    the robot tracks the reference better than zero input would."""
+    import yaml
+
+    from eelrom import stages
+    from eelrom.control.metrics import tracking_error
+
+    plan, store = trained
+    root = tmp_path / "store"
+    shutil.copytree(store.root, root)
+    sets = [a for s in TRAIN_SETS for a in ("--set", s)]
+    tiny = str(ROOT / "pipelines" / "tiny.yaml")
+    files = []
+    for t in (40, 17):
+        files.append(tmp_path / f"trial{t}.npz")
+        assert run_cli("export", str(files[-1]), tiny, *sets, "--store", str(root), "--trial", str(t)).returncode == 0
+    data = store.open(stages.trial_job(plan, 40).ref)
+    rig = {"name": "rig", "simulate": {"recorded": [{"file": str(f)} for f in files]},
+           "train": {"lopinf": {"r": [4], "trial_sets": [[1, 2]]}, "dmdc": {"r": []}, "era": {"r": []}},
+           "control": {"controllers": [{"method": "lopinf", "r": 4, "trials": [1, 2]}], "feasible_trials": [2],
+                       "steps": 20, "horizon": 10, "u_max": float(data.attrs["u_max"]),
+                       "input_pairs": [[0, 1], [2, 3], [4, 5]]}}
+    (tmp_path / "rig.yaml").write_text(yaml.safe_dump(rig))
+    assert run_cli("run", str(tmp_path / "rig.yaml"), "--store", str(root), "-q").returncode == 0
+    fem = dict(stages.control_experiments(plan))["equal"][0]  # lopinf r=4 on trial 17: the FEM robot to run
+    endpoint = free_endpoint()
+    server = subprocess.Popen([sys.executable, "-m", "eelrom.cli", "serve", str(tmp_path / "rig.yaml"), "--store",
+                               str(root), "--endpoint", endpoint, "-q"], env={**os.environ, "PYTHONPATH": str(ROOT)},
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        r = run_cli("plant", tiny, *sets, "--store", str(root), "--run", fem.ref.key, "--endpoint", endpoint,
+                    "--no-pace", "--timeout", "30", "--log", str(tmp_path / "plant.npz"), timeout=300)
+        assert r.returncode == 0, r.stdout + r.stderr
+    finally:
+        server.terminate()
+        _, err = server.communicate(timeout=30)
+    log = np.load(tmp_path / "plant.npz")
+    assert not log["missed"].any() and not log["safe"].any(), err
+    reference = store.open(stages.trial_job(plan, 17).ref)
+    wanted = reference.load("outputs") - reference.load("neutral_output")[:, None]
+    y = log["outputs"] - data.load("neutral_output")[:, None]
+    k = min(y.shape[1], wanted.shape[1])
+    assert tracking_error(wanted[:, :k], y[:, :k], layout=(1, 2)) < 1.0  # 0.96 over these 20 steps from rest
