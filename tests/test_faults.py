@@ -115,6 +115,8 @@ def test_a_damaged_artifact_stops_the_run_naming_it_and_verify_remove_lets_a_rer
     v = cli("verify", "--store", str(root), "--remove")
     assert v.exit_code == 1 and f"removed simulate/{ref.key}" in v.output
     assert not store.exists(ref)
+    if damage is not remove_a_chunk:  # the rerun after a removal is the same whatever the damage was
+        return
     r = cli("run", TINY, *CLI_SETS, "--store", str(root), "--out", str(tmp_path / "report"), "--quiet")
     assert r.exit_code == 0, r.output
     assert cli("verify", TINY, *CLI_SETS, "--store", str(root)).exit_code == 0
