@@ -221,10 +221,9 @@ def _cavities_of_parts(gmsh, robot: RobotFile, part_vols: list[list[int]],
     occ = gmsh.model.occ
     every = [t for vols in part_vols for t in vols]
     if any(v is None for v in chamber_vols):  # a cavity by point may be closed by several parts: their union's
-        found = _enclosed_cavities(gmsh, every)
+        cavities = _enclosed_cavities(gmsh, every)
     else:  # a chamber solid stands for a cavity cut in its part (no boolean of the whole assembly)
-        found = [c for t in every for c in _enclosed_cavities(gmsh, [t])]
-    cavities = [(None, t) for t in found]
+        cavities = [c for t in every for c in _enclosed_cavities(gmsh, [t])]
     out, fit, taken = [], {}, {}
 
     def area(tag):
@@ -245,7 +244,7 @@ def _cavities_of_parts(gmsh, robot: RobotFile, part_vols: list[list[int]],
         if vols is None:
             points = [c.point] if isinstance(c.point[0], (int, float)) else list(c.point)
             for pt in points:
-                inside = [t for _, t in cavities if gmsh.model.isInside(3, t, list(pt))]
+                inside = [t for t in cavities if gmsh.model.isInside(3, t, list(pt))]
                 if not inside:
                     raise RobotFileError(f"chamber {c.name}: no cavity of the parts contains the point "
                                          f"({', '.join(f'{v:.4g}' for v in pt)})")
@@ -254,19 +253,20 @@ def _cavities_of_parts(gmsh, robot: RobotFile, part_vols: list[list[int]],
         else:
             keep = []
             for v in vols:  # each solid of the chamber (a slot) and the cavity it overlaps most
-                shares = [overlap(v, t) for _, t in cavities]
+                shares = [overlap(v, t) for t in cavities]
                 best = int(np.argmax(shares)) if shares else -1
                 own = occ.getMass(3, v)
                 if best < 0 or shares[best] <= 0:
                     keep.append(v)
                     continue
-                cavity = cavities[best][1]
+                cavity = cavities[best]
                 exact = abs(shares[best] - own) <= 1e-6 * own and abs(occ.getMass(3, cavity) - own) <= 1e-6 * own
                 if exact:  # a solid that fills its cavity exactly stays itself
                     keep.append(v)
                 else:
                     picks.append(cavity)
                     replaced.append(v)
+            picks = list(dict.fromkeys(picks))  # two pieces of one chamber's solid in one cavity take it once
             if replaced:
                 fit[c.name] = {"volume_solid": sum(occ.getMass(3, v) for v in replaced),
                                "volume_cavity": sum(occ.getMass(3, t) for t in picks),
@@ -274,11 +274,10 @@ def _cavities_of_parts(gmsh, robot: RobotFile, part_vols: list[list[int]],
                 occ.remove([(3, v) for v in replaced], recursive=True)
         for t in picks:
             if t in taken:
-                raise RobotFileError(f"chambers {taken[t]} and {c.name} are the same cavity"
-                                     if taken[t] != c.name else f"chamber {c.name} takes one cavity twice")
+                raise RobotFileError(f"chambers {taken[t]} and {c.name} are the same cavity")
             taken[t] = c.name
         out.append(keep + picks)
-    spare = [(3, t) for _, t in cavities if t not in taken]
+    spare = [(3, t) for t in cavities if t not in taken]
     if spare:
         occ.remove(spare, recursive=True)
     occ.synchronize()

@@ -259,7 +259,7 @@ def control_problem(store: ArtifactStore, job: Job) -> ControlProblem:
     notes["training_e_y"] = fit if np.isfinite(fit) else None  # None: no observer follows its training trials
     data = store.open(job.upstream["dataset"])
     if "mesh" not in job.upstream:
-        return _recorded_problem(store, job, rom, training, notes)
+        return _recorded_problem(store, job, rom, training, float(data.config["dt"]), notes)
     dt = dataset_sim_config(data).integrator.dt
     mesh_art = store.open(job.upstream["mesh"])
     mesh_cfg = MeshConfig.model_validate(mesh_art.config)
@@ -302,17 +302,16 @@ def relative_weights(mpc_cfg: dict, training: list[dict], layout: tuple[int, int
     return weights_cfg, mpc_cfg["input_weight_relative"] / u_max ** 2, mpc_cfg["rate_weight_relative"] / u_max ** 2
 
 
-def _recorded_problem(store: ArtifactStore, job: Job, rom: LinearROM, training: list[dict],
+def _recorded_problem(store: ArtifactStore, job: Job, rom: LinearROM, training: list[dict], dt: float,
                       notes: dict) -> ControlProblem:
-    """The control problem of a recorded plan's controller: every output tracked with equal weight,
-    the inputs bounded by ``control.u_max`` (default: the largest |u| of the training trials) and,
-    on an input that the training trials never drove negative, from below by 0."""
+    """The control problem of a recorded plan's controller (a recorded feasible reference): every
+    output tracked with equal weight, the inputs bounded by ``control.u_max`` (default: the largest
+    |u| of the training trials) and, on an input that the training trials never drove negative,
+    from below by 0."""
     spec, mpc_cfg = job.config["reference"], job.config["mpc"]
     if mpc_cfg["weights"] != "relative":
         raise EelromError("a recorded plan's controller takes relative weights (control.weights: relative); the "
                           "study's weights are on the eel's input scale")
-    if spec["kind"] != "feasible":
-        raise EelromError(f"a recorded plan's controller tracks a recorded trial, not a {spec['kind']} reference")
     inputs = np.concatenate([t["inputs"] for t in training], axis=1)
     u_max = mpc_cfg["u_max"] or float(np.abs(inputs).max())
     if not u_max > 0:
@@ -322,8 +321,7 @@ def _recorded_problem(store: ArtifactStore, job: Job, rom: LinearROM, training: 
         raise EelromError(f"control.input_pairs {pairs.tolist()} names inputs beyond the recordings' {rom.m}")
     lower = np.where(inputs.min(axis=1) >= 0, 0.0, -np.inf)
     layout = (0, 1)  # every recorded output is a tracked coordinate
-    reference = control_reference(spec, store, job, mpc_cfg["steps"] + mpc_cfg["horizon"] + 1,
-                                  float(store.open(job.upstream["dataset"]).config["dt"]), None)
+    reference = control_reference(spec, store, job, mpc_cfg["steps"] + mpc_cfg["horizon"] + 1, dt, None)
     weights_cfg, c_u, c_du = relative_weights(mpc_cfg, training, layout, u_max, notes)
     return ControlProblem(rom, reference, control_weights(weights_cfg, "feasible", rom.p, layout), layout,
                           pairs, lower, c_u, c_du, u_max, "feasible", mpc_cfg["steps"], notes)
