@@ -143,10 +143,10 @@ def _eel_assembly(g: EelGeometry, path: Path, n_chambers: int) -> list[list[floa
         occ = gmsh.model.occ
         tags = body_pieces(occ, g)
         order = sorted(tags, key=lambda t: -occ.getCenterOfMass(3, t)[0])
-        copies = [occ.copy([(3, t)]) for t in order]  # new tags in head-first order: the file's order
+        for t in order:  # copies take new tags in head-first order, the file's order
+            occ.copy([(3, t)])
         occ.remove([(3, t) for t in tags], recursive=True)
         occ.synchronize()
-        del copies
         with quiet_stdout():
             gmsh.write(str(path))
     with gmsh_model("eel-chambers") as gmsh:
