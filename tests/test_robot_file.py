@@ -440,18 +440,13 @@ def test_a_robot_file_that_does_not_parse_and_a_surface_that_is_not_manifold(tmp
 def _step_assembly(path: Path, boxes: dict, inches: bool = False) -> None:
     """One STEP file with a named solid per box {name: (lo, hi)}, as CAD programs export an assembly
     (the product names are the solids' names); ``inches``: its header's length unit is the inch."""
-    import re
+    from eelrom.robot.examples import write_parts
 
-    import gmsh
+    def build(occ):
+        for lo, hi in boxes.values():
+            occ.addBox(*lo, *(b - a for a, b in zip(lo, hi)))
 
-    gmsh.initialize()
-    gmsh.option.setNumber("General.Terminal", 0)
-    gmsh.model.add("assembly")
-    for lo, hi in boxes.values():
-        gmsh.model.occ.addBox(*lo, *(b - a for a, b in zip(lo, hi)))
-    gmsh.model.occ.synchronize()
-    gmsh.write(str(path))
-    gmsh.finalize()
+    write_parts({path.stem: build}, path.parent)
     text = path.read_text()
     products = sorted(set(re.findall(r"PRODUCT\('([^']*\.\d+)'", text)), key=lambda n: int(n.rsplit(".", 1)[1]))
     for label, name in zip(products, boxes):
@@ -507,19 +502,6 @@ def test_one_step_assembly_maps_its_named_solids_to_parts_and_chambers(tmp_path,
         build_robot(tmp_path / "robot.yaml")
 
 
-def _step(path: Path, build) -> None:
-    """One STEP file of the solids ``build(occ)`` makes with gmsh's OpenCASCADE kernel."""
-    import gmsh
-
-    gmsh.initialize()
-    gmsh.option.setNumber("General.Terminal", 0)
-    gmsh.model.add("part")
-    build(gmsh.model.occ)
-    gmsh.model.occ.synchronize()
-    gmsh.write(str(path))
-    gmsh.finalize()
-
-
 def test_cavities_the_parts_already_have_take_a_chamber_by_overlap_or_by_point(tmp_path):
     """A body with a chamber cavity and an inlet stub cut, as CAD exports a segment, and a chamber
     solid that lacks the stub and has filleted edges (smaller than the cavity, its faces nowhere on
@@ -540,8 +522,9 @@ def test_cavities_the_parts_already_have_take_a_chamber_by_overlap_or_by_point(t
         occ.synchronize()
         occ.fillet([box], [abs(e) for _, e in occ.getEntities(1)][:4], [0.5])
 
-    _step(tmp_path / "body.step", body)
-    _step(tmp_path / "chamber.step", chamber)
+    from eelrom.robot.examples import write_parts
+
+    write_parts({"body": body, "chamber": chamber}, tmp_path)
     data = {"name": "segment", "units": "mm",
             "parts": [{"file": "body.step", "region": "silicone", "material": SILICONE}],
             "chambers": [{"name": "c", "file": "chamber.step"}],
