@@ -25,7 +25,7 @@ import numpy as np
 from bench_settings import run_side  # this folder is on sys.path when a script in it runs
 
 from eelrom import stages
-from eelrom.stages.testbench import centered_trial
+from eelrom.stages.mesh_simulate import centered_trial
 
 INTEG = "simulate.integrator."
 SETTINGS = {

@@ -28,8 +28,8 @@ from eelrom.config import load_plan
 from eelrom.parallel import Executor
 from eelrom.rom import fit_dmdc
 from eelrom.rom.basis import PODBasis
-from eelrom.stages.models import load_rom
-from eelrom.stages.testbench import centered_trial
+from eelrom.stages.train_estimate import load_rom
+from eelrom.stages.mesh_simulate import centered_trial
 from eelrom.store import ArtifactStore
 
 

@@ -22,7 +22,7 @@ from eelrom.config import load_plan
 from eelrom.parallel import Executor
 from eelrom.rom import fit_era
 from eelrom.rom.era import STABLE_RADIUS
-from eelrom.stages.testbench import centered_trial
+from eelrom.stages.mesh_simulate import centered_trial
 from eelrom.store import ArtifactStore
 
 

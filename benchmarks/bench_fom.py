@@ -17,12 +17,12 @@ steps (refactorizations included), i.e. what a trial costs per step.
     python benchmarks/bench_fom.py                 # tiny, quick, desktop
     python benchmarks/bench_fom.py --paper         # also one step at paper scale (slow)
     python benchmarks/bench_fom.py --mesh-store S  # keep the meshes in an eelrom store S (desktop: 3 min)
-    python benchmarks/bench_fom.py --against REV   # also this tree against git revision REV, in child processes
+    python benchmarks/bench_fom.py --against REV   # also the working copy against git revision REV, in child processes
     python benchmarks/bench_fom.py --shared        # also the quick step beside a process that holds one core
 
 ``--shared`` times the default step on the quick mesh alone with PARDISO on every core, then
 beside a busy process, with PARDISO on every core and with the threads eelrom chooses from
-the cores free (``eelrom.robot.linear_solve.step_mkl_threads``).
+the cores free (``eelrom.fem.linear_solve.step_mkl_threads``).
 """
 
 from __future__ import annotations
@@ -39,11 +39,11 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from eelrom.config import MeshConfig, load_yaml, package_data_dir
-from eelrom.robot.fem import reference_force
-from eelrom.robot.geometry import build_mesh
-from eelrom.robot.linear_solve import OPENMP_SET, pardiso_available, resolve_factorization
-from eelrom.robot.params import Dataset, Integrator, Material
-from eelrom.robot.trials import build_simulator, trial_inputs
+from eelrom.fem.model import reference_force
+from eelrom.mesh.geometry import build_mesh
+from eelrom.fem.linear_solve import OPENMP_SET, pardiso_available, resolve_factorization
+from eelrom.fem.params import Dataset, Integrator, Material
+from eelrom.fem.trials import build_simulator, trial_inputs
 
 #: A_H (kPa) of the paper-scale step: the quick mesh's 80 kPa inverts an element of the paper
 #: mesh's finer chamber walls at step 9; 57.39 kPa is near the desktop mesh's calibrated A_H
@@ -100,8 +100,8 @@ sys.path.insert(0, sys.argv[1] + "/benchmarks")
 import eelrom
 assert eelrom.__file__.startswith(sys.argv[1]), eelrom.__file__
 from bench_fom import load_or_build
-from eelrom.robot.params import Dataset, Integrator
-from eelrom.robot.trials import build_simulator, trial_inputs
+from eelrom.fem.params import Dataset, Integrator
+from eelrom.fem.trials import build_simulator, trial_inputs
 name, mesh_store, steps, a_high = sys.argv[2], sys.argv[3] or None, int(sys.argv[4]), float(sys.argv[5])
 mesh, _ = load_or_build(name, mesh_store)
 integ = Integrator()
@@ -118,7 +118,7 @@ print(json.dumps({"ms": 1e3 * (time.perf_counter() - t0) / steps, "factorization
 
 
 def time_revision(rev: str | None, name: str, steps: int, a_high: float, mesh_store: str | None) -> dict:
-    """The default step of eelrom at git revision ``rev`` (None: this tree as it is) on the same mesh
+    """The default step of eelrom at git revision ``rev`` (None: the working copy as it is) on the same mesh
     and inputs (the first step untimed, as :func:`bench_mesh`), in a child process (:func:`run_in_tree`).
     Returns ms per step, factorizations, CG per step."""
     return run_in_tree(rev, REVISION_STEPS, [name, mesh_store or "", str(steps), str(a_high)])
@@ -126,8 +126,8 @@ def time_revision(rev: str | None, name: str, steps: int, a_high: float, mesh_st
 
 def run_in_tree(rev: str | None, script: str, args: list[str]) -> dict:
     """Run ``script`` (Python source; ``sys.argv[1]`` is the tree, then ``args``) with eelrom at git
-    revision ``rev`` (None: this tree as it is) in a child process that inherits this one's thread
-    settings (less the OpenMP ones this tree's eelrom set, :data:`~eelrom.robot.linear_solve.OPENMP_SET`,
+    revision ``rev`` (None: the working copy as it is) in a child process that inherits this one's thread
+    settings (less the OpenMP ones the working copy's eelrom set, :data:`~eelrom.fem.linear_solve.OPENMP_SET`,
     so that a revision gets its own); a revision runs from a temporary worktree, its working
     directory, so that it imports that tree's eelrom. Returns the JSON object the script prints last."""
     import json
@@ -165,7 +165,7 @@ def against(rev: str, name: str, steps: int, a_high: float, mesh_store: str | No
     now, old = (np.mean([r["ms"] for r in runs[k]]) for k in ("now", rev))
     detail = "; ".join(f"{k}: " + ", ".join(f"{r['ms']:.1f}" for r in v) + f" ms ({v[0]['factorizations']} "
                        f"factorizations, CG {v[0]['cg_per_step']:.1f}/step)" for k, v in runs.items())
-    return f"each in a child process, alternating: {detail} -> this tree {old / now:.2f}x the speed of {rev}"
+    return f"each in a child process, alternating: {detail} -> the working copy {old / now:.2f}x the speed of {rev}"
 
 
 def shared(name: str, steps: int, a_high: float, mesh_store: str | None) -> str:
@@ -205,7 +205,7 @@ def element_pass(sim, repeats: int = 10) -> dict:
     """The element pass at the simulator's state: best of ``repeats`` (ms) of the compiled pass with
     the default projected tangent on one thread and on the step's threads (``sim.pass_threads``),
     with the plain corotational one, forces alone, and numpy's batched reference
-    (:func:`eelrom.robot.fem.reference_force`, which the baseline step runs)."""
+    (:func:`eelrom.fem.model.reference_force`, which the baseline step runs)."""
     m, x = sim.model, sim.state.x
 
     def best(fn, n):
@@ -280,7 +280,7 @@ def main() -> None:
     ap.add_argument("--shared", action="store_true",
                     help="also the quick step beside a process that holds one core (needs MKL_NUM_THREADS unset)")
     ap.add_argument("--against", default=None, metavar="REV",
-                    help="also time the default step of this tree and of git revision REV on the same meshes and "
+                    help="also time the default step of the working copy and of git revision REV on the same meshes and "
                          "inputs, each in child processes")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "

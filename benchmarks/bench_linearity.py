@@ -20,10 +20,10 @@ import platform
 import numpy as np
 
 from eelrom.errors import EelromError
-from eelrom.robot.geometry import build_mesh
-from eelrom.robot.robot_mesh import output_matrix
-from eelrom.robot.params import Dataset, EelGeometry, MeshSizes
-from eelrom.robot.trials import build_simulator, calibrate_high_amplitude, trial_inputs
+from eelrom.mesh.geometry import build_mesh
+from eelrom.fem.robot_mesh import output_matrix
+from eelrom.fem.params import Dataset, EelGeometry, MeshSizes
+from eelrom.fem.trials import build_simulator, calibrate_high_amplitude, trial_inputs
 
 
 def run(mesh, u: np.ndarray, scale: float):

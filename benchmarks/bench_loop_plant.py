@@ -8,7 +8,7 @@ further in one step than an old factor preconditions, while a smooth one lets a 
 serve for many steps. By default the script takes, among the plan's finished loops, the
 one whose plant ran the most CG iterations per step and the one that ran the fewest.
 
-Each loop runs on one thread, as in a pipeline worker, in a child process with this tree, and with ``--against REV`` also with git
+Each loop runs on one thread, as in a pipeline worker, in a child process with the working copy, and with ``--against REV`` also with git
 revision REV, alternating (``bench_fom.run_in_tree``; the first step untimed). It prints ms
 per step, factorizations and CG iterations per step, and the ratio of the two trees.
 
@@ -38,9 +38,9 @@ LOOP_STEPS = """
 import json, sys, time
 import eelrom
 assert eelrom.__file__.startswith(sys.argv[1]), eelrom.__file__
-from eelrom.robot.trials import build_simulator
-from eelrom.stages.closed_loop import dataset_sim_config
-from eelrom.stages.testbench import load_mesh
+from eelrom.fem.trials import build_simulator
+from eelrom.stages.control_runs import dataset_sim_config
+from eelrom.stages.mesh_simulate import load_mesh
 from eelrom.store import ArtifactRef, ArtifactStore
 store, key, steps = ArtifactStore(sys.argv[2]), sys.argv[3], int(sys.argv[4])
 run = store.open(ArtifactRef("control", key))
@@ -105,7 +105,7 @@ def main() -> None:
                   f"({res[0]['factorizations']} factorizations, CG {res[0]['cg_per_step']:.1f} per step)", flush=True)
         if args.against:
             now, old = (np.mean([r["ms"] for r in results[t]]) for t in trees)
-            print(f"    -> this tree {old / now:.2f}x the speed of {args.against}", flush=True)
+            print(f"    -> the working copy {old / now:.2f}x the speed of {args.against}", flush=True)
 
 
 if __name__ == "__main__":

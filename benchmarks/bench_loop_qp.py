@@ -27,23 +27,23 @@ import numpy as np
 
 from eelrom import stages
 from eelrom.config import load_plan
-from eelrom.stages.closed_loop import control_problem
+from eelrom.stages.control_runs import control_problem
 from eelrom.store import ArtifactStore
 
 VARIANTS = {"eelrom": {}, "dense H, H^-1": {"dense": True}, "max_iter 30": {"max_iter": 30},
             "no cold restart": {"restart": False}}
 
 
-def replay(problem, mpc_cfg, xh, u, steps, dense=False, max_iter=None, restart=True):
-    """Solve the recorded loop's first ``steps`` QPs; (seconds, iterations, restarts, fallbacks,
-    max |u_0 - u_recorded|)."""
-    _, mpc = problem.controller(mpc_cfg)
+def replay(problem, factor, xh, u, steps, dense=False, max_iter=None, restart=True):
+    """Solve the recorded loop's first ``steps`` QPs with the run's weights factor; (seconds,
+    iterations, restarts, fallbacks, max |u_0 - u_recorded|)."""
+    mpc = problem.controller(weights_factor=factor).mpc
     if dense:
         mpc.qp.use_dense_products()
     if max_iter is not None:
-        mpc.qp.max_iter = max_iter
-    mpc.qp.restart = restart
-    horizon, dev = mpc_cfg["horizon"], 0.0
+        mpc.qp.active_set.max_iter = max_iter
+    mpc.qp.active_set.restart = restart
+    horizon, dev = problem.settings.horizon, 0.0
     t0 = time.perf_counter()
     for k in range(steps):
         u_prev = u[:, k - 1] if k else np.zeros(u.shape[0])
@@ -84,7 +84,8 @@ def main():
             problem = control_problem(store, job)
             base = None
             for name, opts in VARIANTS.items():
-                secs, iters, restarts, falls, dev = replay(problem, job.config["mpc"], xh, u, steps, **opts)
+                secs, iters, restarts, falls, dev = replay(problem, float(art.attrs.get("weights_factor", 1.0)), xh, u, steps,
+                                                     **opts)
                 base = base or secs
                 print(f"    {name:15s} {secs:7.2f} s ({secs / base:4.2f}x eelrom), {iters} iterations, "
                       f"{restarts} cold restarts, {falls} DAQP fallbacks, max |u_0 - recorded| {dev:.1e}", flush=True)

@@ -123,7 +123,7 @@ def replay_eelrom(mpc, fs):
     for f in fs:
         guess = None if active is None else np.concatenate([active[nw:], active[-nw:]])
         t0 = time.perf_counter()
-        _, active = qp.solve(f, guess)
+        active = qp.solve(f, guess).active
         times.append(time.perf_counter() - t0)
     return np.array(times)
 

@@ -35,9 +35,9 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from bench_fom import load_or_build
-from eelrom.robot.linear_solve import LinearSolver
-from eelrom.robot.params import Dataset, Integrator
-from eelrom.robot.trials import build_simulator, trial_inputs
+from eelrom.fem.linear_solve import LinearSolver
+from eelrom.fem.params import Dataset, Integrator
+from eelrom.fem.trials import build_simulator, trial_inputs
 
 
 def step_system(sim, u):

@@ -22,7 +22,7 @@ import tempfile
 from pathlib import Path
 
 from eelrom.config import load_plan
-from eelrom.robot.examples import eel_round_trip
+from eelrom.mesh.examples import eel_round_trip
 
 
 def main() -> None:

@@ -22,7 +22,7 @@ import numpy as np
 from eelrom import stages
 from eelrom.config import load_plan
 from eelrom.parallel import Executor
-from eelrom.stages.testbench import centered_trial
+from eelrom.stages.mesh_simulate import centered_trial
 from eelrom.store import ArtifactStore
 
 DAMPED = "simulate.integrator.rayleigh_mass=0.1,simulate.integrator.rayleigh_stiffness=0.1"

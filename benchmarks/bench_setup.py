@@ -27,7 +27,7 @@ from collections import Counter
 import numpy as np
 
 from bench_fom import load_or_build
-from eelrom.robot import linear_solve
+from eelrom.fem import linear_solve
 
 
 def searching_solver(mtype: int):
@@ -47,7 +47,7 @@ def solver_seconds(make, n: int = 3) -> float:
 
 def static_solve(mesh, searching: bool) -> tuple[float, int]:
     """Seconds and factorizations of the calibration's first static solve."""
-    from eelrom.robot.trials import build_simulator
+    from eelrom.fem.trials import build_simulator
 
     made = [0]
     real = linear_solve.pardiso_solver
@@ -73,7 +73,7 @@ def observer_gains(plan_name: str, store_root: str) -> None:
     from eelrom import stages
     from eelrom.config import load_plan
     from eelrom.estimation import default_poles, luenberger_gain, observer
-    from eelrom.stages.models import load_rom
+    from eelrom.stages.train_estimate import load_rom
     from eelrom.store import ArtifactStore
 
     plan, store = load_plan(plan_name), ArtifactStore(store_root)

@@ -21,8 +21,8 @@ import time
 import numpy as np
 
 from bench_fom import against, baseline_step, load_or_build, time_steps
-from eelrom.robot.params import Dataset, Integrator
-from eelrom.robot.trials import build_simulator, trial_inputs
+from eelrom.fem.params import Dataset, Integrator
+from eelrom.fem.trials import build_simulator, trial_inputs
 
 ONE_THREAD = {"MKL_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
@@ -36,7 +36,7 @@ def main() -> None:
                     help="A_H (kPa) of trial 40's inputs (default: 10 on tiny's smooth chambers, else 80, as bench_fom)")
     ap.add_argument("--mesh-store", default=None, help="eelrom store to keep the mesh in between runs")
     ap.add_argument("--against", default=None, metavar="REV",
-                    help="also run the trial with this tree and with git revision REV, each in a child process")
+                    help="also run the trial with the working copy and with git revision REV, each in a child process")
     args = ap.parse_args()
     if any(os.environ.get(k) != v for k, v in ONE_THREAD.items()):
         sys.exit(subprocess.call([sys.executable, *sys.argv], env={**os.environ, **ONE_THREAD}))

@@ -19,7 +19,7 @@ from rich.console import Console
 from rich.table import Table
 
 from . import __version__
-from .config import ConfigError, Plan, load_plan, package_data_dir
+from .config import ConfigError, Plan, load_plan, one_rom_sets, package_data_dir
 from .errors import EelromError
 from .parallel import Executor, format_duration
 from .store import ArtifactRef, ArtifactStore
@@ -93,7 +93,7 @@ def _print_mesh(plan: Plan, st: ArtifactStore) -> None:
     art = st.open(stages.mesh_jobs(plan)[0].ref)
     s = art.attrs["summary"]
     if plan.mesh.robot is not None:
-        from .robot_file import load_robot_file
+        from .mesh.robot_file import load_robot_file
 
         name = f"robot {load_robot_file(plan.mesh.robot).name}, {s['inputs']} inputs, {s['outputs']} outputs"
     else:
@@ -129,8 +129,10 @@ def mesh(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None
         _fail(exc)
     _stage_command("mesh", config, sets, store, force, quiet, "sequential", None, None, plan=plan)
     if export:
+        from .stages.export import export_mesh
+
         try:
-            _export_mesh(plan, ArtifactStore(store), export)
+            export_mesh(plan, ArtifactStore(store), export)
         except EelromError as exc:
             _fail(exc)
         if not quiet:
@@ -138,8 +140,8 @@ def mesh(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = None
 
 
 def _list_solids(path: Path) -> None:
-    from .robot.cad import list_solids
-    from .robot_file import CAD_SUFFIXES
+    from .mesh.cad import list_solids
+    from .mesh.robot_file import CAD_SUFFIXES
 
     if path.suffix.lower() not in CAD_SUFFIXES:
         _fail(EelromError(f"{path} is not a CAD file ({', '.join(CAD_SUFFIXES)})"))
@@ -154,24 +156,6 @@ def _list_solids(path: Path) -> None:
     for r in rows:
         box = ", ".join(f"{a:.4g}..{b:.4g}" for a, b in zip(r["min"], r["max"]))
         out.print(f"{r['index']:>5}  {r['name'] or '-':<24} {r['volume']:>12.6g}  {box}", highlight=False)
-
-
-def _export_mesh(plan: Plan, st: ArtifactStore, path: Path) -> None:
-    import meshio
-    import numpy as np
-
-    from . import stages
-
-    art = st.open(stages.mesh_jobs(plan)[0].ref)
-    m = meshio.Mesh(art.load("nodes"), [("tetra", art.load("tets")), ("triangle", art.load("tris"))],
-                    cell_data={"region": [art.load("region").astype(np.int32),
-                                          np.full(len(art.load("tris")), -1, np.int32)],
-                               "chamber": [np.full(len(art.load("tets")), -1, np.int32),
-                                           art.load("tri_chamber").astype(np.int32)]})
-    try:
-        m.write(path)
-    except Exception as exc:  # meshio raises several types for unknown formats
-        raise EelromError(f"cannot export the mesh to {path}: {exc}") from None
 
 
 @app.command()
@@ -195,23 +179,11 @@ def train(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = Non
           r: Annotated[Optional[int], typer.Option("--r", help="ROM state dimension (with --method)")] = None,
           trials: Annotated[Optional[str], typer.Option(help="training trials, e.g. 40,17,36 (with --method)")] = None):
     """Train reduced-order models (LOpInf, DMDc, ERA/OKID): the plan's sweep, or one ROM with --method."""
-    config = plan_file or config
-    from .stages import METHODS
-
-    sets = list(set or [])
-    if method is not None:
-        if method not in METHODS:
-            _fail(ConfigError(f"--method '{method}' is not one of {', '.join(METHODS)}"))
-        for other in METHODS:
-            if other != method:
-                sets.append(f"train.{other}.r=[]")
-        if r is not None:
-            sets.append(f"train.{method}.r=[{r}]")
-        if trials:
-            sets.append(f"train.{method}.trial_sets=[[{trials}]]")
-    elif r is not None or trials:
-        _fail(ConfigError("--r and --trials need --method"))
-    _stage_command("train", config, sets, store, force, quiet, executor, workers, scheduler)
+    try:
+        sets = list(set or []) + one_rom_sets(method, r, trials)
+    except ConfigError as exc:
+        _fail(exc)
+    _stage_command("train", plan_file or config, sets, store, force, quiet, executor, workers, scheduler)
 
 
 @app.command()
@@ -340,16 +312,18 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
            quiet: Annotated[bool, typer.Option("--quiet", "-q", help="only the counts")] = False,
            artifacts: Annotated[bool, typer.Option("--artifacts", "-a", help="list every artifact with its key "
                                                    "instead of one row per stage")] = False):
-    """Show per stage how many artifacts of a plan are complete, running or missing, and a rough time left.
+    """Show per stage how many artifacts of a plan are complete, running or missing, and the time left.
 
-    It changes nothing. Time left: (missing + the running jobs' part left) x median / workers."""
+    It changes nothing. Time left: each job's steps x the store's median seconds per step of its kind,
+    over the workers."""
     from . import stages
 
     try:
         plan = load_plan(plan_file or config, set)
         st = _existing_store(store)
         rows = stages.plan_status(plan, st)
-        progress = None if quiet or artifacts else stages.stage_progress(plan, st)
+        workers = plan.execution.workers if plan.execution.executor == "local" else 1
+        progress = None if quiet or artifacts else stages.stage_progress(plan, st, workers)
     except EelromError as exc:
         _fail(exc)
     from rich.markup import escape
@@ -367,19 +341,18 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
             table.add_row(stage, key, f"[{colors.get(state, 'magenta')}]{escape(state)}[/]", took, escape(what))
         out.print(table)
     elif progress is not None:
-        workers = plan.execution.workers if plan.execution.executor == "local" else 1
         table = Table(title=title, box=box.SIMPLE, caption=f"partial: (how far each running job is); took: the "
-                      f"complete jobs' wall time in one worker; left: (missing + the running jobs' part left) "
-                      f"x median / {workers} worker(s), a rough guide (runs of one stage can differ several-fold)")
+                      f"complete jobs' wall time in one worker; left: the missing jobs' and the running jobs' "
+                      f"part left, each its steps x the store's median seconds per step of its kind (the model "
+                      f"that runs the longest first), / {workers} worker(s); ?: nothing of the kind measured yet")
         for col in ("stage", "complete", "partial", "missing", "took", "median", "left"):
             table.add_column(col, no_wrap=True)
         for p in progress:
             if p["invalid"]:
                 table.add_row(p["stage"], f"[magenta]{escape(p['invalid'])}[/]", "", "", "", "", "")
                 continue
-            med, running = p["median_seconds"], p["running"]
-            todo = p["missing"] + sum(1.0 - f for f in running)
-            left = "" if not todo else ("?" if med is None else format_duration(todo * med / workers))
+            med, running, left = p["median_seconds"], p["running"], p["left_seconds"]
+            left = "" if left == 0 else ("?" if left is None else format_duration(left))
             partial = str(p["partial"]) + (f" ({', '.join(f'{f:.0%}' for f in running)})" if running else "")
             table.add_row(p["stage"], str(p["complete"]), partial, str(p["missing"]),
                           format_duration(p["total_seconds"]), "" if med is None else format_duration(med), left)
@@ -437,7 +410,7 @@ def example(name: Annotated[str, typer.Argument(help="finger | eel | eel-sofa")]
     theirs. `eelrom run DIR/plan.yaml` then runs it. A plan or robot file already there is kept."""
     import shutil
 
-    from .robot.examples import write_eel, write_finger, write_sofa
+    from .mesh.examples import write_eel, write_finger, write_sofa
 
     if name not in EXAMPLES:
         _fail(ConfigError(f"example '{name}' does not exist ({', '.join(EXAMPLES)})"))
@@ -622,7 +595,7 @@ def export(out_file: Annotated[Path, typer.Argument(help="file to write: .npz, .
                                                         "--method or --r: its feasible reference's trial")] = None,
            run: RunOpt = None, method: MethodOpt = None, r: ROpt = None,
            rom: Annotated[bool, typer.Option("--rom", help="write the control run's ROM as its controller uses it "
-                                             "(NPZ: A, B, C, D, dt, output_offset)")] = False,
+                                             "(NPZ: A, B, C, D, dt, neutral_output)")] = False,
            quiet: QuietOpt = False):
     """Write a trial (--trial N) or a closed-loop run (--run KEY, or --method/--r/--trial) in the formats
     eelrom import reads, with the run's reference; a run's ROM (--rom); or a trial's deforming mesh with

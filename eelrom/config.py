@@ -13,31 +13,16 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import json
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, BeforeValidator, Field, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError
-from .robot import params
-from .robot.params import Dataset, EelGeometry, Integrator, Material, MeshSizes
-
-
-class Strict(BaseModel):
-    """Base model: unknown keys are errors, values are validated on assignment."""
-
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, validate_default=True)
-
-    def to(self, cls: type) -> Any:
-        """This section's values as the plain dataclass ``cls`` of the numerical code (its fields only).
-
-        Returns
-        -------
-        An instance of ``cls``, lists turned into tuples.
-        """
-        return cls(**params.frozen({k: v for k, v in self.model_dump().items() if k in cls.__dataclass_fields__}))
+from .schema import Strict, canonical_json, format_validation_error, load_yaml
+from .fem import params
+from .fem.params import Dataset, EelGeometry, Integrator, Material, MeshSizes
 
 
 # --------------------------------------------------------------------------- mesh
@@ -208,7 +193,7 @@ class IntegratorConfig(Strict):
         return self.to(Integrator)
 
 
-class ScheduledTrial(Strict):
+class ScheduledTrialConfig(Strict):
     """One trial of a schedule: a sinusoid per input, ``u_j(t) = A_H (offset_j + amplitude_j
     sin(2 pi f t + phase_j))``, or the inputs read from a CSV file (``time, u_0, u_1, ...`` in s
     and kPa, with a header row; linear between its samples)."""
@@ -222,7 +207,7 @@ class ScheduledTrial(Strict):
     csv: str | None = Field(None, description="inputs from this file instead, relative to the plan")
 
     @model_validator(mode="after")
-    def _one_kind(self) -> "ScheduledTrial":
+    def _one_kind(self) -> "ScheduledTrialConfig":
         if self.csv is not None:
             if any(v is not None for v in (self.frequency, self.amplitude, self.phase_deg, self.offset)):
                 raise ValueError("a trial read from csv takes no frequency, amplitude, phase_deg or offset")
@@ -240,7 +225,7 @@ class TrialsConfig(Strict):
     """The dataset's inputs: Table I of the paper (5 frequencies x 8 amplitude patterns on the eel's
     three antagonistic pairs), or a ``schedule`` of sinusoids, one trial per entry."""
 
-    schedule: list[ScheduledTrial] | None = Field(None, description="trial n is entry n (1-based); null: Table I")
+    schedule: list[ScheduledTrialConfig] | None = Field(None, description="trial n is entry n (1-based); null: Table I")
     frequencies: list[float] = Field(Dataset.frequencies)
     phases_deg: tuple[float, float, float] = Field(
         Dataset.phases_deg, description="input phase of each segment (deg); the study's dataset (a wave "
@@ -696,6 +681,9 @@ class ExecutionConfig(Strict):
     executor: Literal["sequential", "local", "distributed"] = "sequential"
     workers: int = Field(2, ge=1)
     scheduler: str | None = None
+    order: Literal["cost", "plan"] = Field("cost", description="the order a stage's jobs start in: cost, longest "
+                                           "first by the store's measured seconds per step (eelrom.stages.cost); "
+                                           "plan, the plan's order")
 
 
 class Plan(Strict):
@@ -736,19 +724,6 @@ def package_data_dir(kind: str) -> Path:
     if bundled.is_dir():
         return bundled
     return Path(__file__).resolve().parent.parent / kind
-
-
-def load_yaml(path: str | Path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config file {path} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {path} must hold a mapping at the top level")
-    return data
 
 
 def deep_merge(base: dict, over: dict) -> dict:
@@ -802,32 +777,39 @@ def apply_set(data: dict, parts: list[str], value: Any) -> None:
     node[parts[-1]] = value
 
 
-def format_validation_error(exc: ValidationError, prefix: str = "") -> str:
-    errs = exc.errors()
-    e = errs[0]
-    loc = ".".join(str(p) for p in (prefix.split(".") if prefix else []) + list(e["loc"]))
-    msg = e["msg"]
-    if e["type"] == "extra_forbidden":
-        text = f"unknown config key '{loc}'"
-        parent = _model_at(Plan, [str(p) for p in (prefix.split(".") if prefix else []) + list(e["loc"])][:-1])
-        if parent is not None:
-            text += f" (allowed: {', '.join(parent.model_fields)})"
-    elif not e["loc"]:
-        text = f"invalid config{(' ' + loc) if loc else ''}: {msg}"
-    else:
-        text = f"invalid config value {loc} = {e.get('input')!r}: {msg}"
-    if len(errs) > 1:
-        text += f" (and {len(errs) - 1} more)"
-    return text
+def one_rom_sets(method: str | None, r: int | None = None, trials: str | None = None) -> list[str]:
+    """The ``--set`` overrides that make a plan's train stage fit one ROM (``eelrom train --method``):
+    ``method``'s sweep cut to ``r`` and the training trials ``trials`` ("40,17,36"), the other methods'
+    emptied; none without a method.
 
+    Returns
+    -------
+    list of str
 
-def _model_at(model: type[BaseModel], path: list[str]) -> type[BaseModel] | None:
-    for p in path:
-        field = model.model_fields.get(p)
-        if field is None or not (isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)):
-            return None
-        model = field.annotation
-    return model
+    Raises
+    ------
+    ConfigError
+        For an unknown method, or ``r`` or ``trials`` without one.
+
+    Examples
+    --------
+    >>> one_rom_sets("era", 10, "40")
+    ['train.lopinf.r=[]', 'train.dmdc.r=[]', 'train.era.r=[10]', 'train.era.trial_sets=[[40]]']
+    """
+    from .rom.methods import METHODS
+
+    if method is None:
+        if r is not None or trials:
+            raise ConfigError("--r and --trials need --method")
+        return []
+    if method not in METHODS:
+        raise ConfigError(f"--method '{method}' is not one of {', '.join(METHODS)}")
+    sets = [f"train.{other}.r=[]" for other in METHODS if other != method]
+    if r is not None:
+        sets.append(f"train.{method}.r=[{r}]")
+    if trials:
+        sets.append(f"train.{method}.trial_sets=[[{trials}]]")
+    return sets
 
 
 def apply_profile(data: dict) -> dict:
@@ -906,17 +888,10 @@ def load_plan(path: str | Path | None = None, sets: list[str] | None = None,
     try:
         return Plan.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc)) from None
+        raise ConfigError(format_validation_error(exc, Plan)) from None
 
 
 # --------------------------------------------------------------------------- hashing
-
-
-def canonical_json(obj: Any) -> str:
-    """Deterministic JSON: sorted keys, no whitespace; pydantic models are dumped first."""
-    if isinstance(obj, BaseModel):
-        obj = obj.model_dump(mode="json")
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
 
 
 def artifact_key(stage: str, schema_version: int, config: Any, upstream: dict[str, str] | None = None) -> str:

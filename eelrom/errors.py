@@ -6,7 +6,7 @@ traceback. Below the root the errors say whose they are:
 
 * what the user gave: :class:`ConfigError` (exit code 2) and :class:`RobotFileError`;
 * the store: :class:`MissingArtifactError`, :class:`DamagedArtifactError`, :class:`StoreIOError`;
-* the numerical packages (``robot``, ``rom``, ``estimation``, ``control``), for library users
+* the numerical packages (``fem``, ``rom``, ``estimation``, ``control``), for library users
   also the built-in kinds: :class:`InvalidArgument` (a ``ValueError``: shapes, bounds or counts
   a routine cannot use) and :class:`NumericalFailure` (a ``RuntimeError``: valid arguments, but
   the computation failed), with :class:`SimulationDiverged` and :class:`QPFailed` under it.

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from eelrom.robot.robot_mesh import orient_tets
+from eelrom.fem.robot_mesh import orient_tets
 
 
 def box_mesh(nx: int, ny: int, nz: int, lx: float, ly: float, lz: float):

@@ -31,7 +31,8 @@ def cvxpy_box(h, f, lo, hi):
 def test_cold_solve_matches_cvxpy(spread, method):
     h, f, lo, hi = problem(spread=spread)
     qp = BoxQP(h, lo, hi, method=method)
-    x, s = qp.solve(f)
+    res = qp.solve(f)
+    x, s = res.x, res.active
     ref, value = cvxpy_box(h, f, lo, hi)
     assert 0.5 * x @ h @ x + f @ x == pytest.approx(value, rel=1e-8, abs=1e-10)
     assert np.allclose(x, ref, atol=1e-6)
@@ -45,11 +46,13 @@ def test_cold_solve_matches_cvxpy(spread, method):
 def test_any_guess_gives_the_same_optimum_and_a_good_guess_saves_iterations():
     h, f, lo, hi = problem(seed=4)
     qp = BoxQP(h, lo, hi)
-    x0, s0 = qp.solve(f)
+    res = qp.solve(f)
+    x0, s0 = res.x, res.active
     cold = qp.iterations
     rng = np.random.default_rng(9)
     for guess in (np.ones(len(f), np.int8), rng.integers(-1, 2, len(f)).astype(np.int8)):
-        x, s = qp.solve(f, guess)
+        res = qp.solve(f, guess)
+        x, s = res.x, res.active
         assert np.allclose(x, x0, atol=1e-10) and np.array_equal(s, s0)
     before = qp.iterations
     qp.solve(f + 1e-3, s0)  # a nearby problem from the old optimum's set
@@ -59,10 +62,11 @@ def test_any_guess_gives_the_same_optimum_and_a_good_guess_saves_iterations():
 def test_falls_back_to_daqp_when_the_active_set_method_does_not_converge():
     h, f, lo, hi = problem(seed=2)
     qp = BoxQP(h, lo, hi, max_iter=1)
-    x, s = qp.solve(f)
+    res = qp.solve(f)
+    x = res.x
     import daqp
     ref, _, flag, _ = daqp.solve(h, f, np.zeros((0, len(f))), hi, lo)
-    assert flag == 1 and qp.fallbacks == 1
+    assert flag == 1 and qp.fallbacks == 1 and res.method == "daqp"
     assert np.allclose(x, ref, atol=1e-9)
 
 
@@ -73,22 +77,25 @@ def test_a_warm_start_that_does_not_converge_is_retried_cold_before_daqp():
     d, f = rng.uniform(0.5, 2.0, 40), 3.0 * rng.standard_normal(40)
     lo, hi = -np.ones(40), np.ones(40)
     qp = BoxQP(np.diag(d), lo, hi, max_iter=1)
-    x, s = qp.solve(f, np.ones(40, np.int8))
+    res = qp.solve(f, np.ones(40, np.int8))
+    x = res.x
     assert qp.restarts == 1 and qp.fallbacks == 0 and qp.iterations == 2
     assert np.allclose(x, np.clip(-f / d, lo, hi), rtol=0, atol=1e-14)
-    qp.restart = False
-    x, _ = qp.solve(f, np.ones(40, np.int8))
+    qp.active_set.restart = False
+    x = qp.solve(f, np.ones(40, np.int8)).x
     assert qp.restarts == 1 and qp.fallbacks == 1
     assert np.allclose(x, np.clip(-f / d, lo, hi), rtol=0, atol=1e-9)
 
 
 def test_with_daqp_first_a_daqp_failure_goes_to_the_active_set_method(monkeypatch):
     h, f, lo, hi = problem(seed=3)
-    x_ref, s_ref = BoxQP(h, lo, hi).solve(f)
+    ref = BoxQP(h, lo, hi).solve(f)
+    x_ref, s_ref = ref.x, ref.active
     qp = BoxQP(h, lo, hi, method="daqp")
-    monkeypatch.setattr(qp, "_daqp_solve", lambda f, active=None: None)
-    x, s = qp.solve(f)
-    assert qp.fallbacks == 1 and qp.iterations > 0
+    monkeypatch.setattr(qp.daqp, "solve", lambda f, active=None: None)
+    res = qp.solve(f)
+    x, s = res.x, res.active
+    assert qp.fallbacks == 1 and qp.iterations > 0 and res.method == "active-set" and res.iterations == qp.iterations
     assert np.allclose(x, x_ref, atol=1e-10) and np.array_equal(s, s_ref)
 
 

@@ -140,7 +140,7 @@ def test_plan_sections_give_the_robot_code_its_plain_settings():
     """The pydantic sections take their defaults from the robot code's dataclasses and convert to them;
     a plan's values arrive unchanged (lists as tuples), and the schedule's entries convert too."""
     from eelrom.config import GeometryConfig, IntegratorConfig, MaterialConfig, MeshConfig, TrialsConfig
-    from eelrom.robot.params import Dataset, EelGeometry, Integrator, Material, MeshSizes, ScheduledTrial
+    from eelrom.fem.params import Dataset, EelGeometry, Integrator, Material, MeshSizes, ScheduledTrial
 
     assert GeometryConfig().params() == EelGeometry() and MeshConfig().params() == MeshSizes()
     assert MaterialConfig().params() == Material() and IntegratorConfig().params() == Integrator()

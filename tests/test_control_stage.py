@@ -97,12 +97,14 @@ def test_experiments_share_identical_runs_and_differ_where_their_settings_do():
 
 
 def test_output_weights_weigh_z_only_posterior_points_and_not_the_clamped_head():
-    from eelrom.stages.closed_loop import control_weights
+    from eelrom.stages.control_runs import control_weights
 
-    cfg = {"weighting": "equal", "output_weight": 0.6, "posterior_weight": 1.2}
+    from eelrom.config import ControlConfig
+
+    cfg = ControlConfig(weighting="equal", output_weight=0.6, posterior_weight=1.2)
     w = control_weights(cfg, "feasible", 40)
     assert np.array_equal(w[0::2], np.zeros(20)) and np.array_equal(w[1::2], np.full(20, 0.6))
-    post = control_weights({**cfg, "weighting": "posterior"}, "bio", 40)
+    post = control_weights(cfg.model_copy(update={"weighting": "posterior"}), "bio", 40)
     assert np.array_equal(post[1::2], np.r_[np.zeros(10), np.full(10, 1.2)]) and not post[0::2].any()
     phys = control_weights(cfg, "physical", 40)
     assert np.array_equal(phys[1::2], np.r_[0.0, 0.0, np.full(18, 0.6)])
@@ -115,7 +117,7 @@ def test_feasible_loop_applies_the_mpcs_plans_from_the_observers_estimates(train
     (0.08 / 10)^2. Each recorded estimate follows the observer's recursion on the recorded outputs, and
     each applied input is the first input the MPC plans from it, both recomputed; the loop does
     better than the do-nothing policy (e_r = 1 exactly, which a controller that outputs zeros scores)."""
-    from eelrom.stages.closed_loop import control_problem
+    from eelrom.stages.control_runs import control_problem
 
     plan0, store = trained
     plan = load_plan(TINY, ["simulate.steps=40", "simulate.run_trials=[40,17,36]", "control.experiments=[]",
@@ -127,7 +129,7 @@ def test_feasible_loop_applies_the_mpcs_plans_from_the_observers_estimates(train
     assert job.config["mpc"]["steps"] == 30  # 40-step trial, T = 8: the run stays inside the reference
     problem = control_problem(store, job)
     assert problem.input_weight == pytest.approx(1500 * (0.08 / 10.0) ** 2, rel=1e-12)
-    ctl = problem.controller(job.config["mpc"])
+    ctl = problem.controller()
     gain, mpc = ctl.gain, ctl.mpc
     rom = problem.rom
     art = store.open(job.ref)
@@ -162,7 +164,7 @@ def test_a_robot_as_built_changes_the_plant_and_never_the_controller(trained, tm
     """Two runs of one controller and reference, on the nominal robot and on one as built: the deployed
     controllers are the same object to the last bit, the perturbed run's plant differs (softer, lagging,
     noisy), and its artifact keeps what the controller measured beside the robot's true outputs."""
-    from eelrom.stages.closed_loop import deployed_controller
+    from eelrom.stages.control_runs import deployed_controller
 
     plan0, store = trained
     plan = load_plan(TINY, ["simulate.steps=40", "simulate.run_trials=[40,17,36]", "control.experiments=[]",

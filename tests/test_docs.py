@@ -72,10 +72,10 @@ def test_the_api_reference_builds_without_warnings(tmp_path):
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     pages = {p.name for p in (tmp_path / "html" / "generated").glob("*.html")}
-    assert {"eelrom.control.mpc.html", "eelrom.rom.lopinf.html", "eelrom.robot_file.html"} <= pages
+    assert {"eelrom.control.mpc.html", "eelrom.rom.lopinf.html", "eelrom.mesh.robot_file.html"} <= pages
 
 
-LIBRARY = ("eelrom.rom", "eelrom.estimation", "eelrom.control", "eelrom.robot.params")
+LIBRARY = ("eelrom.rom", "eelrom.estimation", "eelrom.control", "eelrom.fem.params")
 
 
 def _library_callables():
@@ -158,7 +158,7 @@ def test_the_in_process_controller_block_runs_on_a_store(trained):
     code = remote_block("stages.deployed_controller", "")
     code = code.replace('load_plan("quick")', f"load_plan({str(ROOT / 'pipelines' / 'tiny.yaml')!r}, {TRAIN_SETS!r})")
     code = code.replace('"eelrom-store"', repr(str(store.root))).replace("r=18", "r=2")
-    scope = {"y": np.zeros(40)}  # the rest outputs' shape: the tiny eel's 20 points, x and z
+    scope = {"y": np.zeros(40)}  # the neutral output's shape: the tiny eel's 20 points, x and z
     exec(compile(code, str(REMOTE), "exec"), scope)
     assert scope["u"].shape == (6,) and np.abs(scope["u"]).max() <= scope["controller"].mpc.u_max + 1e-9
 

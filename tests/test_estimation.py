@@ -113,7 +113,7 @@ def test_the_study_training_inputs_miss_the_common_mode_direction():
     2 of the 3 antagonistic directions, and a single-segment trial has 1/sqrt(3) of its norm outside."""
     from eelrom.config import TrialsConfig
     from eelrom.estimation import input_span, outside_fraction
-    from eelrom.robot.trials import trial_inputs
+    from eelrom.fem.trials import trial_inputs
 
     cfg = TrialsConfig().params()
     u = {t: trial_inputs(t, 50.0, cfg, 1000, 0.01) for t in (40, 17, 36, 1, 22, 33, 19, 39)}

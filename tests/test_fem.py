@@ -9,10 +9,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial.transform import Rotation
 
-from eelrom.robot.params import Integrator
-from eelrom.robot.fem import CorotationalModel, reference_force
-from eelrom.robot.pressure import cavity_volumes, pressure_force
-from eelrom.robot.simulator import Simulator
+from eelrom.fem.params import Integrator
+from eelrom.fem.model import CorotationalModel, reference_force
+from eelrom.fem.pressure import cavity_volumes, pressure_force
+from eelrom.fem.simulator import Simulator
 from meshes import box_mesh
 
 E, NU = 1.0e4, 0.3
@@ -54,7 +54,7 @@ def linear_tip_deflection(model, tip, p):
 
 
 def test_kernel_matches_numpy_reference():
-    from eelrom.robot.kernels import B
+    from eelrom.fem.kernels import B
 
     model, _ = cantilever(5, 2, 2)
     assert len(model.tets) % B != 0  # a partly filled last block
@@ -72,8 +72,8 @@ def test_kernel_matches_numpy_reference():
 
 
 def test_threaded_element_pass_matches_one_thread_and_reports_an_inverted_element(monkeypatch):
-    from eelrom.robot import simulator as simulator_module
-    from eelrom.robot.kernels import B
+    from eelrom.fem import simulator as simulator_module
+    from eelrom.fem.kernels import B
 
     model, _ = cantilever(8, 2, 2)
     assert len(model.tets) > 3 * B  # every range of the three holds elements
@@ -100,7 +100,7 @@ def test_threaded_element_pass_matches_one_thread_and_reports_an_inverted_elemen
     # and one where a thread count is set (pipeline workers)
     import numba
 
-    from eelrom.robot.linear_solve import pardiso_available
+    from eelrom.fem.linear_solve import pardiso_available
 
     tris, tri_chamber = np.zeros((0, 3), int), np.zeros(0, int)
     monkeypatch.setattr(simulator_module, "step_mkl_threads", lambda: 2)
@@ -115,7 +115,7 @@ def test_threaded_element_pass_matches_one_thread_and_reports_an_inverted_elemen
 
 def test_polar_rotations_match_the_svd_polar_factor():
     """Near rotations (Newton-Schulz), far from them (scaled Newton first), scaled, and inverted (identity)."""
-    from eelrom.robot.kernels import B, polar_rotations
+    from eelrom.fem.kernels import B, polar_rotations
 
     rng = np.random.default_rng(4)
     n = 3 * B + 5
@@ -133,7 +133,7 @@ def test_polar_rotations_match_the_svd_polar_factor():
 
 
 def test_nodal_rotations_and_volume_ratio_kernels_match_numpy():
-    from eelrom.robot.fem import _edge_matrices
+    from eelrom.fem.model import _edge_matrices
 
     model, _ = cantilever(4, 2, 2)
     rng = np.random.default_rng(2)
@@ -199,7 +199,7 @@ def test_rotated_loaded_beam_gives_rotated_static_solution():
 def test_static_solve_with_pardiso_lu_matches_superlu(monkeypatch):
     """The large-mesh static path (PARDISO LU) gives SuperLU's equilibrium on a nonlinear cantilever."""
     needs_pardiso()
-    from eelrom.robot.linear_solve import GeneralLU
+    from eelrom.fem.linear_solve import GeneralLU
 
     model, tip = cantilever(12, 3, 2)
     f_tip = np.zeros(model.n_dof)
@@ -230,7 +230,7 @@ def closed_cavity_block():
     key = np.sort(faces, axis=1)
     _, idx, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
     boundary = faces[idx[counts == 1]]
-    from eelrom.robot.robot_mesh import orient_tris_out_of_cavity
+    from eelrom.fem.robot_mesh import orient_tris_out_of_cavity
 
     return nodes, tets, orient_tris_out_of_cavity(nodes, tets, boundary)
 
@@ -255,7 +255,7 @@ def test_pressurized_cavity_is_self_equilibrated_and_grows():
 
 def test_nodal_rotations_and_warped_preconditioner_follow_a_rigid_rotation():
 
-    from eelrom.robot.linear_solve import LinearSolver
+    from eelrom.fem.linear_solve import LinearSolver
 
     model, _ = cantilever(8, 2, 2, density=1e-3)
     q = Rotation.from_rotvec([0.2, -0.6, 0.8]).as_matrix()
@@ -317,7 +317,7 @@ def test_pinned_beam_conserves_angular_momentum_about_the_pivot_line():
 
 def test_pardiso_cholesky_matches_superlu_and_reuses_its_analysis():
     needs_pardiso()
-    from eelrom.robot.linear_solve import PardisoCholesky, factorize
+    from eelrom.fem.linear_solve import PardisoCholesky, factorize
 
     model, _ = cantilever(8, 2, 2, density=1e-3)
 
@@ -343,7 +343,7 @@ def test_pardiso_solvers_after_the_first_do_not_search_for_mkl(monkeypatch):
     needs_pardiso()
     import glob
 
-    from eelrom.robot.linear_solve import pardiso_solver
+    from eelrom.fem.linear_solve import pardiso_solver
 
     monkeypatch.delenv("PYPARDISO_MKL_RT", raising=False)
     pardiso_solver(2)
@@ -357,7 +357,7 @@ def test_pardiso_solvers_after_the_first_do_not_search_for_mkl(monkeypatch):
 def test_single_precision_factor_preconditions_cg_to_the_double_tolerance():
     needs_pardiso()
 
-    from eelrom.robot.linear_solve import LinearSolver, PardisoCholesky
+    from eelrom.fem.linear_solve import LinearSolver, PardisoCholesky
 
     model, _ = cantilever(8, 2, 2, density=1e-3)
     a = (model.tangent(model.nodes.ravel()) * 1e-2 + sp.diags(model.mass_dof[model.free])).tocsr()
@@ -378,7 +378,7 @@ def test_single_precision_factor_falls_back_to_double_where_float32_breaks_down(
     needs_pardiso()
 
     from eelrom.errors import EelromError
-    from eelrom.robot.linear_solve import LinearSolver, PardisoCholesky
+    from eelrom.fem.linear_solve import LinearSolver, PardisoCholesky
 
     near = np.array([[1.0, 1 - 1e-9], [1 - 1e-9, 1.0]])  # SPD, but singular once rounded to float32
     a = sp.block_diag([near] * 20 + [2 * np.eye(2)] * 20, format="csr")
@@ -392,7 +392,7 @@ def test_single_precision_factor_falls_back_to_double_where_float32_breaks_down(
 
 def test_pcg_refactors_when_a_solve_costs_more_than_the_average_since_the_factor():
 
-    from eelrom.robot.linear_solve import LinearSolver
+    from eelrom.fem.linear_solve import LinearSolver
 
     model, _ = cantilever(8, 2, 2, density=1e-3)
     rhs = np.random.default_rng(0).standard_normal(len(model.free))
@@ -412,7 +412,7 @@ def test_pcg_refactors_when_a_solve_costs_more_than_the_average_since_the_factor
 
 
 def test_refactor_rule_compares_each_solve_with_its_cycle_average_factorization_included():
-    from eelrom.robot.linear_solve import LinearSolver
+    from eelrom.fem.linear_solve import LinearSolver
 
     solver = LinearSolver("pcg", factorization="superlu", refactor_cost=6.0)
     solver._start_cycle(3)  # factor + 3 polish iterations: 9 so far
@@ -437,7 +437,7 @@ def _spd_system(n=30, seed=0):
 def test_pcg_takes_scipys_cg_iterates_with_a_preconditioner_and_a_start():
     import scipy.sparse.linalg as spla
 
-    from eelrom.robot.linear_solve import pcg
+    from eelrom.fem.linear_solve import pcg
 
     a, b = _spd_system()
     jacobi = 1.0 / a.diagonal()
@@ -454,7 +454,7 @@ def test_pcg_takes_scipys_cg_iterates_with_a_preconditioner_and_a_start():
 
 
 def test_pcg_gives_up_once_its_rate_predicts_more_iterations_than_the_budget():
-    from eelrom.robot.linear_solve import factorize, pcg
+    from eelrom.fem.linear_solve import factorize, pcg
 
     a, b = _spd_system()  # unpreconditioned CG needs 68 iterations to 1e-10
     _, full, ok = pcg(a, b, None, None, 1e-10, 500)
@@ -473,7 +473,7 @@ def test_a_factor_that_fails_at_its_first_reuse_is_not_tried_at_every_solve():
     up after three CG iterations (its rate predicts more than a factorization costs), far short of
     ``refactor_iterations``. The solver then refactors outright for 1, 2, 4, 8 solves between
     attempts instead of paying a failed attempt at every solve."""
-    from eelrom.robot.linear_solve import LinearSolver
+    from eelrom.fem.linear_solve import LinearSolver
 
     n, cap = 400, 25
     rng = np.random.default_rng(3)
@@ -526,7 +526,7 @@ def test_mkl_openmp_threads_sleep_at_once_even_when_threadpoolctl_starts_them():
     import subprocess
 
     needs_pardiso()
-    script = ("import ctypes\nimport eelrom.robot.linear_solve as ls\nls.pardiso_available()\n"
+    script = ("import ctypes\nimport eelrom.fem.linear_solve as ls\nls.pardiso_available()\n"
               "ls.blas_controller('mkl')\n"
               "path = next(l.split()[-1] for l in open('/proc/self/maps') if 'libiomp5' in l)\n"
               "print(ctypes.CDLL(path).kmp_get_blocktime())")
@@ -541,7 +541,7 @@ def test_free_cores_leaves_out_a_core_another_process_holds(monkeypatch):
     import sys
     import time
 
-    from eelrom.robot.linear_solve import free_cores, step_mkl_threads
+    from eelrom.fem.linear_solve import free_cores, step_mkl_threads
 
     cpus = sorted(os.sched_getaffinity(0))
     assert 1 <= free_cores() <= len(cpus)

@@ -7,9 +7,9 @@ import pytest
 import scipy.linalg as sla
 import scipy.sparse.linalg as spla
 
-from eelrom.robot.params import Integrator
-from eelrom.robot.fem import CorotationalModel
-from eelrom.robot.simulator import Simulator
+from eelrom.fem.params import Integrator
+from eelrom.fem.model import CorotationalModel
+from eelrom.fem.simulator import Simulator
 from test_fem import cantilever, closed_cavity_block
 
 

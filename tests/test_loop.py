@@ -5,7 +5,7 @@ import pytest
 
 from eelrom.control import MPC, Controller, antagonistic_map
 from eelrom.control.disturbance import OutputDisturbance, joint_error_radius, joint_kalman_gains
-from eelrom.control.loop import LinearPlant, run_closed_loop
+from eelrom.control.loop import LinearPlant, run_loop
 from eelrom.errors import InvalidArgument
 from eelrom.control.metrics import bound_share, tracking_error
 from eelrom.estimation import luenberger_gain
@@ -26,7 +26,7 @@ def test_closed_loop_tracks_a_feasible_reference_without_model_error():
     reference = rom.simulate(antagonistic_map(6) @ w)  # realized by the plant: feasible
     mpc = MPC(rom, horizon=horizon, output_weights=np.tile([0.0, 1.0], 20), input_weight=1e-6, rate_weight=1e-6,
               u_max=1.0)
-    log = run_closed_loop(LinearPlant(rom), Controller(mpc, luenberger_gain(rom), reference), steps)
+    log = run_loop(LinearPlant(rom), Controller(mpc, luenberger_gain(rom), reference), steps)
     e_r = tracking_error(reference[:, : steps + 1], log.outputs)
     assert e_r < 0.05, e_r
     assert log.status.all() and np.abs(log.inputs).max() <= 1.0
@@ -38,7 +38,7 @@ def test_do_nothing_scores_one():
     steps, horizon = 100, 10
     ref = rom.simulate(antagonistic_map(6) @ np.random.default_rng(0).uniform(-1, 1, (3, steps + horizon + 1)))
     mpc = MPC(rom, horizon=horizon, output_weights=np.zeros(40), input_weight=1.0, rate_weight=1.0, u_max=1.0)
-    log = run_closed_loop(LinearPlant(rom), Controller(mpc, luenberger_gain(rom), ref), steps)
+    log = run_loop(LinearPlant(rom), Controller(mpc, luenberger_gain(rom), ref), steps)
     assert np.abs(log.inputs).max() == 0.0
     assert tracking_error(ref[:, : steps + 1], log.outputs) == 1.0
 
@@ -65,7 +65,7 @@ def test_a_diverging_plant_ends_the_run_as_a_result():
     plant.n = 0
     mpc = MPC(rom, horizon=5, output_weights=np.ones(40), input_weight=1.0, rate_weight=1.0, u_max=1.0)
     ref = np.ones((40, 20))
-    log = run_closed_loop(plant, Controller(mpc, luenberger_gain(rom), ref), 10)
+    log = run_loop(plant, Controller(mpc, luenberger_gain(rom), ref), 10)
     assert log.diverged_at == 5 and "inverted" in log.divergence
     assert np.isfinite(log.outputs[:, :6]).all() and np.isnan(log.outputs[:, 6:]).all()
     assert np.isnan(tracking_error(ref[:, :11], log.outputs))
@@ -90,7 +90,7 @@ def test_disturbance_estimate_removes_the_offset_of_a_wrong_steady_state_gain(de
         if on and design == "kalman":
             gain = joint_kalman_gains(rom, dist, 0.1, 0.1, 1.0)[0]
         assert not on or joint_error_radius(rom, gain, dist) < 1
-        log = run_closed_loop(LinearPlant(plant_model), Controller(mpc, gain, reference, disturbance=dist), steps)
+        log = run_loop(LinearPlant(plant_model), Controller(mpc, gain, reference, disturbance=dist), steps)
         errors[on] = tracking_error(reference[:, late], log.outputs[:, late])
     assert errors[True] < 0.1 * errors[False] and errors[True] < 0.01, errors
 
@@ -119,7 +119,7 @@ def test_study_code_loop_timing_follows_its_recursions():
         return MPC(rom, horizon=horizon, output_weights=np.tile([0.0, 1.0], 20), input_weight=1e-3,
                    rate_weight=1.0, u_max=0.5)
 
-    log = run_closed_loop(LinearPlant(rom, x0=0.1 * np.ones(6)),
+    log = run_loop(LinearPlant(rom, x0=0.1 * np.ones(6)),
                           Controller(controller(), gain, ref, previous_input="zero", observer_timing="current"), steps)
     a_lc, b_ld = rom.A - gain @ rom.C, rom.B - gain @ rom.D
     x = np.zeros(6)
@@ -130,7 +130,7 @@ def test_study_code_loop_timing_follows_its_recursions():
         u0 = check.solve(x, ref[:, k + 1:k + 1 + horizon], np.zeros(6))[:, 0]
         assert np.allclose(log.inputs[:, k], u0, atol=1e-8)
     # the rate penalty against zero is not the one against the applied input: the two loops differ
-    applied = run_closed_loop(LinearPlant(rom, x0=0.1 * np.ones(6)),
+    applied = run_loop(LinearPlant(rom, x0=0.1 * np.ones(6)),
                               Controller(controller(), gain, ref, observer_timing="current"), steps)
     assert np.abs(applied.inputs - log.inputs).max() > 1e-3
 
@@ -152,7 +152,7 @@ def test_the_harm_guard_backs_off_a_controller_whose_model_is_wrong_and_leaves_a
     def run(plant_rom, guarded):
         guard = HarmGuard(np.ones(40), window=20) if guarded else None
         ctl = Controller(mpc_of(1.0), luenberger_gain(rom), ref, guard=guard, backed_off=mpc_of)
-        log = run_closed_loop(LinearPlant(plant_rom), ctl, steps)
+        log = run_loop(LinearPlant(plant_rom), ctl, steps)
         return tracking_error(ref[:, : steps + 1], log.outputs), ctl, log
 
     harm, _, _ = run(wrong, False)
@@ -182,10 +182,10 @@ def test_a_guarded_controller_that_starts_careful_earns_its_nominal_weights_on_a
         return MPC(rom, horizon=horizon, output_weights=np.ones(40), input_weight=1e-3 * factor,
                    rate_weight=1e-3 * factor, u_max=1.0)
 
-    free = run_closed_loop(LinearPlant(rom), Controller(mpc_of(1.0), luenberger_gain(rom), ref), steps)
+    free = run_loop(LinearPlant(rom), Controller(mpc_of(1.0), luenberger_gain(rom), ref), steps)
     guard = HarmGuard(np.ones(40), window=20, start_factor=100.0)
     ctl = Controller(mpc_of(100.0), luenberger_gain(rom), ref, guard=guard, backed_off=mpc_of)
-    log = run_closed_loop(LinearPlant(rom), ctl, steps)
+    log = run_loop(LinearPlant(rom), ctl, steps)
     assert guard.factor == 1.0 and guard.events == 0 and built[-2:] == [10.0, 1.0]
     e_free, e_careful = (tracking_error(ref[:, : steps + 1], lg.outputs) for lg in (free, log))
     assert e_careful < 0.1 and e_careful < e_free + 0.05, (e_free, e_careful)
@@ -194,7 +194,7 @@ def test_a_guarded_controller_that_starts_careful_earns_its_nominal_weights_on_a
 
 
 def test_the_guard_trusts_from_the_start_only_a_rom_that_follows_its_training_trials():
-    from eelrom.stages.closed_loop import guard_start_factor, training_fit
+    from eelrom.stages.control_runs import guard_start_factor, training_fit
 
     rom = plant_rom(5)
     rng = np.random.default_rng(1)
@@ -202,7 +202,9 @@ def test_the_guard_trusts_from_the_start_only_a_rom_that_follows_its_training_tr
     for _ in range(2):
         u = rng.standard_normal((6, 200))
         trials.append({"inputs": u, "outputs": rom.simulate(u)})
-    cfg = {"guard_start_factor": "auto", "guard_trusted_fit": 0.05}
+    from eelrom.config import ControlConfig
+
+    cfg = ControlConfig(guard_start_factor="auto", guard_trusted_fit=0.05)
     exact = training_fit(rom, trials)
     assert exact < 1e-10 and guard_start_factor(cfg, exact) == 1.0
     # the same dynamics with a tenth of the input gain on one channel: the observer cannot follow
@@ -210,4 +212,4 @@ def test_the_guard_trusts_from_the_start_only_a_rom_that_follows_its_training_tr
     b[:, 0] *= 0.1
     wrong = training_fit(LinearROM(rom.A, b, rom.C, rom.D, rom.dt), trials)
     assert wrong > 0.05 and guard_start_factor(cfg, wrong) == 100.0
-    assert guard_start_factor({**cfg, "guard_start_factor": 1.0}, wrong) == 1.0
+    assert guard_start_factor(cfg.model_copy(update={"guard_start_factor": 1.0}), wrong) == 1.0

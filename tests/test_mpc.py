@@ -100,7 +100,7 @@ def test_a_failed_solve_applies_the_previous_plan_shifted_and_is_counted(monkeyp
     from eelrom.control.boxqp import BoxQP
     from eelrom.errors import QPFailed
     from eelrom.control import Controller
-    from eelrom.control.loop import LinearPlant, run_closed_loop
+    from eelrom.control.loop import LinearPlant, run_loop
 
     rom = rom_fixture()
     mpc = MPC(rom, horizon=6, output_weights=np.ones(rom.p), input_weight=0.5, rate_weight=0.5, u_max=0.3)
@@ -117,7 +117,7 @@ def test_a_failed_solve_applies_the_previous_plan_shifted_and_is_counted(monkeyp
     assert mpc.stats.failures == 1
     assert np.array_equal(second[:, :-1], first[:, 1:]) and np.array_equal(second[:, -1], first[:, -1])
     monkeypatch.setattr(BoxQP, "solve", solve)
-    log = run_closed_loop(LinearPlant(rom), Controller(mpc, np.zeros((rom.r, rom.p)), np.zeros((rom.p, 20))), 8)
+    log = run_loop(LinearPlant(rom), Controller(mpc, np.zeros((rom.r, rom.p)), np.zeros((rom.p, 20))), 8)
     assert log.status.all() and mpc.stats.failures == 1  # solving again once the solver works
 
 

@@ -137,12 +137,12 @@ def test_bio_and_physical_references_are_displacements_from_the_straight_body_at
     and the z a bio gait asks of each point is the formula itself."""
     from conftest import ROOT
     from eelrom.config import load_plan
-    from eelrom.control.references import rest_outputs
+    from eelrom.control.references import neutral_output
     from eelrom.stages import control_reference
 
     geometry = load_plan(ROOT / "pipelines" / "tiny.yaml").mesh.geometry
     L, dt, n = geometry.length, 0.01, 200
-    rest = rest_outputs(L, 20)
+    rest = neutral_output(L, 20)
     assert np.allclose(rest[0::2], -np.linspace(0, L, 20)) and not rest[1::2].any()
     spec = {"kind": "bio", "amplitude": 0.0, "alpha": 1.0, "frequency": 0.5, "wavenumber": 1.0,
             "wavenumber_unit": "waves_per_body_length", "zero": "rest"}

@@ -291,7 +291,7 @@ def test_two_processes_over_loopback_reproduce_the_in_process_loop(trained, tmp_
     for name, a in controller.rom.arrays().items():
         assert np.array_equal(getattr(rom, name), a), name
     assert rom.dt == controller.dt
-    assert np.array_equal(np.load(tmp_path / "rom.npz")["output_offset"], controller.output_offset)
+    assert np.array_equal(np.load(tmp_path / "rom.npz")["neutral_output"], controller.neutral_output)
     assert run_cli("export", str(tmp_path / "run.h5"), *pick).returncode == 0
     import h5py
 

@@ -179,7 +179,7 @@ def test_centerline_snapshots_span_the_reference_cycle(tiny_run):
     from eelrom import stages
     from eelrom.config import load_plan
     from eelrom.report.build import _reference_frequency
-    from eelrom.robot.trials import trial_parameters
+    from eelrom.fem.trials import trial_parameters
     from eelrom.store import ArtifactStore
 
     store = ArtifactStore(tiny_run[0])

@@ -98,10 +98,10 @@ def test_plant_config_names_only_what_differs_and_refuses_unknown_regions():
 
 def test_moduli_scale_scales_the_static_bend_and_mass_scale_the_mass(tiny_mesh_store):
     from eelrom.config import load_plan
-    from eelrom.robot.params import Material
-    from eelrom.robot.trials import build_model, build_simulator
+    from eelrom.fem.params import Material
+    from eelrom.fem.trials import build_model, build_simulator
     from eelrom.stages import stage_jobs
-    from eelrom.stages.testbench import load_mesh
+    from eelrom.stages.mesh_simulate import load_mesh
     from eelrom.store import ArtifactStore
 
     from conftest import ROOT

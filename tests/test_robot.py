@@ -8,10 +8,10 @@ import pytest
 from conftest import ROOT, run_cli
 from eelrom import stages
 from eelrom.config import TrialsConfig, load_plan
-from eelrom.robot.geometry import COUPLE, LAYER, chamber_boxes
-from eelrom.robot.robot_mesh import tet_volumes
-from eelrom.robot.pressure import cavity_volumes
-from eelrom.robot.trials import (build_simulator, calibrate_high_amplitude, segment_bend_deg, trial_inputs,
+from eelrom.mesh.geometry import COUPLE, LAYER, chamber_boxes
+from eelrom.fem.robot_mesh import tet_volumes
+from eelrom.fem.pressure import cavity_volumes
+from eelrom.fem.trials import (build_simulator, calibrate_high_amplitude, segment_bend_deg, trial_inputs,
                                  trial_parameters)
 from eelrom.store import ArtifactStore
 
@@ -140,7 +140,7 @@ def test_ribbed_chambers_are_slots_with_the_slot_fraction_of_the_smooth_volume(t
     from scipy.sparse.csgraph import connected_components
 
     from eelrom.config import GeometryConfig, MeshConfig
-    from eelrom.robot.geometry import build_mesh
+    from eelrom.mesh.geometry import build_mesh
 
     smooth, _ = tiny
     g = GeometryConfig(chamber_ribs=3, rib_thickness=15.0)
@@ -222,7 +222,7 @@ def test_mesh_preset_and_export_write_a_mesh_meshio_reads(tmp_path):
 
 def test_the_quick_mesh_has_no_needle_elements_in_the_tapered_tail():
     """The taper's flat spline faces get interior nodes, so no element spans the tail."""
-    from eelrom.robot.geometry import build_mesh
+    from eelrom.mesh.geometry import build_mesh
 
     cfg = load_plan(None, ["mesh.base=mesh/quick"]).mesh
     mesh = build_mesh(cfg.geometry.params(), cfg.params())

@@ -14,10 +14,10 @@ import yaml
 from conftest import ROOT, run_cli
 from eelrom.config import load_plan
 from eelrom.errors import ConfigError, RobotFileError
-from eelrom.robot.from_file import build_robot
-from eelrom.robot.pressure import cavity_volumes
-from eelrom.robot.robot_mesh import tet_volumes
-from eelrom.robot_file import load_robot_file, robot_digest
+from eelrom.mesh.from_file import build_robot
+from eelrom.fem.pressure import cavity_volumes
+from eelrom.fem.robot_mesh import tet_volumes
+from eelrom.mesh.robot_file import load_robot_file, robot_digest
 
 FINGER = ROOT / "examples" / "finger"
 SILICONE = {"young": 600.0, "poisson": 0.45, "density": 1070.0}
@@ -134,7 +134,7 @@ def test_volume_mesh_with_chamber_surfaces_matches_the_cad_path(finger, tmp_path
     mesh give the same cavity volumes and total pressure load as the CAD path."""
     import meshio
 
-    from eelrom.robot.pressure import pressure_force
+    from eelrom.fem.pressure import pressure_force
 
     m = finger
     phys = (m.region + 1).astype(int)
@@ -331,7 +331,7 @@ def test_the_eel_as_step_parts_and_as_sofa_files_matches_the_parametric_mesh(tmp
     mesh's 1,470 nodes another tessellation of the same solids, as OpenCASCADE may give on another
     CPU, moves the bend by a few percent); its SOFA files (volume mesh + separately tessellated
     chamber STLs) the CAD path's cavities and loads (1%)."""
-    from eelrom.robot.examples import eel_round_trip
+    from eelrom.mesh.examples import eel_round_trip
 
     r = eel_round_trip(load_plan(None, ["mesh.base=mesh/tiny"]).mesh.params(), tmp_path, target_deg=3.0)
     assert max(r["region_rel"]) < 5e-3 and r["cavity_cad_rel"] < 1e-2
@@ -383,7 +383,7 @@ def test_the_eel_example_plans_run_on_the_tiny_mesh(example, tmp_path):
         # the robot file's eel asks of its points what the gaits ask of the parametric eel's (the
         # physical recipe on the study's body plan: a robot file has no couples to place its arcs)
         from eelrom.control import references as refs
-        from eelrom.stages.closed_loop import control_reference
+        from eelrom.stages.control_runs import control_reference
 
         geometry = load_plan(None, ["mesh.base=mesh/tiny"]).mesh.geometry
         for kind, run in runs.items():
@@ -392,7 +392,7 @@ def test_the_eel_example_plans_run_on_the_tiny_mesh(example, tmp_path):
                 eel = control_reference(spec, None, None, ref.shape[1], 0.01, geometry)
             elif kind == "physical":
                 eel = refs.physical_reference(ref.shape[1], 0.01, wavenumber=1.0, profile="B", frequency=spec["frequency"],
-                                              lag=spec["lag"]) - refs.rest_outputs()[:, None]
+                                              lag=spec["lag"]) - refs.neutral_output()[:, None]
             else:
                 continue
             assert ref.shape == eel.shape == (40, 31) and np.isfinite(run.attrs["e_r"])
@@ -403,7 +403,7 @@ def test_the_eel_example_plans_run_on_the_tiny_mesh(example, tmp_path):
 def test_schedule_trials_are_keyed_by_their_own_entry_and_csv_content(tmp_path):
     from eelrom import stages
     from eelrom.config import load_plan
-    from eelrom.robot.trials import csv_inputs
+    from eelrom.fem.trials import csv_inputs
 
     t = np.arange(5) * 0.01
     (tmp_path / "u.csv").write_text("time,u0\n0,0\n0.02,2\n0.05,2\n")
@@ -440,7 +440,7 @@ def test_a_robot_file_that_does_not_parse_and_a_surface_that_is_not_manifold(tmp
 def _step_assembly(path: Path, boxes: dict, inches: bool = False) -> None:
     """One STEP file with a named solid per box {name: (lo, hi)}, as CAD programs export an assembly
     (the product names are the solids' names); ``inches``: its header's length unit is the inch."""
-    from eelrom.robot.examples import write_parts
+    from eelrom.mesh.examples import write_parts
 
     def build(occ):
         for lo, hi in boxes.values():
@@ -508,8 +508,8 @@ def test_cavities_the_parts_already_have_take_a_chamber_by_overlap_or_by_point(t
     the cavity's): the chamber takes the cavity, the walls are the part's (a closed surface: its
     pressure load sums to zero, its volume is the cavity's to round-off), and the mesh summary says
     how far the solid and the cavity differ. A point inside the cavity selects it without a file."""
-    from eelrom.robot.pressure import pressure_force
-    from eelrom.stages.testbench import mesh_summary
+    from eelrom.fem.pressure import pressure_force
+    from eelrom.stages.mesh_simulate import mesh_summary
 
     def body(occ):
         hole = occ.addBox(10, -2, -2, 20, 4, 4)
@@ -522,7 +522,7 @@ def test_cavities_the_parts_already_have_take_a_chamber_by_overlap_or_by_point(t
         occ.synchronize()
         occ.fillet([box], [abs(e) for _, e in occ.getEntities(1)][:4], [0.5])
 
-    from eelrom.robot.examples import write_parts
+    from eelrom.mesh.examples import write_parts
 
     write_parts({"body": body, "chamber": chamber}, tmp_path)
     data = {"name": "segment", "units": "mm",
@@ -560,7 +560,7 @@ def test_a_poor_volume_mesh_is_remeshed_inside_its_own_boundary_and_simulates(tm
     import gmsh
     import meshio
 
-    from eelrom.robot.trials import build_simulator
+    from eelrom.fem.trials import build_simulator
 
     gmsh.initialize()
     gmsh.option.setNumber("General.Terminal", 0)

@@ -184,12 +184,41 @@ def test_status_summarizes_each_stage(tmp_path, tiny_mesh_store):
     assert progress["mesh"]["complete"] == 1 and progress["mesh"]["missing"] == 0
     assert progress["mesh"]["machines"] == {f"{socket.gethostname()} ({os.cpu_count()} CPUs, {platform.platform()})"}
     assert progress["simulate"] == {"stage": "simulate", "complete": 0, "partial": 0, "missing": 2, "running": [],
-                                    "invalid": "", "total_seconds": 0.0, "median_seconds": None, "machines": set()}
+                                    "invalid": "", "total_seconds": 0.0, "median_seconds": None, "machines": set(),
+                                    "left_seconds": None}
     r = run_cli("status", TINY, "--store", str(store.root))
     assert r.returncode == 0, r.stderr
     line = next(x for x in r.stdout.splitlines() if x.strip().startswith("simulate"))
     assert line.split()[1:4] == ["0", "0", "2"] and line.split()[-1] == "?"  # no timing yet to estimate from
     assert stages.mesh_jobs(_plan())[0].ref.key not in r.stdout
+
+
+def test_jobs_run_longest_first_by_the_stores_seconds_per_step(tmp_path):
+    from eelrom.stages import Job
+    from eelrom.stages.cost import CostModel
+
+    store = ArtifactStore(tmp_path)
+
+    def control(key, method, steps, seconds=None, mesh="m1"):
+        job = Job(ArtifactRef("control", key), {"controller": {"method": method, "r": 4}, "mpc": {"steps": steps}},
+                  {"mesh": ArtifactRef("mesh", mesh)})
+        if seconds is not None:  # a complete run that took ``seconds``
+            store.job_started = time.time() - seconds
+            with store.writer(job.ref, config=job.config, upstream={"mesh": mesh}) as w:
+                w.attrs["meta"] = {"loop_seconds": seconds}
+        return job
+
+    control("old-era", "era", 1000, 10.0)  # 10 ms per step
+    control("old-lopinf", "lopinf", 1000, 40.0)  # 40 ms per step
+    control("other-mesh", "lopinf", 1000, 400.0, mesh="m2")
+    era, lopinf, dmdc = control("era", "era", 1000), control("lopinf", "lopinf", 500), control("dmdc", "dmdc", 600)
+    model = CostModel(store, ["control"])
+    assert model.seconds(era) == pytest.approx(10.0, rel=1e-3) and model.seconds(lopinf) == pytest.approx(20.0, rel=1e-3)
+    # dmdc has no run of its own: the median rate of runs on its mesh, (10 + 40) / 2 ms per step
+    assert model.seconds(dmdc) == pytest.approx(0.025 * 600, rel=1e-3)
+    assert [j.ref.key for j in model.order([era, lopinf, dmdc])] == ["lopinf", "dmdc", "era"]
+    unmeasured = CostModel(ArtifactStore(tmp_path / "empty"), ["control"])
+    assert [j.ref.key for j in unmeasured.order([lopinf, dmdc, era])] == ["era", "dmdc", "lopinf"]  # by steps
 
 
 def test_an_artifact_records_its_whole_job_time(tmp_path, monkeypatch):

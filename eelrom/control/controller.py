@@ -4,7 +4,7 @@
 the reference, and the loop's state (estimate, previous input, disturbance estimate). Each
 :meth:`Controller.step` takes the outputs measured at step ``k`` and returns the input
 ``u_k`` to apply, inside the bounds and on the antagonistic map. The closed loop of the
-study (:func:`eelrom.control.loop.run_closed_loop`) and ``eelrom serve`` step the same object.
+study (:func:`eelrom.control.loop.run_loop`) and ``eelrom serve`` step the same object.
 
 Timing (``observer_timing``): ``"predictor"`` seeds step k with
 ``x^_k = A x^_{k-1} + B u_{k-1} + L (y_{k-1} - C x^_{k-1} - D u_{k-1})``, built from outputs up
@@ -37,7 +37,7 @@ class Controller:
     mpc : MPC
     gain : (r, p) observer gain
     reference : (p, K) centered reference; column k is the target of step k (held beyond K)
-    output_offset : (p,) subtracted from every measurement (the plant's outputs at rest);
+    neutral_output : (p,) subtracted from every measurement (the plant's outputs at rest);
         zero when the plant sends centered outputs
     disturbance : the output-disturbance estimator (:class:`~eelrom.control.disturbance.OutputDisturbance`,
         its gain already set); None: none. Refused when it and ``gain`` together are unstable
@@ -71,7 +71,7 @@ class Controller:
     1.0
     """
 
-    def __init__(self, mpc: MPC, gain: np.ndarray, reference: np.ndarray, *, output_offset=None,
+    def __init__(self, mpc: MPC, gain: np.ndarray, reference: np.ndarray, *, neutral_output=None,
                  disturbance: OutputDisturbance | None = None, previous_input: str = "applied",
                  observer_timing: str = "predictor", guard: HarmGuard | None = None,
                  backed_off: Callable[[float], MPC] | None = None):
@@ -87,7 +87,7 @@ class Controller:
         self.mpc, self.rom, self.gain, self.reference = mpc, rom, np.asarray(gain, float), reference
         if self.gain.shape != (rom.r, rom.p):
             raise InvalidArgument(f"the observer gain must be (r, p) = ({rom.r}, {rom.p}), got {self.gain.shape}")
-        self.output_offset = np.zeros(rom.p) if output_offset is None else np.asarray(output_offset, float)
+        self.neutral_output = np.zeros(rom.p) if neutral_output is None else np.asarray(neutral_output, float)
         if disturbance.active and (radius := joint_error_radius(rom, self.gain, disturbance)) >= 1:
             raise InvalidArgument(f"the observer and the disturbance estimate are unstable together (their joint "
                                   f"error dynamics have spectral radius {radius:.4g}); design them jointly "
@@ -183,7 +183,7 @@ class Controller:
         if not self.current:
             return self._seed.copy()
         return self._a_lc @ self._seed + self._b_ld @ self._u_prev + self.gain @ (np.asarray(y, float)
-                                                                                   - self.output_offset)
+                                                                                   - self.neutral_output)
 
     def _watch(self, y: np.ndarray) -> None:
         """Give the guard step k's centered outputs; on harm, larger weights and a fresh disturbance."""
@@ -250,7 +250,7 @@ class Controller:
         k = self.k if t is None else self.step_of(t)
         t0 = time.perf_counter()
         self.k = k
-        rom, y = self.rom, y - self.output_offset
+        rom, y = self.rom, y - self.neutral_output
         self._watch(y)
         if self.current:  # the innovation of y_k against the previous estimate
             prev = self._a_lc @ self._seed + self._b_ld @ self._u_prev if self._started else 0.0

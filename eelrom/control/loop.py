@@ -64,7 +64,12 @@ class LinearPlant:
         self._u = np.zeros(rom.m)
 
     def output(self) -> np.ndarray:
-        """``C x + D u`` (p,) with the last applied input."""
+        """``C x + D u`` (p,) with the last applied input.
+
+        Returns
+        -------
+        (p,) ndarray
+        """
         return self.rom.C @ self.x + self.rom.D @ self._u
 
     def step(self, u: np.ndarray) -> None:
@@ -73,7 +78,7 @@ class LinearPlant:
         self._u = np.asarray(u, float)
 
 
-def run_closed_loop(plant: Plant, controller: Controller, steps: int,
+def run_loop(plant: Plant, controller: Controller, steps: int,
                     progress: Callable[[int], None] = lambda k: None) -> LoopLog:
     """Step ``controller`` against ``plant`` for ``steps`` steps from the controller's step 0.
 
@@ -98,7 +103,7 @@ def run_closed_loop(plant: Plant, controller: Controller, steps: int,
     >>> rom = LinearROM(A=[[0.9]], B=[[0.1, -0.1]], C=[[1.0]], D=np.zeros((1, 2)), dt=0.01)
     >>> mpc = MPC(rom, horizon=20, output_weights=1.0, input_weight=1e-4, rate_weight=0.0, u_max=2.0)
     >>> ctl = Controller(mpc, luenberger_gain(rom, [0.5]), reference=np.ones((1, 81)))
-    >>> log = run_closed_loop(LinearPlant(rom), ctl, 60)
+    >>> log = run_loop(LinearPlant(rom), ctl, 60)
     >>> round(float(log.outputs[0, -1]), 3), log.inputs.shape
     (1.0, (2, 60))
     """

@@ -26,7 +26,12 @@ EEL_LAYOUT = (1, 2)
 
 def tracking_error(reference: np.ndarray, outputs: np.ndarray, points=None, window=None,
                    layout: tuple[int, int] = EEL_LAYOUT) -> float:
-    """Full-body relative tracking error e_r on the tracked coordinate."""
+    """Full-body relative tracking error e_r on the tracked coordinate.
+
+    Returns
+    -------
+    float
+    """
     r, y = _z(reference, points, window, layout), _z(outputs, points, window, layout)
     return float(np.linalg.norm(r - y) / np.linalg.norm(r))
 
@@ -34,7 +39,12 @@ def tracking_error(reference: np.ndarray, outputs: np.ndarray, points=None, wind
 def pointwise_tracking_error(reference: np.ndarray, outputs: np.ndarray, window=None,
                              layout: tuple[int, int] = EEL_LAYOUT) -> np.ndarray:
     """e_{r,j} (P,) on the tracked coordinate; NaN at a point the reference holds still (a
-    physical-robot reference's clamped head), whose relative error is undefined."""
+    physical-robot reference's clamped head), whose relative error is undefined.
+
+    Returns
+    -------
+    (P,) ndarray
+    """
     r, y = _z(reference, None, window, layout), _z(outputs, None, window, layout)
     scale = np.linalg.norm(r, axis=1)
     moving = scale > 1e-12 * scale.max(initial=0.0)
@@ -44,13 +54,23 @@ def pointwise_tracking_error(reference: np.ndarray, outputs: np.ndarray, window=
 
 def pointwise_rms_error(reference: np.ndarray, outputs: np.ndarray, window=None,
                         layout: tuple[int, int] = EEL_LAYOUT) -> np.ndarray:
-    """e_{RMS,j} (P,) on the tracked coordinate, in the units of the outputs (mm)."""
+    """e_{RMS,j} (P,) on the tracked coordinate, in the units of the outputs (mm).
+
+    Returns
+    -------
+    (P,) ndarray
+    """
     r, y = _z(reference, None, window, layout), _z(outputs, None, window, layout)
     return np.linalg.norm(r - y, axis=1) / np.sqrt(max(r.shape[1] - 1, 1))
 
 
 def last_seconds(n_steps: int, dt: float, seconds: float = 5.0) -> slice:
-    """Column window of the last ``seconds`` of a run of ``n_steps`` samples."""
+    """Column window of the last ``seconds`` of a run of ``n_steps`` samples.
+
+    Returns
+    -------
+    slice
+    """
     return slice(max(0, n_steps - int(round(seconds / dt))), n_steps)
 
 

@@ -40,7 +40,12 @@ from .riccati import RiccatiPlan
 
 
 def l2_cache_bytes(default: int = 2 ** 21) -> int:
-    """One core's L2 cache size in bytes, from Linux's sysfs; ``default`` where it cannot be read."""
+    """One core's L2 cache size in bytes, from Linux's sysfs; ``default`` where it cannot be read.
+
+    Returns
+    -------
+    int
+    """
     try:
         text = open("/sys/devices/system/cpu/cpu0/cache/index2/size").read().strip().upper()
         return int(text[:-1]) * {"K": 2 ** 10, "M": 2 ** 20}[text[-1]] if text[-1] in "KM" else int(text)
@@ -294,7 +299,7 @@ class MPC:
         self.ctw = c.T * w_y  # (r, p) = C^T W
         self.dtw = dg.T * w_y  # (nw, p) = (D G)^T W
         self.btt = np.ascontiguousarray(bg.T)  # (nw, r)
-        self._a, self._dt, self._tt = a, dg, gtg
+        self._a, self._dg, self._gtg = a, dg, gtg
         self._c, self._at = c, np.ascontiguousarray(a.T)
         self.fx = self._fx(a, c)
         self.stats = MPCStats()
@@ -372,14 +377,14 @@ class MPC:
         w = v.reshape(self.n_blocks, self.nw)
         y = self._c @ _forced_states(self._at, self.btt, w, self.T)
         if self.has_d:
-            y += self._dt @ w[1:self.T + 1].T  # y_i also holds D u_i, i = 1..T
-        g = self._gamma_t_q(y).reshape(self.n_blocks, self.nw) + self.c_u * w @ self._tt
+            y += self._dg @ w[1:self.T + 1].T  # y_i also holds D u_i, i = 1..T
+        g = self._gamma_t_q(y).reshape(self.n_blocks, self.nw) + self.c_u * w @ self._gtg
         dw = w.copy()  # S w: rates u_i - u_{i-1} (u_{-1} enters f, not H)
         dw[1:] -= w[:-1]
         if self.has_d:
             dw[-1] = 0.0  # no rate term for u_T
         dw[:-1] -= dw[1:]  # S^T (S w)
-        g += self.c_du * dw @ self._tt
+        g += self.c_du * dw @ self._gtg
         return 2 * g.ravel()
 
     def gradient(self, x0: np.ndarray, yref: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
@@ -466,7 +471,8 @@ class MPC:
         f = self.gradient(np.asarray(x0, float), yref, u_prev)
         guess = None if self._active is None else np.concatenate([self._active[self.nw:], self._active[-self.nw:]])
         try:
-            w, self._active = self.qp.solve(f, guess)
+            res = self.qp.solve(f, guess)
+            w, self._active = res.x, res.active
         except QPFailed:
             w = None
         self.stats.solves += 1

@@ -52,9 +52,14 @@ def _curve_points(z_of_s, s_eval: np.ndarray, length: float, n_fine: int = 2001)
     return xi, z_of_s(np.asarray(s_eval, float))  # z exactly at the points
 
 
-def rest_outputs(length: float = 1117.0, n_points: int = 20) -> np.ndarray:
+def neutral_output(length: float = 1117.0, n_points: int = 20) -> np.ndarray:
     """The straight body at rest as outputs (2 n_points,): points at equal arc length from the head
-    tip along -x, z = 0. Bio and physical references are displacements from it (their zero amplitude)."""
+    tip along -x, z = 0. Bio and physical references are displacements from it (their zero amplitude).
+
+    Returns
+    -------
+    (2 n_points,) ndarray
+    """
     s = np.linspace(0.0, length, n_points)
     return _interleave(-s[:, None], np.zeros((n_points, 1)))[:, 0]
 
@@ -109,6 +114,13 @@ class BodyPlan:
 
     @classmethod
     def from_geometry(cls, g) -> "BodyPlan":
+        """The body plan of an eel geometry.
+
+        Returns
+        -------
+        BodyPlan
+            The segments, couples and length of the eel geometry ``g`` (:class:`~eelrom.fem.params.EelGeometry`).
+        """
         segs = []
         for lo, hi in g.segments:
             # the bending part of segment i: between its anterior end and its posterior couple
@@ -152,6 +164,10 @@ def physical_bends(t: np.ndarray, wavenumber: float, profile: str, frequency: fl
 
     Segment i's command is ``A_i sign(sin(2 pi f t - 2 pi k s_i / L))`` with ``s_i`` its
     mid arc length (a wave traveling tailward with k waves per body length).
+
+    Returns
+    -------
+    (3, n_t) ndarray
     """
     if profile not in PROFILES:
         raise InvalidArgument(f"amplitude profile '{profile}' is not one of {', '.join(PROFILES)}")
@@ -167,7 +183,12 @@ def physical_bends(t: np.ndarray, wavenumber: float, profile: str, frequency: fl
 
 def resample_centerlines(frame_times: np.ndarray, x: np.ndarray, z: np.ndarray, n_steps: int,
                          dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Point trajectories (P, n_frames) sampled at ``frame_times`` -> (P, n_steps) every ``dt`` (linear)."""
+    """Point trajectories (P, n_frames) sampled at ``frame_times`` -> (P, n_steps) every ``dt`` (linear).
+
+    Returns
+    -------
+    x, z : (P, n_steps) ndarray
+    """
     t = np.arange(n_steps) * dt
     return (np.stack([np.interp(t, frame_times, row) for row in x]),
             np.stack([np.interp(t, frame_times, row) for row in z]))
@@ -185,6 +206,10 @@ def physical_reference(n_steps: int, dt: float, *, wavenumber: float, profile: s
     the recipe is applied to the 3x lengths directly); frames are interpolated
     linearly in time to ``dt``. Points 0 and 1 stay at rest (clamped head). ``s_points``
     (n_points,): the points' arc lengths instead (points 2.. at their own).
+
+    Returns
+    -------
+    (2 n_points, n_steps) ndarray
     """
     frames = np.arange(0.0, n_steps * dt + 1.0 / camera_hz, 1.0 / camera_hz)
     fine = np.arange(0.0, frames[-1] + dt, dt / 4)
@@ -201,6 +226,10 @@ def reference_from_bends(frame_times: np.ndarray, bends_deg: np.ndarray, n_steps
     Points 2..19 come from the arcs (17 equal-arc pieces from point 2's rest arc length
     to the tail tip, or the arc lengths ``s_points``); points 0 and 1 stay at rest (the physical
     robot's head is clamped).
+
+    Returns
+    -------
+    (2 n_points, n_steps) ndarray
     """
     if s_points is None:
         s_rest = np.linspace(0.0, body.length, n_points)
@@ -222,6 +251,10 @@ def bends_from_markers(markers_xy: np.ndarray, body: BodyPlan = BodyPlan(), scal
     the chord of segment i leaves the heading it starts with by half its bend; the
     straight couple between arcs continues that heading.
     Marker coordinates are in the physical robot's frame (x along the body, y lateral), scaled by ``scale``.
+
+    Returns
+    -------
+    (3, n_frames) ndarray
     """
     m = np.asarray(markers_xy, float) * scale
     n = m.shape[0]
@@ -241,7 +274,12 @@ def bends_from_markers(markers_xy: np.ndarray, body: BodyPlan = BodyPlan(), scal
 
 
 def load_marker_csv(path: str | Path, n_steps: int, dt: float, body: BodyPlan = BodyPlan()) -> np.ndarray:
-    """A measured physical-robot reference from a CSV: ``time, m1_x, m1_y, m2_x, m2_y, m3_x, m3_y``."""
+    """A measured physical-robot reference from a CSV: ``time, m1_x, m1_y, m2_x, m2_y, m3_x, m3_y``.
+
+    Returns
+    -------
+    (40, n_steps) ndarray
+    """
     path = Path(path)
     if not path.is_file():
         raise InvalidArgument(f"marker file {path} does not exist")

@@ -127,7 +127,12 @@ class Rig:
         return y
 
     def output(self) -> np.ndarray:
-        """The robot's true output (p,) now."""
+        """The robot's true output (p,) now.
+
+        Returns
+        -------
+        (p,) ndarray
+        """
         return self.plant.output()
 
     def measure(self) -> np.ndarray:

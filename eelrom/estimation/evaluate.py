@@ -83,7 +83,12 @@ def relative_error(truth: np.ndarray, estimate: np.ndarray) -> float:
 
 
 def pointwise_error(truth: np.ndarray, estimate: np.ndarray) -> np.ndarray:
-    """Relative error per control point (P,), over its x and z rows together."""
+    """Relative error per control point (P,), over its x and z rows together.
+
+    Returns
+    -------
+    (P,) ndarray
+    """
     t = truth.reshape(-1, 2, truth.shape[-1])
     e = estimate.reshape(-1, 2, estimate.shape[-1])
     return np.linalg.norm(t - e, axis=(1, 2)) / np.maximum(np.linalg.norm(t, axis=(1, 2)), 1e-300)

@@ -76,8 +76,8 @@ class ControllerServer:
         if silence <= 0:
             raise InvalidArgument(f"silence must be a positive number of seconds, got {silence}")
         self.controller, self.token, self.silence, self.log = controller, token, float(silence), log
-        # one step on the rest outputs, undone: the compiled kernels load now, not in the plant's first period
-        controller.step(controller.output_offset)
+        # one step on the neutral output, undone: the compiled kernels load now, not in the plant's first period
+        controller.step(controller.neutral_output)
         controller.reset()
         self.stats = ServerStats()
         self._last_measurement: float | None = None

@@ -77,14 +77,42 @@ def input_channels(mesh, side: int = 1) -> list[int]:
 
 
 def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
-    """Write ``out/index.html`` and its figures; returns the index path."""
+    """Write ``out/index.html`` and its figures from what the store holds of ``plan``.
+
+    Returns
+    -------
+    Path
+        The index page.
+    """
     out.mkdir(parents=True, exist_ok=True)
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
-    sections: list[str] = []
     ours: dict[str, str] = {}
+    sections = _testbench_sections(plan, store, fig_dir)
+    sections += _estimation_sections(plan, store, fig_dir, ours)
+    try:
+        experiments = stages.control_experiments(plan)
+    except Exception as exc:  # an impossible control config: say it in the report
+        experiments = []
+        sections.append(_section("Control", html.escape(str(exc))))
+    sections += _control_sections(plan, store, fig_dir, experiments)
+    sections.append(_compute_section(plan, store))
+    ours.update(_paper_control_numbers(store, [j for _, jobs in experiments for j in jobs]))
+    comp = _table(["quantity", "paper", "eelrom (this store)"], [[q, p, ours.get(q, "not run")] for q, p in PAPER])
+    sections.insert(0, _section("Paper vs eelrom", "numbers the paper reports beside eelrom's from this store", [], comp))
+    index = out / "index.html"
+    index.write_text(_link_svgs(_page(plan, store, sections), fig_dir))
+    return index
 
-    # mesh and trials
+
+def _testbench_sections(plan: Plan, store: ArtifactStore, fig_dir: Path) -> list[str]:
+    """The mesh and the first three trials.
+
+    Returns
+    -------
+    list of str
+    """
+    sections = []
     mesh_jobs = stages.mesh_jobs(plan)  # none for a recorded dataset
     mesh_ref = mesh_jobs[0].ref if mesh_jobs else None
     plane, channels = (None, None) if plan.simulate.recorded else (fg.EEL, None)
@@ -117,64 +145,65 @@ def build_report(plan: Plan, store: ArtifactStore, out: Path) -> Path:
             trial_keys.append(job.ref.key)
     if trial_imgs:
         sections.append(_section("Dataset trials", "simulate artifacts " + ", ".join(trial_keys), trial_imgs))
+    return sections
 
-    # estimation (Fig. 4)
+
+def _estimation_sections(plan: Plan, store: ArtifactStore, fig_dir: Path, ours: dict[str, str]) -> list[str]:
+    """Fig. 4 and the training-span coverage; the paper's estimation numbers go into ``ours``.
+
+    Returns
+    -------
+    list of str
+    """
     rows = stages.estimation_rows(plan, store)
-    if rows:
-        summary = stages.estimation_summary(rows)
-        fg.estimation_figure(summary, fig_dir / "estimation.png")
-        table = _table(["method", "training trials", "r", "law", "e_y mean", "e_y std", "n"],
-                       [[s["method"], s["n_trials"], s["r"], s["law"], f"{s['mean']:.3g}", f"{s['std']:.2g}", s["count"]]
-                        for s in summary])
-        keys = sorted({r["key"] for r in rows})
-        sections.append(_section("Estimation error (Fig. 4)", f"{len(keys)} estimate artifacts", ["estimation.png"],
-                                 table))
-        sections.append(_coverage_section(plan, rows, fig_dir))
-        d3 = [s for s in summary if s["method"] == "dmdc" and s["n_trials"] == 3 and s["law"] == "open" and s["r"] in (2, 4)]
-        if d3:
-            ours[PAPER[3][0]] = " / ".join(f"{s['mean']:.3g} +- {s['std']:.2g}" for s in d3)
-        lop = [r for r in rows if r["method"] == "lopinf" and len(r["trials"]) == 3 and r["r"] == 18
-               and r["law"] == "open"]
-        if lop:
-            parts = [f"{np.nanmean([r['e_y'] for r in lop]):.3g} +- {np.nanstd([r['e_y'] for r in lop]):.2g}"]
-            for part in ("inside", "outside"):
-                v = [r["e_y"] for r in lop if r["inputs"] == part]
-                if v:
-                    parts.append(f"{np.nanmean(v):.3g} on the {len(v)} test trials {part} the training input span")
-            ours[PAPER[4][0]] = "; ".join(parts)
-    else:
-        sections.append(_section("Estimation error (Fig. 4)", "no estimate artifacts yet (run `eelrom estimate`)"))
+    if not rows:
+        return [_section("Estimation error (Fig. 4)", "no estimate artifacts yet (run `eelrom estimate`)")]
+    summary = stages.estimation_summary(rows)
+    fg.estimation_figure(summary, fig_dir / "estimation.png")
+    table = _table(["method", "training trials", "r", "law", "e_y mean", "e_y std", "n"],
+                   [[s["method"], s["n_trials"], s["r"], s["law"], f"{s['mean']:.3g}", f"{s['std']:.2g}", s["count"]]
+                    for s in summary])
+    keys = sorted({r["key"] for r in rows})
+    sections = [_section("Estimation error (Fig. 4)", f"{len(keys)} estimate artifacts", ["estimation.png"], table),
+                _coverage_section(plan, rows, fig_dir)]
+    d3 = [s for s in summary if s["method"] == "dmdc" and s["n_trials"] == 3 and s["law"] == "open" and s["r"] in (2, 4)]
+    if d3:
+        ours[PAPER[3][0]] = " / ".join(f"{s['mean']:.3g} +- {s['std']:.2g}" for s in d3)
+    lop = [r for r in rows if r["method"] == "lopinf" and len(r["trials"]) == 3 and r["r"] == 18 and r["law"] == "open"]
+    if lop:
+        parts = [f"{np.nanmean([r['e_y'] for r in lop]):.3g} +- {np.nanstd([r['e_y'] for r in lop]):.2g}"]
+        for part in ("inside", "outside"):
+            v = [r["e_y"] for r in lop if r["inputs"] == part]
+            if v:
+                parts.append(f"{np.nanmean(v):.3g} on the {len(v)} test trials {part} the training input span")
+        ours[PAPER[4][0]] = "; ".join(parts)
+    return sections
 
-    # control: one section per experiment, then the comparison across feasible-reference experiments
-    try:
-        experiments = stages.control_experiments(plan)
-    except Exception as exc:  # an impossible control config: say it in the report
-        experiments = []
-        sections.append(_section("Control", html.escape(str(exc))))
+
+def _control_sections(plan: Plan, store: ArtifactStore, fig_dir: Path, experiments: list) -> list[str]:
+    """One section per control experiment, then the comparison across feasible-reference experiments.
+
+    Returns
+    -------
+    list of str
+    """
+    sections: list[str] = []
     feasible_means: dict[str, dict[str, float]] = {}
     for name, jobs in experiments:
         runs = [j for j in jobs if store.exists(j.ref)]
         if not runs:
             sections.append(_section(f"Control: {name}", "no control artifacts yet (run `eelrom control`)"))
-            continue
-        if len({plant_name(j) for j in jobs}) > 1:
+        elif len({plant_name(j) for j in jobs}) > 1:
             sections.append(_robustness_section(store, jobs, fig_dir, name))
-            continue
-        sections.append(_control_section(plan, store, runs, fig_dir, name, feasible_means,
-                                         animate=not any(".gif" in x for x in sections), planned=jobs))
+        else:
+            sections.append(_control_section(plan, store, runs, fig_dir, name, feasible_means,
+                                             animate=not any(".gif" in x for x in sections), planned=jobs))
     if len(feasible_means) > 1:
         fg.grouped_bars(feasible_means, "mean e_r on feasible references, per experiment",
                         fig_dir / "control_experiments.png")
         sections.append(_section("Control: experiments compared", "controllers that appear in several "
                                  "feasible-reference experiments", ["control_experiments.png"]))
-
-    sections.append(_compute_section(plan, store))
-    ours.update(_paper_control_numbers(store, [j for _, jobs in experiments for j in jobs]))
-    comp = _table(["quantity", "paper", "eelrom (this store)"], [[q, p, ours.get(q, "not run")] for q, p in PAPER])
-    sections.insert(0, _section("Paper vs eelrom", "numbers the paper reports beside eelrom's from this store", [], comp))
-    index = out / "index.html"
-    index.write_text(_link_svgs(_page(plan, store, sections), fig_dir))
-    return index
+    return sections
 
 
 def _paper_control_numbers(store: ArtifactStore, planned: list) -> dict[str, str]:
@@ -333,6 +362,30 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
     first_ref = arts[0].attrs["reference_spec"]
     same = {c: next(a for a in v if a.attrs["reference_spec"] == first_ref) for c, v in by_ctrl.items()
             if any(a.attrs["reference_spec"] == first_ref for a in v)}
+    imgs += _run_figures(plan, store, runs[0], same, first_ref, fig_dir, name, animate)
+    if kind == "bio":
+        imgs += _grid_maps(arts, planned, fig_dir, ("frequency", "alpha"), "wavenumber", name)
+    if kind.startswith("physical"):
+        imgs += _grid_maps(arts, planned, fig_dir, ("profile",), "wavenumber", name)
+    table = _runs_table(store, labels, arts, kind)
+    note = ("References labeled physical are SYNTHETIC: generated by the study's recipe (square-wave bends, "
+            "first-order lag, constant-curvature arcs, 12 Hz, x3 scale), not the physical robot's tracking data. "
+            if synthetic else "")
+    done = f"{len(all_arts)} of {len(planned)} planned runs complete" + (
+        "" if len(all_arts) >= len(planned) else " (the figures and numbers cover these only)")
+    return _section(f"Control: {name} ({kind} references)", note + done, imgs, table + fail_table)
+
+
+def _run_figures(plan, store, run, same: dict, first_ref: dict, fig_dir: Path, name: str, animate: bool) -> list[str]:
+    """The outputs over time, the centerline overlay, the inputs and (with ``animate``) the animation of
+    the runs ``same`` ({controller label: artifact}) on the reference ``first_ref``; ``run`` is one of the
+    experiment's jobs (its dataset gives the neutral output).
+
+    Returns
+    -------
+    list of str
+        The images' file names in ``fig_dir``.
+    """
     a0 = next(iter(same.values()))
     dt = plan.simulate.integrator.dt
     t = np.arange(a0.load("outputs").shape[1]) * dt
@@ -343,7 +396,7 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
     names = _point_names(plan, mesh)
     fg.timeseries_figure(t, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / f"{name}_z.png",
                          f"{axis} at {', '.join(names.values())}: reference {first_ref}", plane, names)
-    data = store.open(runs[0].upstream["dataset"])
+    data = store.open(run.upstream["dataset"])
     neutral = data.load("neutral_output")
     steps, freq = None, _reference_frequency(store, a0)
     if freq:  # snapshots over the last cycle (Fig. 6): equally spaced over the run, they would all share a phase
@@ -355,15 +408,23 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
     fg.inputs_figure(t[:-1], {c: a.load("inputs") for c, a in same.items()}, float(a0.attrs["u_max"]),
                      fig_dir / f"{name}_inputs.png",
                      f"inputs {', '.join(f'u{i}' for i in channels)} (dotted: u_max)", channels)
-    imgs += [f"{name}_z.png", f"{name}_overlay.png", f"{name}_inputs.png"]
+    imgs = [f"{name}_z.png", f"{name}_overlay.png", f"{name}_inputs.png"]
     lop = [c for c in same if c.startswith("lopinf")]
     if lop and animate:
         fg.animation(neutral, ref, same[lop[0]].load("outputs"), fig_dir / f"{name}.gif", lop[0], plane=plane)
         imgs.append(f"{name}.gif")
-    if kind == "bio":
-        imgs += _grid_maps(arts, planned, fig_dir, ("frequency", "alpha"), "wavenumber", name)
-    if kind.startswith("physical"):
-        imgs += _grid_maps(arts, planned, fig_dir, ("profile",), "wavenumber", name)
+    return imgs
+
+
+def _runs_table(store: ArtifactStore, labels: list[str], arts: list, kind: str) -> str:
+    """The table of an experiment's runs: e_r, QP failures, solve time, divergence, the artifact, and
+    for feasible references the share of the reference's input outside the training span.
+
+    Returns
+    -------
+    str
+        HTML.
+    """
     rows = [[lab, f"{a.attrs['e_r']:.3f}", a.attrs["failures"],
              f"{1e3 * np.nanmedian(a.load('solve_seconds')):.2f}",
              "" if a.attrs.get("diverged_at") is None else f"diverged at step {a.attrs['diverged_at']}",
@@ -373,13 +434,7 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
         head.insert(2, "reference input outside training span")
         for row, a in zip(rows, arts):
             row.insert(2, f"{_reference_outside(store, a):.0%}")
-    table = _table(head, rows)
-    note = ("References labeled physical are SYNTHETIC: generated by the study's recipe (square-wave bends, "
-            "first-order lag, constant-curvature arcs, 12 Hz, x3 scale), not the physical robot's tracking data. "
-            if synthetic else "")
-    done = f"{len(all_arts)} of {len(planned)} planned runs complete" + (
-        "" if len(all_arts) >= len(planned) else " (the figures and numbers cover these only)")
-    return _section(f"Control: {name} ({kind} references)", note + done, imgs, table + fail_table)
+    return _table(head, rows)
 
 
 def _robustness_section(store: ArtifactStore, jobs: list, fig_dir: Path, name: str) -> str:

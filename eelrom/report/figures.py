@@ -60,7 +60,7 @@ def _save(fig, path: Path, svg: bool = True) -> Path:
 
 
 def mesh_figure(mesh, path: Path) -> Path:
-    """Two views of a :class:`~eelrom.robot.robot_mesh.RobotMesh` along its longest axis: element
+    """Two views of a :class:`~eelrom.fem.robot_mesh.RobotMesh` along its longest axis: element
     centroids by region, chamber walls, output points and the fixed nodes."""
     nodes = mesh.nodes
     c = nodes[mesh.tets].mean(axis=1)

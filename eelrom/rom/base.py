@@ -74,7 +74,12 @@ def input_span(inputs: Iterable[np.ndarray], rtol: float = 1e-6) -> np.ndarray:
 
 
 def as_trial_list(a) -> list[np.ndarray]:
-    """One (dim, K) array or a list of them (one per trial) -> list of float arrays."""
+    """One (dim, K) array or a list of them (one per trial) -> list of float arrays.
+
+    Returns
+    -------
+    list of (dim, K_i) ndarray
+    """
     return list(trial_arrays(a))
 
 

@@ -18,7 +18,12 @@ from ..errors import InvalidArgument
 
 @lru_cache(maxsize=None)
 def fd_weights(offsets: tuple[int, ...], order: int) -> np.ndarray:
-    """Weights ``w`` with ``f^(order)(0) ~ sum_j w_j f(offsets_j)`` for unit spacing (Fornberg by Vandermonde)."""
+    """Weights ``w`` with ``f^(order)(0) ~ sum_j w_j f(offsets_j)`` for unit spacing (Fornberg by Vandermonde).
+
+    Returns
+    -------
+    (len(offsets),) ndarray
+    """
     s = np.asarray(offsets, float)
     n = len(s)
     vander = np.vander(s, n, increasing=True).T  # row i: s^i
@@ -33,6 +38,11 @@ def derivative(q: np.ndarray, dt: float, order: int = 1, accuracy: int = 8) -> n
     Central stencil of ``accuracy + 1`` points (``accuracy`` even) in the
     interior; at the ends, one-sided stencils of ``accuracy + order`` points so
     that the ends keep the interior's order of accuracy.
+
+    Returns
+    -------
+    ndarray
+        The same shape as ``q``.
     """
     q = np.asarray(q, float)
     k = q.shape[-1]

@@ -43,6 +43,10 @@ def okid_markov(inputs: list[np.ndarray], outputs: list[np.ndarray], n_markov: i
     n_markov : how many parameters, ``Y_0 .. Y_{n_markov-1}``
     order : observer (ARX) order l
     ridge : optional Tikhonov weight on the ARX coefficients (relative to the data scale)
+
+    Returns
+    -------
+    (n_markov, p, m) ndarray
     """
     m, p = inputs[0].shape[0], outputs[0].shape[0]
     rows_phi, rows_y = [], []
@@ -76,7 +80,12 @@ def okid_markov(inputs: list[np.ndarray], outputs: list[np.ndarray], n_markov: i
 
 
 def direct_markov(u: np.ndarray, y: np.ndarray, n_markov: int) -> np.ndarray:
-    """The paper's estimate ``Y U^+`` with the block-Toeplitz input matrix (one trial)."""
+    """The paper's estimate ``Y U^+`` with the block-Toeplitz input matrix (one trial).
+
+    Returns
+    -------
+    (n_markov, p, m) ndarray
+    """
     m, k = u.shape
     n = min(n_markov, k)
     toe = np.zeros((m * n, k))
@@ -122,7 +131,13 @@ def choose_markov(inputs, outputs, *, r: int, dt: float, hankel_size: int | None
 
 
 def era(markov: np.ndarray, r: int, hankel_size: int, dt: float) -> LinearROM:
-    """Eigensystem realization of order r from Markov parameters (N, p, m), ``N >= 2 T_H + 1``."""
+    """Eigensystem realization of order r from Markov parameters (N, p, m), ``N >= 2 T_H + 1``.
+
+    Returns
+    -------
+    LinearROM
+        (r states; A (r, r), B (r, m), C (p, r), D (p, m) = Y_0).
+    """
     n, p, m = markov.shape
     th = hankel_size
     if n < 2 * th + 1:

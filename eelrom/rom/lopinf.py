@@ -56,6 +56,11 @@ def fit_second_order(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, u: np.ndarr
     eps : eigenvalue floor of K and D (in the units of the data)
     tol : stop when the projected-gradient step is below ``tol`` relative to the variables
     constrained : False gives the plain least-squares fit (for comparison)
+
+    Returns
+    -------
+    SPDFit
+        K, D (k, k), B (k, m), and the fit's iterations and residual.
     """
     k = q.shape[0]
     # block scaling keeps the constraint set (positive scalars) and conditions the problem
@@ -133,7 +138,13 @@ def _unscale(theta, k, sq, sv, su, it, res, objective) -> SPDFit:
 
 
 def second_order_rom(fit: SPDFit, c_hat: np.ndarray, dt: float, metadata: dict | None = None) -> LinearROM:
-    """Discrete first-order ROM of ``q'' + D q' + K q = B u``, ``y = C q``, by zero-order hold."""
+    """Discrete first-order ROM of ``q'' + D q' + K q = B u``, ``y = C q``, by zero-order hold.
+
+    Returns
+    -------
+    LinearROM
+        2k states ``[q; q']``.
+    """
     k, m = fit.B.shape
     ac = np.block([[np.zeros((k, k)), np.eye(k)], [-fit.K, -fit.D]])
     bc = np.vstack([np.zeros((k, m)), fit.B])  # +B (the paper prints -B)

@@ -11,10 +11,11 @@ from ..config import Plan
 from ..errors import EelromError, StoreIOError, describe_os_error
 from ..parallel import Executor
 from ..store import Artifact, ArtifactRef, ArtifactStore
-from .closed_loop import make_control_run
+from .control_runs import make_control_run
+from .cost import CostModel
 from .jobs import Job, available_stages, describe_job, mesh_jobs, stage_jobs, train_jobs
-from .models import make_estimate, make_estimate_table, make_pod, make_rom
-from .testbench import make_calibration, make_mesh, make_trial
+from .train_estimate import make_estimate, make_estimate_table, make_pod, make_rom
+from .mesh_simulate import make_calibration, make_mesh, make_trial
 
 
 @dataclass
@@ -71,10 +72,19 @@ def _caused_by_interrupt(exc: BaseException) -> bool:
 
 
 def run_jobs(store: ArtifactStore, jobs: list[Job], executor: Executor, force: bool, description: str,
-             quiet: bool) -> RunSummary:
+             quiet: bool, order: str = "cost") -> RunSummary:
+    """Make the ``jobs`` not yet complete (all with ``force``) through ``executor``, longest first
+    (:class:`~eelrom.stages.cost.CostModel`) unless ``order`` is "plan".
+
+    Returns
+    -------
+    RunSummary
+    """
     summary = RunSummary(jobs[0].ref.stage if jobs else description)
     todo = [j for j in jobs if force or not store.exists(j.ref)]
     summary.skipped = [j.ref.key for j in jobs if j not in todo]
+    if len(todo) > 1 and order == "cost":
+        todo = CostModel(store, [todo[0].ref.stage]).order(todo)
     if todo:
         store.create()
         executor.check_shared_path(store.root)
@@ -103,7 +113,7 @@ def run_stage(stage: str, plan: Plan, store: ArtifactStore, executor: Executor, 
         if group or name == stage:
             # `control --force` reruns the loops, not the ROMs they use
             out.append(run_jobs(store, group, executor, force and (stage != "control" or name == "control"),
-                                labels[name], quiet))
+                                labels[name], quiet, plan.execution.order))
     return out
 
 
@@ -136,33 +146,60 @@ def job_seconds(art: Artifact) -> float:
     return max(float(meta.get(k) or 0.0) for k in ("seconds", "loop_seconds", "simulate_seconds", "train_seconds"))
 
 
-def stage_progress(plan: Plan, store: ArtifactStore) -> list[dict]:
+def stage_progress(plan: Plan, store: ArtifactStore, workers: int = 1) -> list[dict]:
     """Per artifact kind of the plan, in pipeline order: counts of complete, partial and missing
     artifacts, the job seconds of the complete ones (total and median), the machines that made
-    them (``machines``, a set of 'host (N CPUs, platform)'), and ``running``: the fraction done of
-    each partial artifact whose job records its progress (sorted)."""
+    them (``machines``, a set of 'host (N CPUs, platform)'), ``running``: the fraction done of
+    each partial artifact whose job records its progress (sorted), and ``left_seconds``: the
+    expected seconds of the missing jobs and of the running jobs' part left
+    (:class:`~eelrom.stages.cost.CostModel`, the model that orders them), over ``workers``; None
+    when the store has no measurement of the kind yet, 0 when nothing is left.
+
+    Returns
+    -------
+    list of dict
+    """
+    jobs = {(j.ref.stage, j.ref.key): j for j in _plan_jobs(plan)}
+    model = CostModel(store, sorted({stage for stage, _ in jobs}))
     out: dict[str, dict] = {}
     for name, key, state, _ in plan_status(plan, store):
         row = out.setdefault(name, {"stage": name, "complete": 0, "partial": 0, "missing": 0, "seconds": [],
-                                    "running": [], "invalid": "", "machines": set()})
+                                    "running": [], "invalid": "", "machines": set(), "left": []})
         if state.startswith("invalid"):
             row["invalid"] = state
             continue
         row[state] += 1
+        ref = ArtifactRef(name, key)
         if state == "complete":
-            art = store.open(ArtifactRef(name, key))
+            art = store.open(ref)
             row["seconds"].append(job_seconds(art))
             m = art.attrs.get("meta", {}).get("machine") or {}
             row["machines"].add(f"{m.get('host', '?')} ({m.get('cpus', '?')} CPUs, {m.get('platform', '?')})")
-        elif state == "partial" and (frac := store.progress(ArtifactRef(name, key))) is not None:
-            row["running"].append(frac)
+            continue
+        done = store.progress(ref) if state == "partial" else None
+        if done is not None:
+            row["running"].append(done)
+        job = jobs.get((name, key))
+        expected = None if job is None else model.seconds(job)
+        row["left"].append(None if expected is None else expected * (1.0 - (done or 0.0)))
     for row in out.values():
         row["running"].sort()
-    for row in out.values():
-        secs = row.pop("seconds")
+        secs, left = row.pop("seconds"), row.pop("left")
         row["total_seconds"] = float(np.sum(secs)) if secs else 0.0
         row["median_seconds"] = float(np.median(secs)) if secs else None
+        row["left_seconds"] = 0.0 if not left else (None if None in left else sum(left) / max(workers, 1))
     return list(out.values())
+
+
+def _plan_jobs(plan: Plan) -> list[Job]:
+    """Every job of the plan that can be formed (a stage that cannot is left out)."""
+    out = []
+    for stage in available_stages():
+        try:
+            out += [j for jobs in stage_jobs(plan, stage).values() for j in jobs]
+        except EelromError:
+            continue
+    return out
 
 
 def plan_status(plan: Plan, store: ArtifactStore) -> list[tuple[str, str, str, str]]:

@@ -8,10 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import Plan
 from ..errors import EelromError
 from ..store import ArtifactStore
-from .jobs import Job
-from .testbench import load_mesh
+from .jobs import Job, mesh_jobs
+from .mesh_simulate import load_mesh
 
 
 def refuse_to_overwrite_a_companion(path: Path) -> None:
@@ -56,7 +57,7 @@ def export_trial(store: ArtifactStore, job: Job, path: Path) -> Path:
 def export_run(store: ArtifactStore, job: Job, path: Path) -> Path:
     """Write a closed-loop run as a recording: inputs u_0..u_{K-1}, the outputs measured with them
     (y_0..y_{K-1}) and the reference they tracked (``reference`` in NPZ and HDF5, columns ``r0..`` in
-    CSV), outputs and reference as measured (the dataset's rest outputs added back).
+    CSV), outputs and reference as measured (the dataset's neutral output added back).
 
     Returns
     -------
@@ -79,20 +80,20 @@ def export_run(store: ArtifactStore, job: Job, path: Path) -> Path:
 
 def export_controller_rom(store: ArtifactStore, job: Job, path: Path) -> Path:
     """Write the ROM a control run's controller predicts with (stabilized where its fit was not), in
-    :meth:`LinearROM.save`'s layout plus ``output_offset`` (p,): the rest outputs the controller
+    :meth:`LinearROM.save`'s layout plus ``neutral_output`` (p,): the neutral output the controller
     subtracts from every measurement.
 
     Returns
     -------
     Path
     """
-    from .closed_loop import deployed_controller
+    from .control_runs import deployed_controller
 
     if Path(path).suffix.lower() != ".npz":
         raise EelromError(f"a ROM is written as .npz, not '{Path(path).suffix}'")
     controller = deployed_controller(store, job)
     try:
-        return controller.rom.save(path, output_offset=controller.output_offset)
+        return controller.rom.save(path, neutral_output=controller.neutral_output)
     except OSError as exc:
         raise EelromError(f"cannot write {path}: {exc.strerror or exc}") from None
 
@@ -136,3 +137,19 @@ def write_xdmf(path: Path, mesh, states: np.ndarray, inputs: np.ndarray, dt: flo
     except OSError as exc:
         raise EelromError(f"cannot write {path}: {exc.strerror or exc}") from None
     return path
+
+
+def export_mesh(plan: Plan, store: ArtifactStore, path: Path) -> None:
+    """Write the plan's mesh to ``path`` in any format meshio writes (by its suffix): the tetrahedra
+    with their ``region`` and the chamber wall triangles with their ``chamber`` (-1 elsewhere)."""
+    import meshio
+
+    art = store.open(mesh_jobs(plan)[0].ref)
+    tets, tris = art.load("tets"), art.load("tris")
+    m = meshio.Mesh(art.load("nodes"), [("tetra", tets), ("triangle", tris)],
+                    cell_data={"region": [art.load("region").astype(np.int32), np.full(len(tris), -1, np.int32)],
+                               "chamber": [np.full(len(tets), -1, np.int32), art.load("tri_chamber").astype(np.int32)]})
+    try:
+        m.write(path)
+    except Exception as exc:  # meshio raises several types for unknown formats
+        raise EelromError(f"cannot export the mesh to {path}: {exc}") from None

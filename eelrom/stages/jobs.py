@@ -12,7 +12,8 @@ import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..config import ControlConfig, Plan, artifact_key, canonical_json
+from ..config import ControlConfig, EstimateConfig, Plan, artifact_key, canonical_json
+from ..schema import Strict
 from ..errors import EelromError
 from ..store import ArtifactRef
 from ..rom.methods import METHODS
@@ -22,6 +23,29 @@ from ..rom.methods import METHODS
 SCHEMA = {"mesh": 3, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 2, "estimate_table": 1,
           "control": 3}
 STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
+
+
+class PodJob(Strict):
+    """A POD job's config: the training trials, the basis rank, the columns kept per trial."""
+
+    trials: list[int]
+    rank: int
+    per_trial_rank: int
+
+
+class RomJob(Strict):
+    """A ROM job's config: method, dimension, training trials and the method's sweep options."""
+
+    method: str
+    r: int
+    trials: list[int]
+    options: dict
+
+
+class EstimateJob(EstimateConfig):
+    """An estimate job's config: the estimate section and the trials the ROM was not trained on."""
+
+    test_trials: list[int]
 
 
 @dataclass(frozen=True)
@@ -49,7 +73,7 @@ def mesh_jobs(plan: Plan) -> list[Job]:
     cfg = plan.mesh.model_dump(mode="json")
     if plan.mesh.robot is None:
         return [_job("mesh", cfg, {}, "eelrom mesh")]
-    from ..robot_file import robot_digest
+    from ..mesh.robot_file import robot_digest
 
     return [_job("mesh", {"robot": plan.mesh.robot}, {}, "eelrom mesh", identity={"robot": robot_digest(plan.mesh.robot)})]
 
@@ -60,7 +84,7 @@ def calibration_job(plan: Plan) -> Job | None:
         return None
     cfg = {"material": sim.material.model_dump(mode="json"), "target_bend_deg": sim.trials.target_bend_deg}
     if plan.mesh.robot is not None:  # the robot file's target, in mm
-        from ..robot_file import UNIT_MM, load_robot_file
+        from ..mesh.robot_file import UNIT_MM, load_robot_file
 
         robot = load_robot_file(plan.mesh.robot)
         if robot.calibration is None:
@@ -209,7 +233,7 @@ def independent_inputs(plan: Plan) -> int:
     """Independent input channels of the plan's robot (the eel: one per segment)."""
     if plan.mesh.robot is None:
         return len(plan.mesh.geometry.segments)
-    from ..robot_file import load_robot_file
+    from ..mesh.robot_file import load_robot_file
 
     return load_robot_file(plan.mesh.robot).n_independent_inputs
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Callable
 
 from .gmsh_mesh import gmsh_model, quiet_stdout
-from .params import EelGeometry, Material, MeshSizes
+from ..fem.params import EelGeometry, Material, MeshSizes
 
 FINGER_BODY = (0.0, -8.0, -8.0, 80.0, 16.0, 18.0)
 FINGER_POCKET = (2.0, -6.0, -6.0, 76.0, 12.0, 2.5)
@@ -175,7 +175,7 @@ def write_sofa(robot_yaml: Path, out: Path, mesh=None, stl_size: float | None = 
     import numpy as np
     import yaml
 
-    from ..robot_file import load_robot_file
+    from .robot_file import load_robot_file
     from .from_file import build_robot
 
     robot_yaml, out = Path(robot_yaml), Path(out)
@@ -229,9 +229,9 @@ def eel_round_trip(sizes: MeshSizes, work: Path, target_deg: float = 15.0, assem
 
     from .from_file import build_robot
     from .geometry import build_mesh
-    from .pressure import cavity_volumes, pressure_force
-    from .robot_mesh import tet_volumes
-    from .trials import build_simulator, calibrate_high_amplitude, segment_bend_deg
+    from ..fem.pressure import cavity_volumes, pressure_force
+    from ..fem.robot_mesh import tet_volumes
+    from ..fem.trials import build_simulator, calibrate_high_amplitude, segment_bend_deg
 
     import time
 

@@ -98,7 +98,13 @@ class RobotMesh:
         return len(self.output_points) * len(self.output_axes)
 
     def output_names(self) -> list[str]:
-        """``["x0", "z0", "x1", ...]``: one name per output row."""
+        """``["x0", "z0", "x1", ...]``: one name per output row.
+
+        Returns
+        -------
+        list of str
+            (p,) names.
+        """
         return [f"{AXES[a]}{j}" for j in range(len(self.output_points)) for a in self.output_axes]
 
 
@@ -123,7 +129,12 @@ def output_matrix(mesh: RobotMesh) -> sp.csr_matrix:
 
 
 def nodes_near(nodes: np.ndarray, points: np.ndarray, k: int) -> np.ndarray:
-    """The ``k`` nodes nearest each point, (P, k)."""
+    """The ``k`` nodes nearest each point, (P, k).
+
+    Returns
+    -------
+    (P, k) int ndarray
+    """
     from scipy.spatial import cKDTree
 
     k = min(k, len(nodes))
@@ -132,13 +143,23 @@ def nodes_near(nodes: np.ndarray, points: np.ndarray, k: int) -> np.ndarray:
 
 
 def tet_volumes(nodes: np.ndarray, tets: np.ndarray) -> np.ndarray:
-    """Signed volumes, (E,)."""
+    """Signed volumes, (E,).
+
+    Returns
+    -------
+    (E,) ndarray
+    """
     p = nodes[tets]
     return np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6.0
 
 
 def orient_tets(nodes: np.ndarray, tets: np.ndarray) -> np.ndarray:
-    """Tetrahedra (E, 4) with the first two vertices swapped where the volume was negative."""
+    """Tetrahedra (E, 4) with the first two vertices swapped where the volume was negative.
+
+    Returns
+    -------
+    (E, 4) int ndarray
+    """
     tets = tets.copy()
     neg = tet_volumes(nodes, tets) < 0
     tets[neg, 0], tets[neg, 1] = tets[neg, 1].copy(), tets[neg, 0].copy()
@@ -146,14 +167,26 @@ def orient_tets(nodes: np.ndarray, tets: np.ndarray) -> np.ndarray:
 
 
 def tet_faces(tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The four faces of every element, sorted, (4E, 3), and the vertex opposite each, (4E,)."""
+    """The four faces of every element, sorted, (4E, 3), and the vertex opposite each, (4E,).
+
+    Returns
+    -------
+    faces : (4E, 3) int ndarray
+    opposite : (4E,) int ndarray
+    """
     faces = np.concatenate([tets[:, [1, 2, 3]], tets[:, [0, 2, 3]], tets[:, [0, 1, 3]], tets[:, [0, 1, 2]]])
     opposite = np.concatenate([tets[:, 0], tets[:, 1], tets[:, 2], tets[:, 3]])
     return np.sort(faces, axis=1), opposite
 
 
 def boundary_faces(tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Faces that belong to one element only, (B, 3) sorted, and the vertex opposite each, (B,)."""
+    """Faces that belong to one element only, (B, 3) sorted, and the vertex opposite each, (B,).
+
+    Returns
+    -------
+    faces : (B, 3) int ndarray
+    opposite : (B,) int ndarray
+    """
     faces, opposite = tet_faces(tets)
     _, inv, counts = np.unique(faces, axis=0, return_inverse=True, return_counts=True)
     once = counts[inv.ravel()] == 1
@@ -181,7 +214,12 @@ def orient_tris_out_of_cavity(nodes: np.ndarray, tets: np.ndarray, tris: np.ndar
 
 
 def connected_parts(n_nodes: int, tets: np.ndarray) -> np.ndarray:
-    """Component label of each element of the mesh's node-sharing graph, (E,)."""
+    """Component label of each element of the mesh's node-sharing graph, (E,).
+
+    Returns
+    -------
+    (E,) int ndarray
+    """
     from scipy.sparse.csgraph import connected_components
 
     e = len(tets)
@@ -191,7 +229,12 @@ def connected_parts(n_nodes: int, tets: np.ndarray) -> np.ndarray:
 
 
 def node_masses(mesh: RobotMesh) -> np.ndarray:
-    """Lumped mass per node (kg), (N,): each region's mass spread over its elements by volume."""
+    """Lumped mass per node (kg), (N,): each region's mass spread over its elements by volume.
+
+    Returns
+    -------
+    (N,) ndarray
+    """
     vol = tet_volumes(mesh.nodes, mesh.tets)
     region_vol = np.bincount(mesh.region, weights=vol, minlength=len(mesh.region_names))
     per_tet = mesh.materials[mesh.region, 2] * vol / region_vol[mesh.region]

@@ -9,7 +9,7 @@ Backward Euler as SOFA's EulerImplicitSolver, with Rayleigh damping
 ``newton_iterations > 1`` re-linearizes about the latest iterate until the
 residual of the implicit equation drops below ``newton_tol``. Fixed DOFs keep
 zero velocity. Linear systems are solved to a relative residual ``tol``
-(:mod:`eelrom.robot.linear_solve`).
+(:mod:`eelrom.fem.linear_solve`).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from ..errors import SimulationDiverged
-from .fem import CorotationalModel
+from .model import CorotationalModel
 from .linear_solve import GeneralLU, LinearSolver, blas_controller, step_mkl_threads
 from .params import Integrator
 from .pressure import pressure_force
@@ -61,7 +61,7 @@ class Simulator:
     Attributes
     ----------
     mkl_threads : int or None
-        PARDISO's threads in :meth:`step` (:func:`~eelrom.robot.linear_solve.step_mkl_threads`;
+        PARDISO's threads in :meth:`step` (:func:`~eelrom.fem.linear_solve.step_mkl_threads`;
         None: MKL's own setting)
     pass_threads : int
         the element pass's threads in :meth:`step`: ``mkl_threads`` (at most
@@ -100,11 +100,23 @@ class Simulator:
                           len(self.model.tets) // PASS_MIN_ELEMENTS))
 
     def tri_pressure(self, u: np.ndarray) -> np.ndarray:
-        """Pressure (kPa) on each wall triangle, (T,), under inputs ``u`` (m,)."""
+        """Pressure (kPa) on each wall triangle, (T,), under inputs ``u`` (m,).
+
+        Returns
+        -------
+        (T,) ndarray
+        """
         u = np.asarray(u, float)
         return (u if self.chamber_inputs is None else self.chamber_inputs @ u)[self.tri_chamber]
 
     def external_force(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The loads on the body.
+
+        Returns
+        -------
+        (n,) ndarray
+            Pressure (follower) and gravity loads at ``x`` (3N,) under inputs ``u`` (m,), over the free DOFs.
+        """
         return pressure_force(x, self.tris, self.tri_pressure(u), self.model.n_dof) + self.gravity_force
 
     def reset(self) -> None:
@@ -138,7 +150,13 @@ class Simulator:
         self._filled = min(self._filled + 1, k)
 
     def step(self, u: np.ndarray) -> State:
-        """Advance one time step with input ``u`` (m,) held over the step."""
+        """Advance one time step with input ``u`` (m,) held over the step.
+
+        Returns
+        -------
+        State
+            The state after the step (positions and velocities (3N,)).
+        """
         # numpy's OpenBLAS on one thread meanwhile: its threads spin after each call and would take
         # the cores from PARDISO's
         with ExitStack() as limits:
@@ -202,6 +220,11 @@ class Simulator:
         pressure it carries), while ``K`` alone is positive definite, so the iteration
         converges linearly and backtracking keeps it monotone. Iteration stops when the
         residual or the increment falls below ``tol``.
+
+        Returns
+        -------
+        (3N,) ndarray
+            The equilibrium positions.
         """
         m = self.model
         free = m.free

@@ -15,8 +15,9 @@ from typing import Annotated, Literal
 
 from pydantic import AfterValidator, Field, ValidationError, model_validator
 
-from .config import Strict, format_validation_error, load_yaml
-from .errors import ConfigError
+from ..schema import Strict, canonical_json, format_validation_error, load_yaml
+from ..errors import ConfigError
+from ..fem.params import CalibrationTarget, frozen
 
 Name = Field(pattern=r"^[A-Za-z0-9_.-]+$")
 Point = tuple[float, float, float]
@@ -40,7 +41,7 @@ UNIT_MM = {"mm": 1.0, "m": 1000.0}
 AXES_INDEX = {"x": 0, "y": 1, "z": 2}
 
 
-class Material(Strict):
+class MaterialSpec(Strict):
     """Linear elastic material of a region and its mass: give ``mass`` or ``density``."""
 
     young: float = Field(gt=0, description="Young's modulus (kPa)")
@@ -49,7 +50,7 @@ class Material(Strict):
     density: float | None = Field(None, gt=0, description="density (kg/m^3)")
 
     @model_validator(mode="after")
-    def _one_mass(self) -> "Material":
+    def _one_mass(self) -> "MaterialSpec":
         if (self.mass is None) == (self.density is None):
             raise ValueError("give exactly one of mass (kg) and density (kg/m^3)")
         return self
@@ -67,7 +68,7 @@ class Part(Strict):
 
     file: SolidFile
     region: str = Name
-    material: Material
+    material: MaterialSpec
     solids: Solids = None
 
 
@@ -75,7 +76,7 @@ class VolumeMesh(Strict):
     """A ready tetrahedral mesh (read by meshio) whose cell groups are the regions."""
 
     file: VolumeFile
-    regions: dict[str, Material] = Field(description="material per cell group (gmsh physical name, or "
+    regions: dict[str, MaterialSpec] = Field(description="material per cell group (gmsh physical name, or "
                                          "'all' for a mesh without groups)")
     remesh: bool = Field(False, description="mesh the volume anew (gmsh, elements of mesh.size, optimized) "
                          "inside the file's own boundary and chamber faces, kept as they are; one region only")
@@ -120,7 +121,7 @@ class Box(Strict):
         return self
 
 
-class Plane(Strict):
+class FaceSpec(Strict):
     """Nodes on a face of the body: those within ``tolerance`` of its extreme along ``axis``."""
 
     axis: Axis
@@ -134,7 +135,7 @@ class FixedSet(Strict):
     box: Box | None = None
     points: list[Point] = Field(default=[], description="the nearest node to each, or all within radius")
     radius: float | None = Field(None, gt=0, description="with points: every node this close (file units)")
-    plane: Plane | None = None
+    plane: FaceSpec | None = None
 
     @model_validator(mode="after")
     def _something(self) -> "FixedSet":
@@ -176,7 +177,7 @@ class Outputs(Strict):
         return self
 
 
-class MeshSizes(Strict):
+class MeshSizesSpec(Strict):
     """Element sizes and the assembly tolerance (file units)."""
 
     size: float = Field(gt=0, description="target element size away from the chambers")
@@ -205,6 +206,17 @@ class Calibration(Strict):
     radius: float | None = Field(None, gt=0, description="nodes this close to a point (file units; "
                                  "default: 2 mesh sizes)")
 
+    def params(self) -> CalibrationTarget:
+        """This target with axis names as indices, for :func:`eelrom.fem.trials.robot_calibration`.
+
+        Returns
+        -------
+        CalibrationTarget
+        """
+        values = frozen(self.model_dump())
+        return CalibrationTarget(**{**values, "plane": tuple(AXES_INDEX[a] for a in self.plane),
+                                    "axis": AXES_INDEX[self.axis]})
+
     @model_validator(mode="after")
     def _one_target(self) -> "Calibration":
         if (self.bend_deg is None) == (self.displacement is None):
@@ -228,7 +240,7 @@ class RobotFile(Strict):
     antagonistic: list[tuple[int, int]] = Field(default=[], description="input pairs (a, b) with u_b = -u_a")
     fixed: FixedSet
     outputs: Outputs
-    mesh: MeshSizes
+    mesh: MeshSizesSpec
     calibration: Calibration | None = None
 
     @model_validator(mode="after")
@@ -305,7 +317,7 @@ def _load(path: Path, *stamp: int) -> RobotFile:
     try:
         robot = RobotFile.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(f"robot file {path}: {format_validation_error(exc)}") from None
+        raise ConfigError(f"robot file {path}: {format_validation_error(exc, RobotFile)}") from None
     for role, name in robot.named_files():
         f = path.parent / name
         if not f.is_file():
@@ -335,8 +347,7 @@ def robot_digest(path: str | Path) -> str:
 def _digest(path: Path, stamps: tuple) -> str:
     import blake3
 
-    from .config import canonical_json
-    from .store import file_digest
+    from ..store import file_digest
 
     data = load_robot_file(path).model_dump(mode="json")
     for entry in data["parts"] + data["chambers"] + ([data["volume_mesh"]] if data["volume_mesh"] else []):

@@ -16,8 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InvalidArgument
-from .params import EelGeometry, MeshSizes
-from .robot_mesh import RobotMesh, nodes_near, orient_tets, orient_tris_out_of_cavity
+from ..fem.params import EelGeometry, MeshSizes
+from ..fem.robot_mesh import RobotMesh, nodes_near, orient_tets, orient_tris_out_of_cavity
 
 REGIONS = ("silicone", "layer", "couple")
 SILICONE, LAYER, COUPLE = 0, 1, 2
@@ -171,7 +171,7 @@ def build_mesh(g: EelGeometry = EelGeometry(), sizes: MeshSizes = MeshSizes(), v
 
     Examples
     --------
-    >>> from eelrom.robot.params import MeshSizes
+    >>> from eelrom.fem.params import MeshSizes
     >>> mesh = build_mesh(sizes=MeshSizes(size=120.0, size_chamber=60.0))  # doctest: +SKIP
     >>> mesh.n_inputs  # doctest: +SKIP
     6

@@ -1,6 +1,6 @@
 """Compiled (numba) element loop: rotations, corotational forces and the tangent in one pass.
 
-:func:`corotational_pass` does per element what :mod:`eelrom.robot.fem` does with
+:func:`corotational_pass` does per element what :mod:`eelrom.fem.model` does with
 numpy (and is tested against it): the rotation ``R`` ('polar': the rotation factor
 of the deformation gradient, or SOFA's 'large' edge frame), the force
 ``-R K0 (R^T x_e - X_e)``, and ``R K0 R^T`` summed straight into the CSR data of

@@ -15,8 +15,8 @@ from typing import Callable
 import numpy as np
 
 from ..errors import InvalidArgument, NumericalFailure, SimulationDiverged
-from .fem import CorotationalModel
-from .params import Dataset, Integrator, Material
+from .model import CorotationalModel
+from .params import CalibrationTarget, Dataset, Integrator, Material
 from .robot_mesh import RobotMesh, node_masses, tet_volumes
 from .simulator import Simulator
 
@@ -27,7 +27,13 @@ AMPLITUDE_PATTERNS = (("L", 0, 0), (0, "L", 0), (0, 0, "L"), ("L", "L", "L"),
 
 def trial_parameters(trial: int, cfg: Dataset) -> tuple[float, tuple]:
     """Frequency (Hz) and amplitudes of a trial: Table I's pattern (such as ``("L", 0, 0)``), or the
-    schedule entry's amplitudes in units of A_H."""
+    schedule entry's amplitudes in units of A_H.
+
+    Returns
+    -------
+    frequency : float
+    amplitudes : tuple
+    """
     if cfg.schedule:
         if not 1 <= trial <= len(cfg.schedule):
             raise InvalidArgument(f"trial {trial} is not in the schedule (1..{len(cfg.schedule)})")
@@ -45,6 +51,10 @@ def trial_inputs(trial: int, a_high: float, cfg: Dataset, steps: int, dt: float,
 
     Table I drives three antagonistic pairs (``m = 6``); a schedule entry gives one amplitude
     (and phase) per input and must have ``n_inputs`` of them.
+
+    Returns
+    -------
+    (m, steps + 1) ndarray
     """
     f, pattern = trial_parameters(trial, cfg)
     t = np.arange(steps + 1) * dt
@@ -72,7 +82,12 @@ def trial_inputs(trial: int, a_high: float, cfg: Dataset, steps: int, dt: float,
 
 def csv_inputs(path: str, t: np.ndarray, n_inputs: int, trial: int) -> np.ndarray:
     """Inputs (m, K) at times ``t`` from a CSV of ``time, u_0, ..., u_{m-1}`` (s, kPa; a header row),
-    linear between its samples."""
+    linear between its samples.
+
+    Returns
+    -------
+    (m, K) ndarray
+    """
     from pathlib import Path
 
     try:
@@ -147,6 +162,10 @@ def segment_bend_deg(x: np.ndarray, mesh: RobotMesh, segment: int, geometry) -> 
 
     The angle is counter-clockwise from +x toward +z; since the body runs toward -x,
     a positive bend turns the posterior end toward -z.
+
+    Returns
+    -------
+    float
     """
     lo, hi = geometry.segments[segment]
     xn = x.reshape(-1, 3)
@@ -163,7 +182,13 @@ def calibrate_high_amplitude(sim: Simulator, mesh: RobotMesh, geometry, target_d
                              segment: int = 0, step_deg: float = 2.0,
                              log: Callable[[str], None] = lambda s: None) -> dict:
     """Find A_H (kPa) whose static antagonistic load (+A_H, -A_H) bends the eel's ``segment`` by
-    ``target_deg`` (the magnitude of :func:`segment_bend_deg`); see :func:`calibrate_amplitude`."""
+    ``target_deg`` (the magnitude of :func:`segment_bend_deg`); see :func:`calibrate_amplitude`.
+
+    Returns
+    -------
+    dict
+        As :func:`calibrate_amplitude`'s.
+    """
     def u_of(p):
         u = np.zeros(mesh.n_inputs)
         u[2 * segment], u[2 * segment + 1] = p, -p
@@ -224,12 +249,16 @@ def calibrate_amplitude(sim: Simulator, u_of: Callable[[float], np.ndarray], mea
             "history": [[float(a), float(c)] for a, c in history]}
 
 
-def robot_calibration(sim: Simulator, mesh: RobotMesh, cal, units_mm: float, size_mm: float,
+def robot_calibration(sim: Simulator, mesh: RobotMesh, cal: CalibrationTarget, units_mm: float, size_mm: float,
                       log: Callable[[str], None] = lambda s: None) -> dict:
-    """A_H for a robot file's ``calibration`` (:class:`eelrom.robot_file.Calibration`) on its input,
-    the antagonistic partner of that input (if any) at minus the pressure."""
-    from ..robot_file import AXES_INDEX
+    """A_H that meets the target ``cal`` on its input, the antagonistic partner of that input (if any)
+    at minus the pressure; file units are ``units_mm`` mm, the mesh size ``size_mm`` mm.
 
+    Returns
+    -------
+    dict
+        As :func:`calibrate_amplitude`'s, with ``input``.
+    """
     partner = {int(a): int(b) for a, b in mesh.input_pairs} | {int(b): int(a) for a, b in mesh.input_pairs}
 
     def u_of(p):
@@ -252,7 +281,7 @@ def robot_calibration(sim: Simulator, mesh: RobotMesh, cal, units_mm: float, siz
 
     if cal.bend_deg is not None:
         a, b = near(cal.between[0]), near(cal.between[1])
-        plane = [AXES_INDEX[c] for c in cal.plane]
+        plane = list(cal.plane)
 
         def measure(x):
             xn = x.reshape(-1, 3)
@@ -261,11 +290,11 @@ def robot_calibration(sim: Simulator, mesh: RobotMesh, cal, units_mm: float, siz
         result = calibrate_amplitude(sim, u_of, measure, cal.bend_deg, max(cal.bend_deg / 8, 0.5),
                                      f"the bend between {list(cal.between[0])} and {list(cal.between[1])}", "deg", log)
     else:
-        sel, k = near(cal.point), AXES_INDEX[cal.axis]
+        sel, k = near(cal.point), cal.axis
 
         def measure(x):
             return abs(float((x.reshape(-1, 3)[sel, k] - rest[sel, k]).mean())) / units_mm
 
         result = calibrate_amplitude(sim, u_of, measure, cal.displacement, cal.displacement / 8,
-                                     f"the {cal.axis}-displacement at {list(cal.point)}", "file units", log)
+                                     f"the {'xyz'[cal.axis]}-displacement at {list(cal.point)}", "file units", log)
     return {**result, "input": cal.input}

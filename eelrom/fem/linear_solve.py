@@ -21,7 +21,13 @@ from ..errors import ConfigError, NumericalFailure
 
 
 def factorize(a: sp.spmatrix):
-    """Sparse LU of a symmetric positive definite matrix with a symmetric fill-reducing order (SuperLU)."""
+    """Sparse LU of a symmetric positive definite matrix with a symmetric fill-reducing order (SuperLU).
+
+    Returns
+    -------
+    GeneralLU
+        Its ``solve(b)`` gives ``A^-1 b``.
+    """
     return spla.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                      options={"SymmetricMode": True})
 
@@ -44,7 +50,12 @@ class GeneralLU:
             self._pardiso, self._lu = None, spla.splu(self._a.tocsc(), permc_spec="MMD_AT_PLUS_A")
 
     def solve(self, b: np.ndarray) -> np.ndarray:
-        """``A^-1 b`` for b (n,)."""
+        """``A^-1 b`` for b (n,).
+
+        Returns
+        -------
+        (n,) ndarray
+        """
         if self._pardiso is None:
             return self._lu.solve(b)
         return self._pardiso.solve(self._a, np.asarray(b, float))
@@ -78,7 +89,12 @@ quiet_openmp()
 
 
 def pardiso_available() -> bool:
-    """True when MKL PARDISO can be loaded (pypardiso is installed)."""
+    """True when MKL PARDISO can be loaded (pypardiso is installed).
+
+    Returns
+    -------
+    bool
+    """
     try:
         import pypardiso  # noqa: F401  (MKL; x86_64 only)
     except (ImportError, OSError):
@@ -92,6 +108,10 @@ def pardiso_solver(mtype: int):
     pypardiso looks for MKL by a recursive glob of the Python environment at every solver it
     makes (``benchmarks/bench_setup.py`` times it), unless ``PYPARDISO_MKL_RT`` names the library;
     the library the import found is put there, so a process looks once.
+
+    Returns
+    -------
+    pypardiso.PyPardisoSolver
     """
     import pypardiso
 
@@ -179,7 +199,12 @@ class PardisoCholesky:
         return int(self._iparm[17]), int(self._iparm[18])
 
     def solve(self, b: np.ndarray) -> np.ndarray:
-        """``A^-1 b`` for b (n,), float64 in and out."""
+        """``A^-1 b`` for b (n,), float64 in and out.
+
+        Returns
+        -------
+        (n,) ndarray
+        """
         return self._call(33, np.ascontiguousarray(b, dtype=self._dtype)).astype(float, copy=False)
 
     def __del__(self):
@@ -190,7 +215,12 @@ class PardisoCholesky:
 
 
 def blas_controller(api: str):
-    """threadpoolctl's controller of one loaded BLAS ('openblas': numpy's; 'mkl': PARDISO's), or None."""
+    """threadpoolctl's controller of one loaded BLAS ('openblas': numpy's; 'mkl': PARDISO's), or None.
+
+    Returns
+    -------
+    threadpoolctl controller or None
+    """
     from threadpoolctl import ThreadpoolController
 
     ctl = ThreadpoolController().select(internal_api=api)
@@ -202,6 +232,10 @@ def free_cores(sample: float = 0.1) -> int:
 
     Read from two snapshots of ``/proc/stat`` (idle and iowait against all jiffies per CPU); at
     least 1, and every CPU of the set where ``/proc/stat`` cannot be read (not Linux).
+
+    Returns
+    -------
+    int
     """
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else list(range(os.cpu_count() or 1))
 
@@ -232,7 +266,12 @@ def step_mkl_threads() -> int | None:
     """MKL threads for the time step's PARDISO calls: the free cores now (:func:`free_cores`), or
     None (MKL's own choice) when ``MKL_NUM_THREADS`` or ``OMP_NUM_THREADS`` is set, as in the
     pipeline's one-thread workers. With another process on one of two cores, two PARDISO
-    threads wait on each other at every solve (``benchmarks/bench_fom.py --shared`` times it)."""
+    threads wait on each other at every solve (``benchmarks/bench_fom.py --shared`` times it).
+
+    Returns
+    -------
+    int or None
+    """
     if os.environ.get("MKL_NUM_THREADS") or os.environ.get("OMP_NUM_THREADS"):
         return None
     return free_cores()
@@ -249,6 +288,13 @@ class SolverStats:
     seconds: float = 0.0
 
     def as_dict(self) -> dict:
+        """The statistics as plain values.
+
+        Returns
+        -------
+        dict
+            The counters and times by name, for an artifact's attributes.
+        """
         return dict(self.__dict__)
 
 
@@ -263,6 +309,10 @@ def resolve_factorization(factorization: str) -> str:
 
     'auto' takes PARDISO where pypardiso is installed (faster on every mesh measured but
     the smallest; ``benchmarks/bench_fom.py`` prints both).
+
+    Returns
+    -------
+    str
     """
     if factorization == "auto":
         return "pardiso" if pardiso_available() else "superlu"
@@ -418,6 +468,10 @@ class LinearSolver:
         b : (n,) right-hand side
         guess : (n,) CG's start, or None
         rotations : (N, 3, 3) nodal rotations now, for the warped preconditioner, or None
+
+        Returns
+        -------
+        (n,) ndarray
         """
         t0 = time.perf_counter()
         self.stats.solves += 1

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import RobotFileError
-from ..robot_file import AXES_INDEX, UNIT_MM, RobotFile, load_robot_file
+from .robot_file import AXES_INDEX, UNIT_MM, RobotFile, load_robot_file
 from .gmsh_mesh import tet_quality
-from .robot_mesh import (RobotMesh, connected_parts, nodes_near, orient_tets, orient_tris_out_of_cavity,
+from ..fem.robot_mesh import (RobotMesh, connected_parts, nodes_near, orient_tets, orient_tris_out_of_cavity,
                          tet_volumes)
 
 #: bodies smaller or larger than this (mm) are taken for a wrong ``units``

@@ -18,6 +18,10 @@ def pressure_force(x: np.ndarray, tris: np.ndarray, tri_pressure: np.ndarray, n_
     x : (3N,) current positions
     tris : (T, 3) triangles
     tri_pressure : (T,) pressure acting on each triangle (kPa)
+
+    Returns
+    -------
+    (n_dof,) ndarray
     """
     p = x.reshape(-1, 3)[tris]
     area_n = 0.5 * np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])  # (T,3) area-weighted normal
@@ -27,7 +31,12 @@ def pressure_force(x: np.ndarray, tris: np.ndarray, tri_pressure: np.ndarray, n_
 
 
 def cavity_volumes(x: np.ndarray, tris: np.ndarray, tri_cavity: np.ndarray, n_cavities: int) -> np.ndarray:
-    """Volume of each closed cavity, (n_cavities,), from its wall triangles (normals out of the cavity)."""
+    """Volume of each closed cavity, (n_cavities,), from its wall triangles (normals out of the cavity).
+
+    Returns
+    -------
+    (n_cavities,) ndarray
+    """
     p = x.reshape(-1, 3)[tris]
     v = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])) / 6.0
     return np.bincount(tri_cavity, weights=v, minlength=n_cavities)

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import RobotFileError
-from ..robot_file import RobotFile
-from .robot_mesh import boundary_faces
+from .robot_file import RobotFile
+from ..fem.robot_mesh import boundary_faces
 from .surfaces import read_closed_surface
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import RobotFileError
-from ..robot_file import CAD_SUFFIXES, RobotFile
+from .robot_file import CAD_SUFFIXES, RobotFile
 from .surfaces import add_surface_solid, read_closed_surface
 
 
@@ -154,32 +154,7 @@ def mesh_parts(robot: RobotFile, base: Path, verbose: bool = False):
             raise RobotFileError(f"OpenCASCADE could not fragment the parts and chambers of {robot.name}: {exc}; "
                                  "try a larger mesh.tolerance") from None
         occ.synchronize()
-        owners: dict[int, set[int]] = {}
-        for (owner, _), pieces in zip(inputs, out_map):
-            for d, t in pieces:
-                if d == 3:
-                    owners.setdefault(t, set()).add(owner)
-        total = sum(occ.getMass(3, t) for t in owners)
-        n_parts = len(robot.parts)
-        vol_part, vol_chamber = {}, {}
-        for t, own in owners.items():
-            parts = sorted(o for o in own if o < n_parts)
-            chambers = sorted(o - n_parts for o in own if o >= n_parts)
-            overlap = occ.getMass(3, t)
-            if len(chambers) > 1:
-                names = " and ".join(robot.chambers[c].name for c in chambers)
-                raise RobotFileError(f"chambers {names} overlap ({overlap:.4g} cubic {robot.units}); "
-                                     "each chamber must be a separate cavity")
-            if chambers:
-                vol_chamber[t] = chambers[0]
-            elif len(parts) > 1:
-                if overlap > 1e-6 * total:
-                    names = " and ".join(robot.parts[p].file for p in parts)
-                    raise RobotFileError(f"parts {names} overlap ({overlap:.4g} cubic {robot.units}); a point of "
-                                         "the body must belong to one part")
-                vol_part[t] = parts[0]
-            else:
-                vol_part[t] = parts[0]
+        vol_part, vol_chamber = _owners(occ, robot, inputs, out_map)
         walls = _chamber_walls(gmsh, robot, vol_part, vol_chamber)
         missing = [c.name for i, c in enumerate(robot.chambers) if i not in walls.values()]
         if missing:
@@ -197,6 +172,47 @@ def mesh_parts(robot: RobotFile, base: Path, verbose: bool = False):
     part_of_tet = np.array([vol_part[t] for t in vol_index])[vol_of_tet]
     region = np.array([regions.index(p.region) for p in robot.parts])[part_of_tet]
     return nodes, tets, region, regions, tris, tri_chamber, quality, part_of_tet, cavity_fit
+
+
+def _owners(occ, robot: RobotFile, inputs: list[tuple[int, int]], out_map: list) -> tuple[dict, dict]:
+    """Who owns each fragment volume: ``inputs`` are (owner, volume tag) before the fragmentation
+    (owners below len(parts) are parts, the others chambers), ``out_map`` its pieces per input.
+
+    Returns
+    -------
+    vol_part : {volume tag: part index} of the body's volumes
+    vol_chamber : {volume tag: chamber index} of the chambers' volumes
+
+    Raises
+    ------
+    RobotFileError
+        When two chambers overlap, or two parts by more than 1e-6 of the whole.
+    """
+    owners: dict[int, set[int]] = {}
+    for (owner, _), pieces in zip(inputs, out_map):
+        for d, t in pieces:
+            if d == 3:
+                owners.setdefault(t, set()).add(owner)
+    total = sum(occ.getMass(3, t) for t in owners)
+    n_parts = len(robot.parts)
+    vol_part, vol_chamber = {}, {}
+    for t, own in owners.items():
+        parts = sorted(o for o in own if o < n_parts)
+        chambers = sorted(o - n_parts for o in own if o >= n_parts)
+        overlap = occ.getMass(3, t)
+        if len(chambers) > 1:
+            names = " and ".join(robot.chambers[c].name for c in chambers)
+            raise RobotFileError(f"chambers {names} overlap ({overlap:.4g} cubic {robot.units}); "
+                                 "each chamber must be a separate cavity")
+        if chambers:
+            vol_chamber[t] = chambers[0]
+            continue
+        if len(parts) > 1 and overlap > 1e-6 * total:
+            names = " and ".join(robot.parts[p].file for p in parts)
+            raise RobotFileError(f"parts {names} overlap ({overlap:.4g} cubic {robot.units}); a point of "
+                                 "the body must belong to one part")
+        vol_part[t] = parts[0]
+    return vol_part, vol_chamber
 
 
 def _cavities_of_parts(gmsh, robot: RobotFile, part_vols: list[list[int]],
@@ -225,53 +241,17 @@ def _cavities_of_parts(gmsh, robot: RobotFile, part_vols: list[list[int]],
     else:  # a chamber solid stands for a cavity cut in its part (no boolean of the whole assembly)
         cavities = [c for t in every for c in _enclosed_cavities(gmsh, [t])]
     out, fit, taken = [], {}, {}
-
-    def area(tag):
-        return sum(occ.getMass(2, s) for _, s in gmsh.model.getBoundary([(3, tag)], oriented=False))
-
-    def overlap(v, t):
-        a, b = occ.getBoundingBox(3, v), occ.getBoundingBox(3, t)
-        if any(a[i] > b[i + 3] or b[i] > a[i + 3] for i in range(3)):
-            return 0.0
-        common, _ = occ.intersect([(3, v)], [(3, t)], removeObject=False, removeTool=False)
-        occ.synchronize()
-        out = sum(occ.getMass(3, x) for d, x in common if d == 3)
-        occ.remove(common, recursive=True)
-        return out
-
     for c, vols in zip(robot.chambers, chamber_vols):
-        picks, replaced = [], []
         if vols is None:
-            points = [c.point] if isinstance(c.point[0], (int, float)) else list(c.point)
-            for pt in points:
-                inside = [t for t in cavities if gmsh.model.isInside(3, t, list(pt))]
-                if not inside:
-                    raise RobotFileError(f"chamber {c.name}: no cavity of the parts contains the point "
-                                         f"({', '.join(f'{v:.4g}' for v in pt)})")
-                picks.append(inside[0])
-            keep = []
+            keep, picks, replaced = [], _cavities_at_points(gmsh, c, cavities), []
         else:
-            keep = []
-            for v in vols:  # each solid of the chamber (a slot) and the cavity it overlaps most
-                shares = [overlap(v, t) for t in cavities]
-                best = int(np.argmax(shares)) if shares else -1
-                own = occ.getMass(3, v)
-                if best < 0 or shares[best] <= 0:
-                    keep.append(v)
-                    continue
-                cavity = cavities[best]
-                exact = abs(shares[best] - own) <= 1e-6 * own and abs(occ.getMass(3, cavity) - own) <= 1e-6 * own
-                if exact:  # a solid that fills its cavity exactly stays itself
-                    keep.append(v)
-                else:
-                    picks.append(cavity)
-                    replaced.append(v)
-            picks = list(dict.fromkeys(picks))  # two pieces of one chamber's solid in one cavity take it once
-            if replaced:
-                fit[c.name] = {"volume_solid": sum(occ.getMass(3, v) for v in replaced),
-                               "volume_cavity": sum(occ.getMass(3, t) for t in picks),
-                               "area_solid": sum(area(v) for v in replaced), "area_cavity": sum(area(t) for t in picks)}
-                occ.remove([(3, v) for v in replaced], recursive=True)
+            keep, picks, replaced = _cavities_of_solids(gmsh, vols, cavities)
+        if replaced:
+            fit[c.name] = {"volume_solid": sum(occ.getMass(3, v) for v in replaced),
+                           "volume_cavity": sum(occ.getMass(3, t) for t in picks),
+                           "area_solid": sum(_area(gmsh, v) for v in replaced),
+                           "area_cavity": sum(_area(gmsh, t) for t in picks)}
+            occ.remove([(3, v) for v in replaced], recursive=True)
         for t in picks:
             if t in taken:
                 raise RobotFileError(f"chambers {taken[t]} and {c.name} are the same cavity")
@@ -282,6 +262,68 @@ def _cavities_of_parts(gmsh, robot: RobotFile, part_vols: list[list[int]],
         occ.remove(spare, recursive=True)
     occ.synchronize()
     return out, fit
+
+
+def _cavities_at_points(gmsh, chamber, cavities: list[int]) -> list[int]:
+    """The cavities (volume tags) that contain the chamber's point or points, one per point.
+
+    Returns
+    -------
+    list of int
+    """
+    points = [chamber.point] if isinstance(chamber.point[0], (int, float)) else list(chamber.point)
+    picks = []
+    for pt in points:
+        inside = [t for t in cavities if gmsh.model.isInside(3, t, list(pt))]
+        if not inside:
+            raise RobotFileError(f"chamber {chamber.name}: no cavity of the parts contains the point "
+                                 f"({', '.join(f'{v:.4g}' for v in pt)})")
+        picks.append(inside[0])
+    return picks
+
+
+def _cavities_of_solids(gmsh, vols: list[int], cavities: list[int]) -> tuple[list[int], list[int], list[int]]:
+    """Each solid of a chamber (a slot) and the cavity it overlaps most.
+
+    Returns
+    -------
+    keep : the solids that stay (they overlap no cavity, or fill theirs exactly to 1e-6)
+    picks : the cavities that stand for the other solids, each once
+    replaced : those other solids
+    """
+    occ = gmsh.model.occ
+    keep, picks, replaced = [], [], []
+    for v in vols:
+        shares = [_overlap(occ, v, t) for t in cavities]
+        best = int(np.argmax(shares)) if shares else -1
+        own = occ.getMass(3, v)
+        if best < 0 or shares[best] <= 0:
+            keep.append(v)
+            continue
+        cavity = cavities[best]
+        if abs(shares[best] - own) <= 1e-6 * own and abs(occ.getMass(3, cavity) - own) <= 1e-6 * own:
+            keep.append(v)  # a solid that fills its cavity exactly stays itself
+        else:
+            picks.append(cavity)
+            replaced.append(v)
+    return keep, list(dict.fromkeys(picks)), replaced  # two pieces of one solid in one cavity take it once
+
+
+def _area(gmsh, tag: int) -> float:
+    """The boundary area of volume ``tag``."""
+    return sum(gmsh.model.occ.getMass(2, s) for _, s in gmsh.model.getBoundary([(3, tag)], oriented=False))
+
+
+def _overlap(occ, v: int, t: int) -> float:
+    """The volume common to volumes ``v`` and ``t`` (0 when their bounding boxes are apart)."""
+    a, b = occ.getBoundingBox(3, v), occ.getBoundingBox(3, t)
+    if any(a[i] > b[i + 3] or b[i] > a[i + 3] for i in range(3)):
+        return 0.0
+    common, _ = occ.intersect([(3, v)], [(3, t)], removeObject=False, removeTool=False)
+    occ.synchronize()
+    out = sum(occ.getMass(3, x) for d, x in common if d == 3)
+    occ.remove(common, recursive=True)
+    return out
 
 
 def _enclosed_cavities(gmsh, volumes: list[int]) -> list[int]:

@@ -10,17 +10,19 @@ import numpy as np
 from ..config import Plan
 from ..errors import EelromError
 from ..store import Artifact, ArtifactRef, ArtifactStore
-from .jobs import Job, stage_jobs
 from ..rom.methods import METHODS
-from .testbench import centered_trial
+from .jobs import EstimateJob, Job, PodJob, RomJob, stage_jobs
+from .mesh_simulate import centered_trial
 
 
 def make_pod(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    """The POD runner: the streamed POD basis of the job's training trials' states."""
     from ..rom.basis import pod_basis
 
-    arts = [store.open(job.upstream[f"trial{t}"]) for t in job.config["trials"]]
+    cfg = PodJob.model_validate(job.config)
+    arts = [store.open(job.upstream[f"trial{t}"]) for t in cfg.trials]
     loaders = [lambda a=a: centered_trial(a)["states"] for a in arts]
-    basis = pod_basis(loaders, job.config["rank"], job.config["per_trial_rank"])
+    basis = pod_basis(loaders, cfg.rank, cfg.per_trial_rank)
     with store.writer(job.ref, config=job.config, upstream={k: r.key for k, r in job.upstream.items()},
                       force=force) as w:
         w.write("vectors", basis.vectors, ("dof", "mode"))
@@ -28,12 +30,14 @@ def make_pod(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], N
 
 
 def make_rom(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    """The train stage's runner: one ROM (method, r, training trials) fitted to the centered trials,
+    on the job's POD basis where the method projects."""
     from ..estimation import input_span
     from ..rom.basis import PODBasis
 
-    cfg = job.config
-    method, r, opts = cfg["method"], cfg["r"], cfg["options"]
-    arts = [store.open(job.upstream[f"trial{t}"]) for t in cfg["trials"]]
+    cfg = RomJob.model_validate(job.config)
+    method, r, opts = cfg.method, cfg.r, cfg.options
+    arts = [store.open(job.upstream[f"trial{t}"]) for t in cfg.trials]
     data = [centered_trial(a, states=False) for a in arts]
     # states are loaded one trial at a time, when a fit projects them; output-only recordings give
     # their outputs instead (DMDc's snapshots; LOpInf was refused when the job was made)
@@ -49,10 +53,10 @@ def make_rom(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], N
     try:
         rom = METHODS[method].fit(states, us, ys, dt, r, basis, opts)
     except ValueError as exc:
-        raise EelromError(f"{method} r = {r} on trials {cfg['trials']}: {exc}") from None
+        raise EelromError(f"{method} r = {r} on trials {cfg.trials}: {exc}") from None
     seconds = time.perf_counter() - t0
     k = input_span(us).shape[1]
-    log(f"{method} r = {r} on trials {cfg['trials']}: the training inputs span {k} input directions (of "
+    log(f"{method} r = {r} on trials {cfg.trials}: the training inputs span {k} input directions (of "
         f"{us[0].shape[0]} channels); the ROM learns no response to inputs outside them")
     write_rom(store, job, rom, force, {"train_seconds": seconds, "input_span_rank": k})
 
@@ -77,34 +81,36 @@ def load_rom(art: Artifact):
 
 
 def make_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], None]) -> None:
+    """The estimate stage's runner: a ROM's open- and closed-loop output error e_y (and per point) on
+    every trial it was not trained on, with the share of each trial's input outside the training span."""
     from ..estimation import closed_loop, input_span, kalman_gain, luenberger_gain, open_loop, outside_fraction
     from ..estimation.evaluate import pointwise_error, relative_error
     from ..estimation.observer import default_poles
 
-    cfg = job.config
+    cfg = EstimateJob.model_validate(job.config)
     rom_art = store.open(job.upstream["rom"])
     rom = load_rom(rom_art)
-    tests = cfg["test_trials"]
+    tests = cfg.test_trials
     arts = [store.open(job.upstream[f"trial{t}"]) for t in tests]
     train_arts = training_trials(store, rom_art)
     _check_same_dataset(rom_art, train_arts, arts)
     span = input_span(a.load("inputs") for a in train_arts)
     gain, note = None, ""
-    if "closed" in cfg["laws"]:
+    if "closed" in cfg.laws:
         try:
-            if cfg["observer"] == "kalman":
-                gain = kalman_gain(rom, cfg["process_noise"], cfg["measurement_noise"])
+            if cfg.observer == "kalman":
+                gain = kalman_gain(rom, cfg.process_noise, cfg.measurement_noise)
             else:
-                gain = luenberger_gain(rom, default_poles(rom.r, *cfg["poles"]))
+                gain = luenberger_gain(rom, default_poles(rom.r, *cfg.poles))
         except EelromError as exc:
             note = str(exc)  # recorded; the closed-loop errors are NaN for this ROM
-    e_y = np.full((len(cfg["laws"]), len(tests)), np.nan)
-    per_point = np.full((len(cfg["laws"]), len(tests), rom.p // 2), np.nan)
+    e_y = np.full((len(cfg.laws), len(tests)), np.nan)
+    per_point = np.full((len(cfg.laws), len(tests), rom.p // 2), np.nan)
     outside = np.array([outside_fraction(a.load("inputs"), span) for a in arts])
     with np.errstate(over="ignore", invalid="ignore"):  # unstable ROMs overflow open loop: e_y = inf is a result
         for j, art in enumerate(arts):
             d = centered_trial(art, states=False)
-            for i, law in enumerate(cfg["laws"]):
+            for i, law in enumerate(cfg.laws):
                 if law == "open":
                     est = open_loop(rom, d["inputs"])
                 elif gain is not None:
@@ -114,12 +120,13 @@ def make_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[st
                 e_y[i, j] = relative_error(d["outputs"], est)
                 if rom.p % 2 == 0:  # (x, z) pairs per output point
                     per_point[i, j] = pointwise_error(d["outputs"], est)
-    with store.writer(job.ref, config=cfg, upstream={k: r.key for k, r in job.upstream.items()}, force=force) as w:
+    with store.writer(job.ref, config=job.config, upstream={k: r.key for k, r in job.upstream.items()},
+                      force=force) as w:
         w.write("test_trials", np.array(tests), ("trial",))
         w.write("e_y", e_y, ("law", "trial"))
         w.write("e_y_point", per_point, ("law", "trial", "point"))
         w.write("input_outside", outside, ("trial",))
-        w.attrs.update({"method": rom.method, "r": rom.r, "trials": rom_art.attrs["trials"], "laws": cfg["laws"],
+        w.attrs.update({"method": rom.method, "r": rom.r, "trials": rom_art.attrs["trials"], "laws": list(cfg.laws),
                         "rom_key": rom_art.ref.key, "observer_note": note, "input_span_rank": int(span.shape[1])})
 
 

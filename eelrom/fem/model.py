@@ -11,7 +11,7 @@ tangent without the rotation-derivative term, as in SOFA's
 TetrahedronFEMForceField. Global vectors are node-major: ``[x0, y0, z0, x1, ...]``.
 
 The model evaluates forces and tangents with the compiled element loop of
-:mod:`eelrom.robot.kernels`; the numpy functions of this module (:func:`rotations`,
+:mod:`eelrom.fem.kernels`; the numpy functions of this module (:func:`rotations`,
 :func:`block_rotate`, :func:`reference_force`) are the readable reference it is
 tested against.
 """
@@ -43,14 +43,24 @@ def shape_gradients(nodes: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np
 
 
 def lame_parameters(young: np.ndarray, poisson: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Lame parameters (lambda, mu), (E,) each, from Young's moduli (E,) and Poisson ratios."""
+    """Lame parameters (lambda, mu), (E,) each, from Young's moduli (E,) and Poisson ratios.
+
+    Returns
+    -------
+    lam, mu : (E,) ndarray
+    """
     young = np.asarray(young, float)
     nu = np.broadcast_to(np.asarray(poisson, float), young.shape)
     return young * nu / ((1 + nu) * (1 - 2 * nu)), young / (2 * (1 + nu))
 
 
 def isotropic_elasticity(young: np.ndarray, poisson: float | np.ndarray) -> np.ndarray:
-    """Voigt elasticity matrices (E, 6, 6) for engineering shear strains."""
+    """Voigt elasticity matrices (E, 6, 6) for engineering shear strains.
+
+    Returns
+    -------
+    (E, 6, 6) ndarray
+    """
     lam, mu = lame_parameters(young, poisson)
     d = np.zeros((len(lam), 6, 6))
     d[:, :3, :3] = lam[:, None, None]
@@ -61,7 +71,12 @@ def isotropic_elasticity(young: np.ndarray, poisson: float | np.ndarray) -> np.n
 
 
 def element_stiffness(grads: np.ndarray, volumes: np.ndarray, elasticity: np.ndarray) -> np.ndarray:
-    """Linear element stiffness ``V B^T D B``, (E, 12, 12)."""
+    """Linear element stiffness ``V B^T D B``, (E, 12, 12).
+
+    Returns
+    -------
+    (E, 12, 12) ndarray
+    """
     e = len(volumes)
     b = np.zeros((e, 6, 12))
     gx, gy, gz = grads[..., 0], grads[..., 1], grads[..., 2]
@@ -93,6 +108,10 @@ def rotations(x: np.ndarray, rest_frames_or_dm_inv: np.ndarray, tets: np.ndarray
 
     ``rest_frames_or_dm_inv`` is the rest edge frame ('large') or the inverse rest
     edge matrix ``Dm^{-1}`` ('polar'), as returned by :func:`rest_data`.
+
+    Returns
+    -------
+    (E, 3, 3) ndarray
     """
     p = x[tets]
     if method == "large":
@@ -109,6 +128,13 @@ def rotations(x: np.ndarray, rest_frames_or_dm_inv: np.ndarray, tets: np.ndarray
 
 
 def rest_data(nodes: np.ndarray, tets: np.ndarray, method: str) -> np.ndarray:
+    """What :func:`rotations` needs of the rest configuration ``nodes`` (N, 3), by ``method``.
+
+    Returns
+    -------
+    (E, 3, 3) ndarray
+        The rest edge frames ('large') or the inverse rest edge matrices ``Dm^{-1}`` ('polar').
+    """
     p = nodes[tets]
     if method == "large":
         return _frames(p)
@@ -117,7 +143,12 @@ def rest_data(nodes: np.ndarray, tets: np.ndarray, method: str) -> np.ndarray:
 
 
 def block_rotate(r: np.ndarray, k0: np.ndarray) -> np.ndarray:
-    """``R K0 R^T`` with R block-diagonal over the 4 nodes: (E,3,3), (E,12,12) -> (E,12,12)."""
+    """``R K0 R^T`` with R block-diagonal over the 4 nodes: (E,3,3), (E,12,12) -> (E,12,12).
+
+    Returns
+    -------
+    (E, 12, 12) ndarray
+    """
     e = len(r)
     kt = k0.reshape(e, 4, 3, 4, 3).transpose(0, 1, 3, 2, 4)  # (E,4,4,3,3) node blocks
     out = r[:, None, None] @ kt @ np.swapaxes(r, 1, 2)[:, None, None]
@@ -166,13 +197,26 @@ class Assembler:
         self.transpose = np.argsort(c * nf + r, kind="stable").astype(np.int32)  # data position of (j, i) of (i, j)
 
     def symmetrize(self, data: np.ndarray) -> np.ndarray:
-        """In place: ``data`` (nnz,), summed into either (i, j) or (j, i) of each pair, becomes the symmetric matrix's."""
+        """In place: ``data`` (nnz,), summed into either (i, j) or (j, i) of each pair, becomes the symmetric matrix's.
+
+        Returns
+        -------
+        (nnz,) ndarray
+            ``data`` itself.
+        """
         from .kernels import symmetrize
 
         symmetrize(data, self.transpose)
         return data
 
     def matrix(self, ke: np.ndarray) -> sp.csr_matrix:
+        """The global matrix of the element matrices ``ke``.
+
+        Returns
+        -------
+        (n, n) CSR matrix
+            The element matrices ``ke`` (E, 12, 12) assembled over the free DOFs.
+        """
         data = np.bincount(self.scatter, weights=ke.reshape(-1)[self.keep], minlength=self.nnz)
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
@@ -231,8 +275,13 @@ class CorotationalModel:
         """Elastic force (3N,) and corotational stiffness over the free DOFs at ``x`` (3N,).
 
         ``threads`` > 1 splits the element pass into that many ranges run in parallel
-        (:func:`~eelrom.robot.kernels.corotational_pass_threads`); the sums then differ from
+        (:func:`~eelrom.fem.kernels.corotational_pass_threads`); the sums then differ from
         one thread's at round-off.
+
+        Returns
+        -------
+        force : (n,) ndarray
+        tangent : (n, n) CSR matrix, or None when not ``want_matrix``
         """
         from .kernels import corotational_pass, corotational_pass_threads
 
@@ -252,7 +301,12 @@ class CorotationalModel:
 
     def nodal_rotations(self, x: np.ndarray) -> np.ndarray:
         """Rotation (N, 3, 3) of each node's neighbourhood: polar factor of the volume-weighted
-        mean deformation gradient of the elements around it."""
+        mean deformation gradient of the elements around it.
+
+        Returns
+        -------
+        (N, 3, 3) ndarray
+        """
         from .kernels import nodal_rotations
 
         return nodal_rotations(x.reshape(-1, 3), self.tets, self.dm_inv, self.volumes, self.n_nodes)
@@ -263,20 +317,45 @@ class CorotationalModel:
         return element_stiffness(self.grads, self.volumes, isotropic_elasticity(self.young, self.poisson))
 
     def internal_force(self, x: np.ndarray) -> np.ndarray:
+        """The elastic force alone (:meth:`force_and_tangent` without the matrix).
+
+        Returns
+        -------
+        (n,) ndarray
+            The elastic force at ``x`` (3N,) over the free DOFs.
+        """
         return self.force_and_tangent(x, want_matrix=False)[0]
 
     def tangent(self, x: np.ndarray) -> sp.csr_matrix:
+        """The tangent alone (:meth:`force_and_tangent`).
+
+        Returns
+        -------
+        (n, n) CSR matrix
+            The corotational stiffness at ``x`` (3N,).
+        """
         return self.force_and_tangent(x)[1]
 
     def min_volume_ratio(self, x: np.ndarray) -> float:
-        """Smallest current-to-rest element volume ratio at ``x`` (3N,) (<= 0: an element inverted)."""
+        """Smallest current-to-rest element volume ratio at ``x`` (3N,) (<= 0: an element inverted).
+
+        Returns
+        -------
+        float
+        """
         from .kernels import min_volume_ratio
 
         return float(min_volume_ratio(x.reshape(-1, 3), self.tets, self.volumes))
 
 
 def reference_force(model: CorotationalModel, x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
-    """The same force and tangent as :meth:`CorotationalModel.force_and_tangent`, in batched numpy."""
+    """The same force and tangent as :meth:`CorotationalModel.force_and_tangent`, in batched numpy.
+
+    Returns
+    -------
+    force : (n,) ndarray
+    tangent : (n, n) CSR matrix
+    """
     xn = x.reshape(-1, 3)
     r = rotations(xn, model.rest, model.tets, model.rotation)
     local = np.einsum("eji,eaj->eai", r, xn[model.tets]) - model.nodes[model.tets]  # R^T x - X
@@ -294,7 +373,12 @@ def reference_force(model: CorotationalModel, x: np.ndarray) -> tuple[np.ndarray
 
 
 def rigid_modes(xe: np.ndarray) -> np.ndarray:
-    """Orthonormal infinitesimal rigid motions (E, 12, 6) of elements at positions ``xe`` (E, 4, 3)."""
+    """Orthonormal infinitesimal rigid motions (E, 12, 6) of elements at positions ``xe`` (E, 4, 3).
+
+    Returns
+    -------
+    (E, 12, 6) ndarray
+    """
     d = xe - xe.mean(axis=1, keepdims=True)
     e = len(xe)
     q = np.zeros((e, 4, 3, 6))

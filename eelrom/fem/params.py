@@ -7,7 +7,7 @@ masses in kg, times in s.
 
 Examples
 --------
->>> from eelrom.robot.params import Integrator
+>>> from eelrom.fem.params import Integrator
 >>> Integrator().dt, Integrator(dt=0.005).linear_solver
 (0.01, 'pcg')
 """
@@ -95,7 +95,7 @@ class Material:
 
 @dataclass(frozen=True)
 class Integrator:
-    """Backward Euler and its linear solves (:class:`eelrom.robot.simulator.Simulator`).
+    """Backward Euler and its linear solves (:class:`eelrom.fem.simulator.Simulator`).
 
     Attributes
     ----------
@@ -178,6 +178,30 @@ class Dataset:
     frequencies: tuple[float, ...] = (0.1, 0.3, 0.5, 1.0, 1.5)
     phases_deg: tuple[float, float, float] = (0.0, -120.0, -240.0)
     low_ratio: float = 0.25
+
+
+@dataclass(frozen=True)
+class CalibrationTarget:
+    """What A_H must do at static equilibrium on input ``input`` (its antagonistic partner at minus
+    the pressure): ``bend_deg``, the turn of the nodes near ``between[1]`` relative to those near
+    ``between[0]`` in the coordinate ``plane`` (two axis indices), or ``displacement``, the move of
+    the nodes near ``point`` along axis ``axis`` (file units). Points are in file units; nodes count
+    within ``radius`` of a point (None: 2 mesh sizes).
+
+    Examples
+    --------
+    >>> CalibrationTarget(bend_deg=15.0, between=((0, 0, 0), (1, 0, 0))).plane
+    (0, 2)
+    """
+
+    input: int = 0
+    bend_deg: float | None = None
+    between: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    plane: tuple[int, int] = (0, 2)
+    displacement: float | None = None
+    point: tuple[float, float, float] | None = None
+    axis: int = 2
+    radius: float | None = None
 
 
 def frozen(value):
