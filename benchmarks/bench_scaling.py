@@ -1,15 +1,19 @@
 """Scaling on a Dask scheduler: one CPU-bound slice of a plan on 1 and on 2 single-thread workers.
 
-The slice is ``--runs`` control runs of the plan (by default 7 feasible-reference runs and one
-bio run, of LOpInf r = 18: the bio run has twice the steps and comes last in the plan's order).
+The slice is ``--runs`` control runs of the plan (by default 6 feasible-reference runs and one
+bio run, of LOpInf r = 18: the bio run has twice the steps and comes last in the plan's order,
+so that 2 workers in plan order end with it alone, 5 short runs' time, where longest first
+balances them at 4).
 Each configuration starts a ``dask scheduler`` and ``dask worker`` processes (one thread each,
-one BLAS thread) on loopback and runs the slice into a fresh store that holds, as links into
+one BLAS thread; each has imported eelrom's stages before the clock starts, as a worker that has
+run earlier stages has) on loopback and runs the slice into a fresh store that holds, as links into
 ``--store``, the slice's upstream artifacts and every other complete control run (the history the
 cost model reads). Printed: the makespan with 1 worker, with 2 workers in the plan's order and
-longest first (``execution.order: cost``), the efficiency T1 / (2 T2) and the ratio of the two
-orders.
+longest first (``execution.order: cost``), each the mean of ``--rounds`` runs taken in turn
+(the machine's speed drifts between minutes), the efficiency T1 / (2 T2) and the ratio of the
+two orders.
 
-    python benchmarks/bench_scaling.py [--plan paper-quick] [--store eelrom-store] [--runs 8]
+    python benchmarks/bench_scaling.py [--plan paper-quick] [--store eelrom-store] [--runs 7]
 
 The store must hold the plan's ROMs and trials (``eelrom run paper-quick`` makes them).
 """
@@ -24,6 +28,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from eelrom import stages
 from eelrom.config import load_plan
@@ -79,7 +85,15 @@ def cluster(workers: int, work: Path):
     address = json.loads(sched_file.read_text())["address"]
     with Client(address) as client:
         client.wait_for_workers(workers, timeout=60)
+        client.run(_warm)
     return address, procs
+
+
+def _warm() -> None:
+    """Import what a control run uses (a worker that ran earlier stages has)."""
+    import eelrom.control.mpc  # noqa: F401
+    import eelrom.fem.simulator  # noqa: F401
+    import eelrom.stages.execute  # noqa: F401
 
 
 def makespan(source: ArtifactStore, jobs: list, workers: int, order: str, work: Path) -> float:
@@ -97,7 +111,11 @@ def makespan(source: ArtifactStore, jobs: list, workers: int, order: str, work: 
         for p in procs[::-1]:
             p.terminate()
         for p in procs:
-            p.wait(timeout=30)
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
     return seconds
 
 
@@ -105,8 +123,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plan", default="paper-quick")
     ap.add_argument("--store", default="eelrom-store")
-    ap.add_argument("--runs", type=int, default=8)
+    ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--method", default="lopinf")
+    ap.add_argument("--rounds", type=int, default=2, help="runs of each configuration, taken in turn")
     args = ap.parse_args()
     plan, source = load_plan(args.plan), ArtifactStore(args.store)
     jobs = slice_of(plan, source, args.runs, args.method)
@@ -115,14 +134,19 @@ def main() -> None:
           f"({', '.join(str(j.config['mpc']['steps']) for j in jobs)} steps, in plan order)")
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        t1 = makespan(source, jobs, 1, "plan", work)
-        print(f"1 worker:                  makespan {t1:6.1f} s", flush=True)
-        t2_plan = makespan(source, jobs, 2, "plan", work)
-        print(f"2 workers, plan order:     makespan {t2_plan:6.1f} s, efficiency {t1 / (2 * t2_plan):.2f}", flush=True)
-        t2_cost = makespan(source, jobs, 2, "cost", work)
-        print(f"2 workers, longest first:  makespan {t2_cost:6.1f} s, efficiency {t1 / (2 * t2_cost):.2f}; "
-              f"{t2_plan / t2_cost:.2f}x the plan order's speed", flush=True)
-
+        configs = {"1 worker": (1, "plan"), "2 workers, plan order": (2, "plan"), "2 workers, longest first": (2, "cost")}
+        runs: dict[str, list[float]] = {name: [] for name in configs}
+        for _ in range(args.rounds):  # alternating, so that a slow spell of the machine hits each alike
+            for name, (workers, order) in configs.items():
+                runs[name].append(makespan(source, jobs, workers, order, work))
+                print(f"  {name}: {runs[name][-1]:.1f} s", flush=True)
+        t1 = float(np.mean(runs["1 worker"]))
+        for name, times in runs.items():
+            t = float(np.mean(times))
+            eff = "" if name == "1 worker" else f", efficiency {t1 / (2 * t):.2f}"
+            print(f"{name + ':':26s} makespan {t:6.1f} s (mean of {', '.join(f'{x:.1f}' for x in times)}){eff}")
+        ratio = np.mean(runs["2 workers, plan order"]) / np.mean(runs["2 workers, longest first"])
+        print(f"longest first: {ratio:.2f}x the plan order's speed")
 
 if __name__ == "__main__":
     main()

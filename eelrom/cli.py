@@ -32,14 +32,15 @@ out = Console()
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", "-c", help="plan YAML or name (the same as PLAN)")]
 PlanArg = Annotated[Optional[Path], typer.Argument(help="plan YAML or name (default: the embedded quick plan)")]
 SetOpt = Annotated[Optional[list[str]], typer.Option("--set", "-s", help="override: key.path=value (repeatable)")]
-StoreOpt = Annotated[Path, typer.Option("--store", help="artifact store directory")]
+StoreOpt = Annotated[str, typer.Option("--store", help="artifact store: a directory, or object storage "
+                                        "(s3://bucket/prefix)")]
 ForceOpt = Annotated[bool, typer.Option("--force", help="recompute artifacts that are already complete")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bars or logs")]
 SchedOpt = Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address, tcp://host:port")]
 ExecOpt = Annotated[Optional[str], typer.Option("--executor", help="sequential | local | distributed")]
 WorkersOpt = Annotated[Optional[int], typer.Option("--workers", help="local Dask worker processes")]
 
-DEFAULT_STORE = Path("eelrom-store")
+DEFAULT_STORE = "eelrom-store"
 
 
 def _fail(exc: EelromError) -> None:
@@ -49,10 +50,13 @@ def _fail(exc: EelromError) -> None:
     raise typer.Exit(exc.exit_code)
 
 
-def _existing_store(store: Path) -> ArtifactStore:
-    """The store at ``store``, a directory that exists (commands that only read)."""
+def _existing_store(store: str) -> ArtifactStore:
+    """The store at ``store``, a directory that exists or object storage (commands that only read)."""
     from .errors import StoreIOError
+    from .store.objects import is_url
 
+    if is_url(store):
+        return ArtifactStore(store)
     path = Path(store)
     if not path.exists():
         raise StoreIOError(f"the store {path} does not exist: run the plan first, or name the store of a run "
@@ -284,7 +288,9 @@ def report(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = No
 def run(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML or name (default: the embedded quick plan)")] = None,
         config: ConfigOpt = None, set: SetOpt = None, store: StoreOpt = DEFAULT_STORE, force: ForceOpt = False, quiet: QuietOpt = False,
         executor: ExecOpt = None, workers: WorkersOpt = None, scheduler: SchedOpt = None,
-        report_dir: Annotated[Path, typer.Option("--out", help="report directory")] = Path("report")):
+        report_dir: Annotated[Path, typer.Option("--out", help="report directory")] = Path("report"),
+        report: Annotated[bool, typer.Option("--report/--no-report", help="build the report at the end (a batch "
+                                             "job may leave it to `eelrom report`)")] = True):
     """Run a whole plan (mesh to report), skipping artifacts that are already complete."""
     from . import stages
 
@@ -299,11 +305,11 @@ def run(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML or n
         _interrupted()
     from .report.build import build_report
 
-    index = build_report(plan, st, Path(report_dir))
+    index = build_report(plan, st, Path(report_dir)) if report else None
     if not quiet:
         for s in summaries:
             out.print(str(s))
-        out.print(f"plan '{plan.name}' done; artifacts in {st.root}; report: {index.resolve()}")
+        out.print(f"plan '{plan.name}' done; artifacts in {st.root}" + (f"; report: {index.resolve()}" if index else ""))
 
 
 @app.command()
@@ -329,7 +335,7 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
     from rich.markup import escape
 
     colors = {"complete": "green", "partial": "yellow", "missing": "red"}
-    title = f"plan '{plan.name}' in {Path(store).resolve()}"
+    title = f"plan '{plan.name}' in {st.root}"
     if artifacts:
         table = Table(title=title, caption="took: the job's wall time in one worker; a control run is chosen "
                       "by its key or by --method/--r/--trial (export, serve, plant)")
@@ -359,6 +365,16 @@ def status(plan_file: Annotated[Optional[Path], typer.Argument(help="plan YAML o
         out.print(table)
     counts = {s: sum(1 for r in rows if r[2] == s) for s in colors}
     out.print(", ".join(f"{v} {k}" for k, v in counts.items()))
+    peaks = [p["peak_rss_mb"] for p in progress or [] if p.get("peak_rss_mb")]
+    if peaks:  # what a cluster worker needs (docs/cluster.md)
+        out.print(f"a worker: 1 core (one thread), peak memory {max(peaks) / 1024:.2f} GB over the complete jobs; "
+                  f"ask a queue for {_worker_memory_gb(max(peaks))} GB per worker")
+
+
+def _worker_memory_gb(peak_mb: float) -> float:
+    """Memory to ask a batch queue for per worker: the measured peak with half again as margin, in
+    steps of 0.5 GB, at least 1 GB."""
+    return max(1.0, np.ceil(1.5 * peak_mb / 512.0) / 2.0)
 
 
 @app.command()

@@ -18,7 +18,7 @@ def python_blocks(page) -> list[str]:
 
 def test_only_the_pages_whose_blocks_are_run_here_have_python_blocks():
     pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-    assert {p.name for p in pages if python_blocks(p)} == {"README.md", "remote.md"}
+    assert {p.name for p in pages if python_blocks(p)} == {"README.md", "remote.md", "cluster.md"}
 
 
 def test_the_readme_library_example_runs_and_plans_within_the_bound():
@@ -253,3 +253,31 @@ def test_the_ros2_sketch_runs_with_a_stand_in_for_rclpy(served, monkeypatch):
     exec(compile(remote_block("rclpy", endpoint), str(REMOTE), "exec"), {})
     assert len(published) == 3 and published[0].data == pytest.approx([0.25, -0.25])
     assert server.stats.measurements == 3
+
+
+def test_the_cluster_recipe_makes_one_core_one_thread_jobs_and_runs_the_plan_on_them(tmp_path, monkeypatch):
+    """docs/cluster.md's block with the real dask-jobqueue: the job script it would submit, and the
+    eelrom command it runs (checked by running `eelrom status` with the same plan)."""
+    import dask_jobqueue
+
+    from conftest import run_cli
+
+    (code,) = python_blocks(ROOT / "docs" / "cluster.md")
+    made, calls = [], []
+    monkeypatch.setattr(dask_jobqueue.SLURMCluster, "scale", lambda self, n=None, jobs=0, **kw: made.append((self, jobs)))
+    monkeypatch.setattr(subprocess, "run", lambda argv, check: calls.append(argv))
+    try:
+        exec(compile(code, "docs/cluster.md", "exec"), {})
+    finally:
+        for cluster, _ in made:
+            cluster.close()
+    ((cluster, jobs),), (argv,) = [m for m in made if m[1]], calls  # construction and close scale to 0
+    script = cluster.job_script()
+    assert jobs == 32 and "--cpus-per-task=1" in script and "--nthreads 1" in script and "--no-nanny" in script
+    assert "export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1" in script
+    assert argv[:3] == ["eelrom", "run", "pipelines/paper.yaml"]
+    assert argv[argv.index("--scheduler") + 1] == cluster.scheduler_address
+    monkeypatch.undo()  # subprocess.run again
+    r = run_cli("status", str(ROOT / argv[2]), "--store", str(tmp_path), "--quiet")
+    assert r.returncode == 0 and "missing" in r.stdout, r.stderr
+

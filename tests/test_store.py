@@ -185,7 +185,7 @@ def test_status_summarizes_each_stage(tmp_path, tiny_mesh_store):
     assert progress["mesh"]["machines"] == {f"{socket.gethostname()} ({os.cpu_count()} CPUs, {platform.platform()})"}
     assert progress["simulate"] == {"stage": "simulate", "complete": 0, "partial": 0, "missing": 2, "running": [],
                                     "invalid": "", "total_seconds": 0.0, "median_seconds": None, "machines": set(),
-                                    "left_seconds": None}
+                                    "left_seconds": None, "peak_rss_mb": None}
     r = run_cli("status", TINY, "--store", str(store.root))
     assert r.returncode == 0, r.stderr
     line = next(x for x in r.stdout.splitlines() if x.strip().startswith("simulate"))

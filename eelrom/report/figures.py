@@ -305,7 +305,7 @@ def inputs_figure(t, runs: dict[str, np.ndarray], u_max: float, path: Path, titl
     return _save(fig, path)
 
 
-def animation(neutral, reference, outputs, path: Path, title: str, frames: int = 50,
+def animation(neutral, reference, outputs, path: Path, title: str, frames: int = 30,
               exaggerate: float | None = None, plane: Plane = EEL) -> Path:
     """A GIF of a controlled centerline (green) against its reference (black); amplified as in
     :func:`overlay_figure`."""
@@ -333,6 +333,6 @@ def animation(neutral, reference, outputs, path: Path, title: str, frames: int =
         ax.set_title(f"{title}  (step {k})", fontsize=8)
         return lr, lc
 
-    FuncAnimation(fig, draw, frames=len(ks), blit=False).save(path, writer=PillowWriter(fps=10))
+    FuncAnimation(fig, draw, frames=len(ks), blit=False).save(path, writer=PillowWriter(fps=6), dpi=80)
     plt.close(fig)
     return path

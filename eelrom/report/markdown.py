@@ -9,6 +9,7 @@ date and the eelrom version, so a results page in the docs says where it came fr
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -115,7 +116,7 @@ def results_markdown(plan: Plan, store: ArtifactStore) -> str:
         f"# Results: plan `{plan.name}` (profile `{plan.profile}`)",
         "",
         f"Made by `eelrom report --markdown` with eelrom {__version__} on {time.strftime('%Y-%m-%d')} from the "
-        f"store `{store.root.name}`, in which {done} of the plan's {len(status)} artifacts are complete. "
+        f"store `{Path(str(store.root)).name}`, in which {done} of the plan's {len(status)} artifacts are complete. "
         f"Physical-robot references are synthetic (built from the study's recipe).",
         "",
         "## The paper's numbers beside eelrom's",

@@ -2,8 +2,8 @@
 
 A job's cost is its steps times a rate in seconds per step, measured on the complete artifacts
 the store already holds: the median over the artifacts of the same kind, the most specific kind
-first (a control run: the same stage, mesh, ROM method and dimension; then the same stage and
-mesh; then the same stage). A controller that drives its inputs between their bounds makes the
+first (a control run: the same stage, mesh, ROM method, dimension and kind of reference; then
+without the reference's kind; then the same stage and mesh; then the same stage). A controller that drives its inputs between their bounds makes the
 plant refactor often and its steps cost more: its own earlier runs carry that. Without any
 measurement a job's cost is its steps, so longer runs still go first. Jobs that take no steps
 (a mesh, a ROM fit) count one step.
@@ -45,6 +45,8 @@ def cost_kinds(stage: str, config: dict, upstream: dict[str, str]) -> list[tuple
     if stage in ("control", "train"):
         spec = config.get("controller", config)
         kinds.append((stage, mesh, spec.get("method"), spec.get("r")))
+    if stage == "control":  # a reference of another kind drives the robot (and its refactoring) otherwise
+        kinds.append((*kinds[-1], config.get("reference", {}).get("kind")))
     return kinds[::-1]
 
 

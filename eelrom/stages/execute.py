@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -87,7 +88,8 @@ def run_jobs(store: ArtifactStore, jobs: list[Job], executor: Executor, force: b
         todo = CostModel(store, [todo[0].ref.stage]).order(todo)
     if todo:
         store.create()
-        executor.check_shared_path(store.root)
+        if isinstance(store.root, Path):  # object storage is reached by URL, not a shared mount
+            executor.check_shared_path(store.root)
         results = executor.map(execute_job, [(str(store.root), j, force, quiet or executor.kind != "sequential")
                                              for j in todo], description)
         summary.computed = [j.ref.key for j, r in zip(todo, results) if r == "computed"]
@@ -149,7 +151,8 @@ def job_seconds(art: Artifact) -> float:
 def stage_progress(plan: Plan, store: ArtifactStore, workers: int = 1) -> list[dict]:
     """Per artifact kind of the plan, in pipeline order: counts of complete, partial and missing
     artifacts, the job seconds of the complete ones (total and median), the machines that made
-    them (``machines``, a set of 'host (N CPUs, platform)'), ``running``: the fraction done of
+    them (``machines``, a set of 'host (N CPUs, platform)'), the largest peak memory (MB) a process
+    reached while making one of them (``peak_rss_mb``, None where none recorded it), ``running``: the fraction done of
     each partial artifact whose job records its progress (sorted), and ``left_seconds``: the
     expected seconds of the missing jobs and of the running jobs' part left
     (:class:`~eelrom.stages.cost.CostModel`, the model that orders them), over ``workers``; None
@@ -164,7 +167,8 @@ def stage_progress(plan: Plan, store: ArtifactStore, workers: int = 1) -> list[d
     out: dict[str, dict] = {}
     for name, key, state, _ in plan_status(plan, store):
         row = out.setdefault(name, {"stage": name, "complete": 0, "partial": 0, "missing": 0, "seconds": [],
-                                    "running": [], "invalid": "", "machines": set(), "left": []})
+                                    "running": [], "invalid": "", "machines": set(), "left": [],
+                                    "peak_rss_mb": None})
         if state.startswith("invalid"):
             row["invalid"] = state
             continue
@@ -173,8 +177,11 @@ def stage_progress(plan: Plan, store: ArtifactStore, workers: int = 1) -> list[d
         if state == "complete":
             art = store.open(ref)
             row["seconds"].append(job_seconds(art))
-            m = art.attrs.get("meta", {}).get("machine") or {}
+            meta = art.attrs.get("meta", {})
+            m = meta.get("machine") or {}
             row["machines"].add(f"{m.get('host', '?')} ({m.get('cpus', '?')} CPUs, {m.get('platform', '?')})")
+            if meta.get("peak_rss_mb") is not None:
+                row["peak_rss_mb"] = max(row["peak_rss_mb"] or 0.0, float(meta["peak_rss_mb"]))
             continue
         done = store.progress(ref) if state == "partial" else None
         if done is not None:

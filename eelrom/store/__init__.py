@@ -14,6 +14,9 @@ chunk that was removed, truncated or altered on disk ends the job with a
 :class:`DamagedArtifactError` naming the artifact instead of feeding zarr's fill
 value or a corrupt chunk to the next stage. ``EELROM_VERIFY=sizes`` skips the
 checksums (the sizes are always checked).
+
+A root that is a URL (``s3://bucket/prefix``) gives the same store on object storage
+(:mod:`eelrom.store.objects`), where a pointer object publishes an artifact instead of a rename.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import os
 import platform
 import shutil
 import socket
+import sys
 import time
 import warnings
 from contextlib import contextmanager
@@ -35,8 +39,8 @@ import blake3
 import numpy as np
 import zarr
 
-from . import __version__
-from .errors import DamagedArtifactError, MissingArtifactError, StoreIOError, describe_os_error
+from .. import __version__
+from ..errors import DamagedArtifactError, MissingArtifactError, StoreIOError, describe_os_error
 
 _counter = 0
 
@@ -134,12 +138,13 @@ class ArtifactRef:
 
 
 class Artifact:
-    """A complete artifact opened for reading; arrays are read lazily."""
+    """A complete artifact opened for reading; arrays are read lazily. ``path``: its directory, or the
+    URL of its zarr group on object storage."""
 
-    def __init__(self, path: Path, ref: ArtifactRef):
+    def __init__(self, path: Path | str, ref: ArtifactRef):
         self.path = path
         self.ref = ref
-        self.group = zarr.open_group(str(path), mode="r")
+        self.group = zarr.open_group(str(path), mode="r", zarr_format=3, use_consolidated=False)
         self.attrs: dict[str, Any] = dict(self.group.attrs)
 
     @property
@@ -169,10 +174,11 @@ class Artifact:
 
 
 class ArtifactWriter:
-    """Collects arrays and attributes of one artifact in its temporary location."""
+    """Collects arrays and attributes of one artifact in its temporary location: a directory, or a URL
+    with ``put(relative name, bytes)`` writing one object below it."""
 
-    def __init__(self, path: Path):
-        self.path = path
+    def __init__(self, path: Path | str, put=None):
+        self.path, self._put = path, put
         self.group = zarr.open_group(str(path), mode="w", zarr_format=3)
         self.attrs: dict[str, Any] = {}
 
@@ -187,8 +193,12 @@ class ArtifactWriter:
 
     def progress(self, done: int, total: int) -> None:
         """Record that ``done`` of ``total`` units (e.g. time steps) are done; ``eelrom status`` shows it."""
+        record = json.dumps({"done": int(done), "total": int(total), "time": time.time()})
+        if self._put is not None:
+            self._put(PROGRESS_FILE, record.encode())
+            return
         tmp = self.path / f".{PROGRESS_FILE}"
-        tmp.write_text(json.dumps({"done": int(done), "total": int(total), "time": time.time()}))
+        tmp.write_text(record)
         os.replace(tmp, self.path / PROGRESS_FILE)
 
     def create(self, name: str, shape: Sequence[int], dtype: Any, dims: Sequence[str],
@@ -199,8 +209,46 @@ class ArtifactWriter:
                                        dimension_names=list(dims), fill_value=np.nan, overwrite=True)
 
 
+def writer_metadata(w: "ArtifactWriter", ref: ArtifactRef, config: Any, upstream: dict[str, str] | None,
+                    started: float) -> dict:
+    """The attributes a finished writer ``w`` gives its artifact: its own, the config, the upstream keys
+    and ``meta`` (version, stage, key, when it started, its seconds, the machine, the process's peak memory).
+
+    Returns
+    -------
+    dict
+    """
+    return _jsonable({**w.attrs, "config": config, "upstream": upstream or {},
+                      "meta": {"eelrom_version": __version__, "stage": ref.stage, "key": ref.key,
+                               "started": started, "seconds": time.time() - started, "machine": machine_info(),
+                               "peak_rss_mb": peak_rss_mb(), **w.attrs.get("meta", {})}})
+
+
+def peak_rss_mb() -> float | None:
+    """The largest resident memory this process has held so far (MB), None where the OS does not say.
+
+    Returns
+    -------
+    float or None
+    """
+    try:
+        import resource
+    except ImportError:
+        return None
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux, bytes on macOS
+    return kb / (1 << 20) if sys.platform == "darwin" else kb / 1024
+
+
 class ArtifactStore:
-    """The artifact store rooted at a directory every worker can reach."""
+    """The artifact store rooted at a directory every worker can reach (a URL: on object storage)."""
+
+    def __new__(cls, root: str | Path):
+        if cls is ArtifactStore:
+            from .objects import ObjectStore, is_url
+
+            if is_url(root):
+                return super().__new__(ObjectStore)
+        return super().__new__(cls)
 
     def __init__(self, root: str | Path):
         self.root = Path(root).resolve()
@@ -307,14 +355,7 @@ class ArtifactStore:
         t0 = time.time() if self.job_started is None else self.job_started
         try:
             yield w
-            w.group.attrs.update(_jsonable({
-                **w.attrs,
-                "config": config,
-                "upstream": upstream or {},
-                "meta": {"eelrom_version": __version__, "stage": ref.stage, "key": ref.key,
-                         "started": t0, "seconds": time.time() - t0, "machine": machine_info(),
-                         **w.attrs.get("meta", {})},
-            }))
+            w.group.attrs.update(writer_metadata(w, ref, config, upstream, t0))
             (tmp / PROGRESS_FILE).unlink(missing_ok=True)
             w.group.attrs["complete"] = True
             write_manifest(tmp)  # last: it covers the attributes too
