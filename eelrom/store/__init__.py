@@ -292,17 +292,7 @@ class ArtifactStore:
     def progress(self, ref: ArtifactRef) -> float | None:
         """The fraction done of the furthest running job writing ``ref`` (from its
         :meth:`ArtifactWriter.progress`), or None if no live writer's temporary records one."""
-        best = None
-        for p in self.partial(ref):
-            if _dead_writer(p):
-                continue
-            try:
-                rec = json.loads((p / PROGRESS_FILE).read_text())
-                frac = min(max(rec["done"] / rec["total"], 0.0), 1.0)
-            except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
-                continue
-            best = frac if best is None else max(best, frac)
-        return best
+        return progress_of(p / PROGRESS_FILE for p in self.partial(ref) if not _dead_writer(p))
 
     def open(self, ref: ArtifactRef, verify: bool = True) -> Artifact:
         """The complete artifact at ``ref``, its files checked against its manifest (see the module doc).
@@ -315,9 +305,7 @@ class ArtifactStore:
             If a file is missing, has the wrong size or (first open in this process) the wrong checksum.
         """
         if not self.exists(ref):
-            how = f"; make it with `{ref.command}`" if ref.command else ""
-            state = "is incomplete" if self.partial(ref) else "does not exist"
-            raise MissingArtifactError(f"{ref.stage} artifact {ref.key} {state} in {self.root}{how}")
+            raise self._missing(ref)
         path = self.path(ref)
         if verify:
             self.verify(ref)
@@ -333,12 +321,22 @@ class ArtifactStore:
             checksums = str(path) not in _verified and os.environ.get("EELROM_VERIFY", "all") != "sizes"
         problems = manifest_problems(path, checksums)
         if problems:
-            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-            raise DamagedArtifactError(
-                f"{ref.stage} artifact {ref.key} in {self.root} is damaged: {problems[0]}{more}; remove it with "
-                f"`eelrom verify --remove` and rerun to remake it" + (f" (`{ref.command}`)" if ref.command else ""))
+            raise self._damaged(ref, problems)
         if checksums:
             _verified.add(str(path))
+
+    def _missing(self, ref: ArtifactRef) -> MissingArtifactError:
+        """The error for ``ref`` not being complete: incomplete or absent, and the command that makes it."""
+        how = f"; make it with `{ref.command}`" if ref.command else ""
+        state = "is incomplete" if self.partial(ref) else "does not exist"
+        return MissingArtifactError(f"{ref.stage} artifact {ref.key} {state} in {self.root}{how}")
+
+    def _damaged(self, ref: ArtifactRef, problems: list[str]) -> DamagedArtifactError:
+        """The error for ``ref`` failing its manifest: the first problem, and how to remake it."""
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        return DamagedArtifactError(
+            f"{ref.stage} artifact {ref.key} in {self.root} is damaged: {problems[0]}{more}; remove it with "
+            f"`eelrom verify --remove` and rerun to remake it" + (f" (`{ref.command}`)" if ref.command else ""))
 
     @contextmanager
     def writer(self, ref: ArtifactRef, *, config: Any, upstream: dict[str, str] | None = None,
@@ -410,6 +408,26 @@ class ArtifactStore:
         if not d.is_dir():
             return []
         return sorted(p.name for p in d.iterdir() if not p.name.startswith("."))
+
+
+def progress_of(records) -> float | None:
+    """The largest fraction done among progress records, each a path whose ``read_text`` gives
+    ``{"done": .., "total": ..}``; unreadable ones are skipped.
+
+    Returns
+    -------
+    float or None
+        None when no record is readable.
+    """
+    best = None
+    for record in records:
+        try:
+            rec = json.loads(record.read_text())
+            frac = min(max(rec["done"] / rec["total"], 0.0), 1.0)
+        except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
+            continue
+        best = frac if best is None else max(best, frac)
+    return best
 
 
 def _dead_writer(tmp: Path) -> bool:

@@ -28,9 +28,9 @@ import time
 from contextlib import contextmanager
 from typing import Any, Iterator, Sequence
 
-from ..errors import DamagedArtifactError, MissingArtifactError, StoreIOError, describe_os_error
+from ..errors import StoreIOError, describe_os_error
 from . import (HASHES, MANIFEST_FILE, PROGRESS_FILE, Artifact, ArtifactRef, ArtifactStore, ArtifactWriter,
-                    _dead_writer, _verified, writer_metadata)
+               _dead_writer, _verified, progress_of, writer_metadata)
 
 #: the object whose presence makes an artifact complete; it names the prefix that holds the artifact
 COMPLETE_FILE = "COMPLETE"
@@ -121,17 +121,8 @@ class ObjectStore(ArtifactStore):
 
     def progress(self, ref: ArtifactRef) -> float | None:
         """The fraction done of the furthest live writer of ``ref`` that records one."""
-        best = None
-        for p in self.partial(ref):
-            if _dead_writer(_Name(p)):
-                continue
-            try:
-                rec = json.loads(self.fs.cat_file(f"{p}/{PROGRESS_FILE}"))
-                frac = min(max(rec["done"] / rec["total"], 0.0), 1.0)
-            except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
-                continue
-            best = frac if best is None else max(best, frac)
-        return best
+        return progress_of(_Record(self.fs, f"{p}/{PROGRESS_FILE}") for p in self.partial(ref)
+                           if not _dead_writer(_Name(p)))
 
     def open(self, ref: ArtifactRef, verify: bool = True) -> Artifact:
         """The complete artifact at ``ref``, checked against its manifest.
@@ -149,9 +140,7 @@ class ObjectStore(ArtifactStore):
         """
         published = self._published(ref)
         if published is None:
-            how = f"; make it with `{ref.command}`" if ref.command else ""
-            state = "is incomplete" if self.partial(ref) else "does not exist"
-            raise MissingArtifactError(f"{ref.stage} artifact {ref.key} {state} in {self.root}{how}")
+            raise self._missing(ref)
         if verify:
             self._check(ref, published, None)
         return Artifact(self._url(published), ref)
@@ -160,7 +149,7 @@ class ObjectStore(ArtifactStore):
         """Check the complete artifact at ``ref`` against its manifest; raises DamagedArtifactError."""
         published = self._published(ref)
         if published is None:
-            raise MissingArtifactError(f"{ref.stage} artifact {ref.key} does not exist in {self.root}")
+            raise self._missing(ref)
         self._check(ref, published, checksums)
 
     def _check(self, ref: ArtifactRef, prefix: str, checksums: bool | None) -> None:
@@ -168,10 +157,7 @@ class ObjectStore(ArtifactStore):
             checksums = self._url(prefix) not in _verified and os.environ.get("EELROM_VERIFY", "all") != "sizes"
         problems = manifest_problems(self.fs, prefix, checksums)
         if problems:
-            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-            raise DamagedArtifactError(
-                f"{ref.stage} artifact {ref.key} in {self.root} is damaged: {problems[0]}{more}; remove it with "
-                f"`eelrom verify --remove` and rerun to remake it" + (f" (`{ref.command}`)" if ref.command else ""))
+            raise self._damaged(ref, problems)
         if checksums:
             _verified.add(self._url(prefix))
 
@@ -272,6 +258,16 @@ class _Guarded:
                 raise StoreIOError(f"the store {self._root} failed ({name}): {_phrase(exc)}") from None
 
         return call
+
+
+class _Record:
+    """An object read like a file: what :func:`eelrom.store.progress_of` reads."""
+
+    def __init__(self, fs, path: str):
+        self.fs, self.path = fs, path
+
+    def read_text(self) -> str:
+        return self.fs.cat_file(self.path).decode()
 
 
 class _Name:
