@@ -91,29 +91,42 @@ def manifest_problems(root: Path, checksums: bool = True) -> list[str]:
     -------
     one short phrase per problem, e.g. ``"states/c/0/1 is missing"``
     """
+    return compare_to_manifest(
+        lambda: (root / MANIFEST_FILE).read_text(),
+        lambda: {p.relative_to(root).as_posix(): p.stat().st_size for p in _artifact_files(root)},
+        lambda names, algorithm: {rel: file_digest(root / rel, algorithm) for rel in names} if checksums else None)
+
+
+def compare_to_manifest(read_manifest, present, digests) -> list[str]:
+    """The problems of an artifact against its manifest, wherever it is stored: ``read_manifest()``
+    gives the manifest's text, ``present()`` {relative name: size} of what is there, and
+    ``digests(names, algorithm)`` {name: hex digest} of those names, or None to check sizes only.
+
+    Returns
+    -------
+    list of str
+        One short phrase per problem (empty: none).
+    """
     try:
-        manifest = json.loads((root / MANIFEST_FILE).read_text())
+        manifest = json.loads(read_manifest())
         files, algorithm = manifest["files"], manifest["algorithm"]
         HASHES[algorithm]
     except FileNotFoundError:
         return [f"{MANIFEST_FILE} is missing"]
     except (OSError, ValueError, KeyError, TypeError):
         return [f"{MANIFEST_FILE} is unreadable"]
+    sizes = present()
+    whole = [rel for rel, (size, _) in files.items() if sizes.get(rel) == size]
+    actual = digests(whole, algorithm) or {}
     problems = []
     for rel, (size, digest) in files.items():
-        p = root / rel
-        try:
-            actual = p.stat().st_size
-        except OSError:
+        if rel not in sizes:
             problems.append(f"{rel} is missing")
-            continue
-        if actual != size:
-            problems.append(f"{rel} has {actual} bytes instead of {size}")
-        elif checksums and file_digest(p, algorithm) != digest:
+        elif sizes[rel] != size:
+            problems.append(f"{rel} has {sizes[rel]} bytes instead of {size}")
+        elif rel in actual and actual[rel] != digest:
             problems.append(f"{rel} does not match its checksum")
-    extra = {p.relative_to(root).as_posix() for p in _artifact_files(root)} - set(files)
-    problems += [f"{rel} is not in the manifest" for rel in sorted(extra)]
-    return problems
+    return problems + [f"{rel} is not in the manifest" for rel in sorted(set(sizes) - set(files))]
 
 
 def machine_info() -> dict[str, Any]:

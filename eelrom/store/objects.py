@@ -30,7 +30,7 @@ from typing import Any, Iterator, Sequence
 
 from ..errors import StoreIOError, describe_os_error
 from . import (HASHES, MANIFEST_FILE, PROGRESS_FILE, Artifact, ArtifactRef, ArtifactStore, ArtifactWriter,
-               _dead_writer, _verified, progress_of, writer_metadata)
+               _dead_writer, _verified, compare_to_manifest, progress_of, writer_metadata)
 
 #: the object whose presence makes an artifact complete; it names the prefix that holds the artifact
 COMPLETE_FILE = "COMPLETE"
@@ -322,27 +322,10 @@ def manifest_problems(fs, prefix: str, checksums: bool = True) -> list[str]:
     list of str
         One short phrase per problem, as :func:`eelrom.store.manifest_problems` gives.
     """
-    try:
-        manifest = json.loads(fs.cat_file(f"{prefix}/{MANIFEST_FILE}"))
-        files, algorithm = manifest["files"], manifest["algorithm"]
-        HASHES[algorithm]
-    except FileNotFoundError:
-        return [f"{MANIFEST_FILE} is missing"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return [f"{MANIFEST_FILE} is unreadable"]
-    present = _objects(fs, prefix)
-    problems = []
-    whole = [rel for rel, (size, _) in files.items() if present.get(rel) == size]
-    data = _read_all(fs, prefix, whole) if checksums else {}
-    for rel, (size, digest) in files.items():
-        if rel not in present:
-            problems.append(f"{rel} is missing")
-        elif present[rel] != size:
-            problems.append(f"{rel} has {present[rel]} bytes instead of {size}")
-        elif checksums and HASHES[algorithm](data[rel]).hexdigest() != digest:
-            problems.append(f"{rel} does not match its checksum")
-    problems += [f"{rel} is not in the manifest" for rel in sorted(set(present) - set(files))]
-    return problems
+    return compare_to_manifest(
+        lambda: fs.cat_file(f"{prefix}/{MANIFEST_FILE}"), lambda: _objects(fs, prefix),
+        lambda names, algorithm: {rel: HASHES[algorithm](data).hexdigest()
+                                  for rel, data in _read_all(fs, prefix, names).items()} if checksums else None)
 
 
 def _phrase(exc: BaseException) -> str:
