@@ -35,7 +35,7 @@ from eelrom.store import ArtifactStore
 TUNING_TRIALS = [13, 20, 37]
 STUDY = ["control.observer=luenberger", "control.weights=study", "control.disturbance_gain=0.0",
          "control.disturbance_model=constant", "control.max_spectral_radius=null", "control.back_off=false",
-         "control.guard_window=0", "control.guard_start_factor=1"]
+         "control.guard_window=0", "control.guard_start_factor=1", "control.check_threshold=null"]
 CANDIDATES = {
     "study": STUDY,
     "luenberger+constant-0.3": ["control.observer=luenberger", "control.disturbance_gain=0.3"],
@@ -48,10 +48,11 @@ CANDIDATES = {
                             "control.kalman.disturbance_noise=0.3"],
     "kalman-periodic-input-0.1": ["control.observer=kalman", "control.disturbance_model=periodic",
                                   "control.kalman.input_noise=0.1"],
-    "guard-start-1": ["control.guard_start_factor=1"],
-    "guard-start-10": ["control.guard_start_factor=10"],
-    "guard-start-100": ["control.guard_start_factor=100"],
-    "guard-start-auto": ["control.guard_start_factor=auto"],
+    "guard-start-1": ["control.guard_start_factor=1", "control.check_threshold=null"],
+    "guard-start-10": ["control.guard_start_factor=10", "control.check_threshold=null"],
+    "guard-start-100": ["control.guard_start_factor=100", "control.check_threshold=null"],
+    "guard-start-auto": ["control.guard_start_factor=auto", "control.check_threshold=null"],
+    "defaults": [],  # guard-start-auto and the check before deployment (control.check_threshold)
 }
 
 
@@ -65,6 +66,7 @@ def tuning_plan(controllers: str, candidate: list[str]):
 
 
 FITS: dict[str, float] = {}  # controller: the training e_y its runs record (what guard_start_factor: auto reads)
+CHECKS: dict[str, tuple] = {}  # controller: its check's e_r and whether that held it at zero input
 
 
 def rows(plan, store: ArtifactStore, candidate: str, experiment: str | None = None) -> list[tuple]:
@@ -82,6 +84,8 @@ def rows(plan, store: ArtifactStore, candidate: str, experiment: str | None = No
             float(attrs["e_r"])
         if attrs.get("training_e_y") is not None:
             FITS[f"{c['method']} r={c['r']}"] = float(attrs["training_e_y"])
+        if "check_e_r" in attrs:
+            CHECKS[f"{c['method']} r={c['r']}"] = (float(attrs["check_e_r"]), bool(attrs["held"]))
     return [(*k, v) for k, v in out.items()]
 
 
@@ -103,6 +107,9 @@ def print_table(table: list[tuple]) -> None:
     if FITS:
         print("\ntraining e_y (closed loop, the estimate stage's default observer): "
               + ", ".join(f"{c} {e:.3f}" for c, e in FITS.items()))
+    if CHECKS:
+        print("check before deployment (e_r on the first training trial, nominal robot): "
+              + ", ".join(f"{c} {e:.3f}{' (held at zero input)' if held else ''}" for c, (e, held) in CHECKS.items()))
 
 
 def main() -> None:

@@ -524,8 +524,8 @@ def serve(plan_file: PlanArg = None, config: ConfigOpt = None, set: SetOpt = Non
         check_endpoint(endpoint, curve, insecure)
         _one_core(cpu)
         st, job = _control_run(plan_file, set, store, run, method, r, trial)
-        controller = deployed_controller(st, job)
         log = (lambda s: None) if quiet else (lambda s: console.print(s, highlight=False, soft_wrap=True))
+        controller = deployed_controller(st, job, log)
         server = ControllerServer(controller, token=token, silence=silence, log=log)
         listener = bind(endpoint, curve, insecure)  # a busy port is one sentence before anything says "serving"
         if not quiet:

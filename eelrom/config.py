@@ -626,6 +626,10 @@ class ControlConfig(Strict):
                                      "auto trusts a ROM from the start")
     back_off_threshold: float = Field(1.0, gt=0, description="the predicted e_r that makes a controller back off "
                                       "(1: no better than zero input)")
+    check_threshold: float | None = Field(
+        0.9, gt=0, description="before it is deployed, each controller tracks its ROM's first training trial on "
+        "the nominal robot (a check run, one per controller); a controller whose check scores e_r at or above this "
+        "is held at zero input in every run (1: no better than zero input); null: no check")
     u_max: float | None = Field(None, gt=0, description="recorded plans: the input bound (null: the largest "
                                 "|u| of the ROM's training trials); a simulated robot's bound is its trials'")
     input_pairs: list[tuple[int, int]] = Field(

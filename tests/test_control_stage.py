@@ -21,7 +21,8 @@ def test_control_runs_and_scores(trained, kind, extra, monkeypatch):
 
     plan0, store = trained
     plan = load_plan(TINY, ["simulate.steps=40", "simulate.run_trials=[40,17,36]", f"control.reference={kind}",
-                            "control.experiments=[]", "control.steps=30", "control.horizon=8", *extra])
+                            "control.experiments=[]", "control.steps=30", "control.horizon=8", "control.check_threshold=null",
+                            *extra])
     recorded = []
     monkeypatch.setattr(ArtifactWriter, "progress", lambda self, done, total: recorded.append((done, total)))
     with Executor(quiet=True) as ex:
@@ -50,7 +51,7 @@ def test_experiments_share_identical_runs_and_differ_where_their_settings_do():
     assert [n for n, _ in exps] == ["a", "b", "c", "d"]
     keys = [{j.ref.key for j in runs} for _, runs in exps]
     assert keys[0] == keys[1] and not keys[0] & keys[2] and not keys[0] & keys[3]
-    pods, roms, runs = stages.control_jobs(plan)
+    pods, roms, runs, _ = stages.control_jobs(plan)
     assert len(runs) == 3 and len(roms) == 2
     assert exps[2][1][0].config["mpc"]["weighting"] == "posterior"
     with pytest.raises(ConfigError, match="unique"):
@@ -198,3 +199,41 @@ def test_a_robot_as_built_changes_the_plant_and_never_the_controller(trained, tm
     rows = [line for line in md.splitlines() if line.startswith("| rig |") or line.startswith("| nominal |")]
     assert len(rows) == 2 and "## The robot as built" in md
     assert f"{rig.attrs['e_r']:.3f}" in rows[1] and f"{nominal.attrs['e_r']:.3f}" in rows[0]
+
+
+def test_a_controller_no_better_than_zero_input_on_its_check_is_held_there(trained):
+    """Each controller first tracks its ROM's first training trial on the nominal robot (its check run,
+    shared by every run of it). A run whose check scores below control.check_threshold is the run
+    without a check, to the bit; a run whose check does not is held at zero pressure throughout, so on
+    the nominal robot it scores e_r = 1 exactly, and the deployed controller is held too."""
+    from eelrom.stages.control_runs import deployed_controller
+
+    plan0, store = trained
+    base = ["simulate.steps=40", "simulate.run_trials=[40,17,36]", "control.experiments=[]", "control.steps=30",
+            "control.horizon=8", "control.feasible_trials=[17]"]
+    plans = {t: load_plan(TINY, [*base, f"control.check_threshold={t}"]) for t in ("null", "10.0", "1e-6")}
+    for plan in plans.values():
+        with Executor(quiet=True) as ex:
+            stages.run_stage("control", plan, store, ex, quiet=True)
+    (check,) = stages.stage_jobs(plans["10.0"], "control")["check"]
+    assert not stages.stage_jobs(plans["null"], "control")["check"]
+    assert check.ref.stage == "check" and check.config["reference"] == {"kind": "feasible", "trial": 40}
+    assert check.config["mpc"]["check_threshold"] is None and "plant" not in check.config
+    check_e_r = store.open(check.ref).attrs["e_r"]
+    assert 0.0 < check_e_r < 1.0
+    (free,), (passed,), (held,) = (stages.stage_jobs(plans[t], "control")["control"] for t in ("null", "10.0", "1e-6"))
+    assert passed.upstream["check"] == held.upstream["check"] == check.ref and "check" not in free.upstream
+    free, passed, held = (store.open(j.ref) for j in (free, passed, held))
+    assert np.array_equal(passed.load("inputs"), free.load("inputs"))
+    assert passed.attrs["held"] is False and passed.attrs["check_e_r"] == check_e_r
+    assert np.abs(free.load("inputs")).max() > 0
+    assert held.attrs["held"] is True and not np.any(held.load("inputs"))
+    assert held.attrs["e_r"] == pytest.approx(1.0, abs=1e-12)
+    job = stages.stage_jobs(plans["1e-6"], "control")["control"][0]
+    assert deployed_controller(store, job).held
+    assert not deployed_controller(store, stages.stage_jobs(plans["10.0"], "control")["control"][0]).held
+    from eelrom.report.markdown import results_markdown
+
+    assert "Held at zero input" not in results_markdown(plans["10.0"], store)
+    note = [line for line in results_markdown(plans["1e-6"], store).splitlines() if line.startswith("Held at zero")]
+    assert len(note) == 1 and f"(trial 40: e_r {check_e_r:.3f}, threshold 1e-06)" in note[0]

@@ -15,6 +15,10 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, TRAIN_SETS, run_cli
+
+#: the tiny plan's LOpInf r = 2 does no better than zero input on its training trial, so its check
+#: would hold it at zero pressure; the tests of the transport serve it unchecked
+SERVED_SETS = [*TRAIN_SETS, "control.check_threshold=null"]
 from eelrom.control import MPC, Controller
 from eelrom.remote.client import Client, NoReply
 from eelrom.remote.protocol import decode, encode
@@ -122,7 +126,7 @@ def test_a_busy_port_is_one_sentence_and_nothing_is_served(trained, tmp_path):
     with zmq.Context.instance().socket(zmq.REP) as holder:
         holder.bind(endpoint)
         out = run_cli("serve", str(ROOT / "pipelines" / "tiny.yaml"), "--store", str(store.root),
-                      *[a for s in TRAIN_SETS for a in ("--set", s)], "--method", "lopinf", "--r", "2",
+                      *[a for s in SERVED_SETS for a in ("--set", s)], "--method", "lopinf", "--r", "2",
                       "--endpoint", endpoint, timeout=120)
     assert out.returncode != 0 and "serving" not in out.stdout
     lines = [line for line in (out.stdout + out.stderr).splitlines() if line.strip()]
@@ -250,7 +254,10 @@ def test_two_processes_over_loopback_reproduce_the_in_process_loop(trained, tmp_
     from eelrom.parallel import Executor
     from eelrom.store import ArtifactStore
 
-    plan, store = trained
+    from eelrom.config import load_plan
+
+    _, store = trained
+    plan = load_plan(ROOT / "pipelines" / "tiny.yaml", SERVED_SETS)
     root = tmp_path / "store"
     shutil.copytree(store.root, root)
     st = ArtifactStore(root)
@@ -259,7 +266,7 @@ def test_two_processes_over_loopback_reproduce_the_in_process_loop(trained, tmp_
     job = stages.select_control_run(plan, method="lopinf", r=2)
     in_process = st.open(job.ref).load("inputs")
     endpoint = free_endpoint()
-    sets = [a for s in TRAIN_SETS for a in ("--set", s)]
+    sets = [a for s in SERVED_SETS for a in ("--set", s)]
     assert run_cli("serve", "--keygen", str(tmp_path / "keys")).returncode == 0  # the loop runs encrypted
     args = [str(ROOT / "pipelines" / "tiny.yaml"), *sets, "--store", str(root), "--run", job.ref.key,
             "--endpoint", endpoint, "--keys", str(tmp_path / "keys")]

@@ -15,3 +15,4 @@ control:
   max_spectral_radius: null
   back_off: false
   guard_window: 0.0
+  check_threshold: null

@@ -54,6 +54,8 @@ class Controller:
     estimate : (r,) the estimate that seeded the last solve
     last_seconds : wall time of the last :meth:`step` (observer, QP and mapping)
     last_solved : False when the last QP failed and the shifted previous plan was applied
+    held : True: every step applies the safe input (zero pressure) and the observer runs on; set
+        when a check before deployment found the controller no better than zero input
 
     Examples
     --------
@@ -96,6 +98,7 @@ class Controller:
         if guard is not None and guard.window and backed_off is None:
             raise InvalidArgument("a harm guard needs backed_off, the MPC with larger weights")
         self.guard, self._backed_off, self._nominal_mpc = guard, backed_off, mpc
+        self.held = False
         self.current = observer_timing == "current"
         self._a_lc, self._b_ld = rom.A - self.gain @ rom.C, rom.B - self.gain @ rom.D
         self.reset()
@@ -251,7 +254,8 @@ class Controller:
         t0 = time.perf_counter()
         self.k = k
         rom, y = self.rom, y - self.neutral_output
-        self._watch(y)
+        if not self.held:
+            self._watch(y)
         if self.current:  # the innovation of y_k against the previous estimate
             prev = self._a_lc @ self._seed + self._b_ld @ self._u_prev if self._started else 0.0
             self.estimate = prev + self.gain @ y
@@ -259,7 +263,7 @@ class Controller:
             self.estimate = self._seed
         failures = self.mpc.stats.failures
         d = self.disturbance.current
-        if self.guard is not None and self.guard.stopped:  # harm at the largest weights: zero pressure
+        if self.held or (self.guard is not None and self.guard.stopped):  # held, or harm at the largest weights
             u = self.safe_input
         else:
             plan = self.mpc.solve(self.estimate, self.window(self.k) - self.disturbance.window(self.mpc.T),

@@ -58,6 +58,26 @@ def plant_results(store: ArtifactStore, jobs: list) -> dict[str, dict[str, list[
     return out
 
 
+def held_note(store: ArtifactStore, jobs: list) -> str:
+    """A sentence naming the controllers of ``jobs``' complete runs that were held at zero input
+    (their check on the nominal robot scored no better than ``control.check_threshold``), or "".
+
+    Returns
+    -------
+    str
+    """
+    held: dict[str, tuple] = {}
+    for job in jobs:
+        if store.exists(job.ref) and (a := store.open(job.ref).attrs).get("held"):
+            held[_label(a["controller"])] = (a["controller"]["trials"][0], a["check_e_r"],
+                                             job.config["mpc"]["check_threshold"])
+    if not held:
+        return ""
+    return ("Held at zero input in every run (each controller first tracks its ROM's first training trial on "
+            "the nominal robot; these scored e_r at or above control.check_threshold there): "
+            + "; ".join(f"{c} (trial {t}: e_r {e:.3f}, threshold {th:g})" for c, (t, e, th) in held.items()) + ".")
+
+
 def centerline_plane(mesh, axis: str) -> fg.Plane:
     """The plane the centerline figures draw: the tracked ``axis`` across the body against the
     other output coordinate along which the output points spread most (the eel: z against x)."""
@@ -373,7 +393,9 @@ def _control_section(plan, store, runs, fig_dir: Path, name: str = "control",
             if synthetic else "")
     done = f"{len(all_arts)} of {len(planned)} planned runs complete" + (
         "" if len(all_arts) >= len(planned) else " (the figures and numbers cover these only)")
-    return _section(f"Control: {name} ({kind} references)", note + done, imgs, table + fail_table)
+    held = held_note(store, runs)
+    return _section(f"Control: {name} ({kind} references)", note + done + (f". {held}" if held else ""), imgs,
+                    table + fail_table)
 
 
 def _run_figures(plan, store, run, same: dict, first_ref: dict, fig_dir: Path, name: str, animate: bool) -> list[str]:
@@ -448,8 +470,10 @@ def _robustness_section(store: ArtifactStore, jobs: list, fig_dir: Path, name: s
     rows = [[p] + [f"{means[c][p]:.3f} ({len(results[c][p])})" if results[c][p] else "" for c in results]
             for p in plants]
     done = sum(store.exists(j.ref) for j in jobs)
+    held = held_note(store, jobs)
     return _section(f"Control: {name} (the robot as built)",
-                    f"{done} of {len(jobs)} planned runs complete; each cell: mean e_r over the references (runs)",
+                    f"{done} of {len(jobs)} planned runs complete; each cell: mean e_r over the references (runs)"
+                    + (f". {held}" if held else ""),
                     [f"{name}_plants.png"], _table(["plant"] + list(results), rows))
 
 

@@ -17,7 +17,7 @@ from .. import __version__, stages
 from ..config import Plan
 from ..control.metrics import bound_share
 from ..store import ArtifactStore
-from .build import PAPER, _label, _paper_control_numbers, plant_name, plant_results
+from .build import PAPER, _label, _paper_control_numbers, held_note, plant_name, plant_results
 
 
 def _md_table(header: list[str], rows: list[list]) -> str:
@@ -62,8 +62,9 @@ def control_table(plan: Plan, store: ArtifactStore) -> str:
             vals, share = by_ctrl.get(label, []), at_bound.get(label)
             rows.append([name, kind, label, f"{len(vals)} of {n}", _fmt(vals),
                          f"{100 * np.mean(share):.0f}%" if share else ""])
+    held = held_note(store, [j for _, jobs in stages.control_experiments(plan) for j in jobs])
     return _md_table(["experiment", "references", "controller", "runs complete", "e_r mean ± std",
-                      "inputs at ±u_max"], rows)
+                      "inputs at ±u_max"], rows) + (f"\n\n{held}" if held else "")
 
 
 def robustness_table(plan: Plan, store: ArtifactStore) -> str:
@@ -83,9 +84,10 @@ def robustness_table(plan: Plan, store: ArtifactStore) -> str:
         rows = [[p] + [f"{_fmt(results[c][p])} ({len(results[c][p])})" if results[c][p] else "not run"
                        for c in results] for p in plants]
         kind = jobs[0].config["reference"]["kind"]
+        held = held_note(store, jobs)
         parts += [f"Experiment `{name}` ({kind} references; mean ± std over the references, the number of complete "
                   "runs in brackets):", "",
-                  _md_table(["plant"] + list(results), rows), ""]
+                  _md_table(["plant"] + list(results), rows), "", *([held, ""] if held else [])]
     return "\n".join(parts)
 
 

@@ -411,10 +411,43 @@ def select_control_run(plan, run: str | None = None, method: str | None = None, 
                       f"({'choose with --run KEY or --method/--r/--trial: ' if hits else 'the plan has: '}{listing})")
 
 
-def deployed_controller(store: ArtifactStore, job: Job):
+def check_verdict(store: ArtifactStore, job: Job) -> dict:
+    """What a run's check (:func:`~eelrom.stages.jobs.check_job`) found: its ``check_e_r`` and whether
+    the controller is ``held`` at zero input (the check's e_r at or above ``control.check_threshold``,
+    or no e_r at all); empty for a run without a check.
+
+    Returns
+    -------
+    dict
+    """
+    if "check" not in job.upstream:
+        return {}
+    e_r = float(store.open(job.upstream["check"]).attrs.get("e_r", float("nan")))
+    return {"check_e_r": e_r, "held": not e_r < job.config["mpc"]["check_threshold"]}
+
+
+def apply_check(controller, store: ArtifactStore, job: Job, log: Callable[[str], None] = lambda s: None) -> dict:
+    """Hold ``controller`` at zero input when its check says so (:func:`check_verdict`).
+
+    Returns
+    -------
+    dict
+        The verdict.
+    """
+    verdict = check_verdict(store, job)
+    controller.held = verdict.get("held", False)
+    if controller.held:
+        c = job.config["controller"]
+        log(f"control {c}: held at zero input: its check on trial {c['trials'][0]} scored e_r "
+            f"{verdict['check_e_r']:.3g}, not below control.check_threshold")
+    return verdict
+
+
+def deployed_controller(store: ArtifactStore, job: Job, log: Callable[[str], None] = lambda s: None):
     """The :class:`~eelrom.control.Controller` of a control run, as its closed loop runs it: its ROM,
     observer, MPC and reference, taking outputs as the robot measures them (the dataset's neutral
-    output is subtracted).
+    output is subtracted), held at zero input if its check says so. A check not yet in the store is
+    run first (on the nominal FEM robot; ``log`` hears of it).
 
     Returns
     -------
@@ -427,7 +460,12 @@ def deployed_controller(store: ArtifactStore, job: Job):
     """
     problem = control_problem(store, job)
     data = store.open(job.upstream["dataset"])
-    return problem.backed_off_controller(neutral_output=data.load("neutral_output"))[0]
+    controller = problem.backed_off_controller(neutral_output=data.load("neutral_output"))[0]
+    if job.check is not None and not store.exists(job.check.ref):
+        log(f"checking the controller on trial {job.check.config['reference']['trial']} (nominal robot) first")
+        make_control_run(store, job.check, False, log)
+    apply_check(controller, store, job, log)
+    return controller
 
 
 def measured_plant(store: ArtifactStore, job: Job) -> tuple[FullOrderPlant, float]:
@@ -476,6 +514,7 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
             _write_no_controller(w, problem, cfg, steps, exc)
         return
     setup = time.perf_counter() - t0
+    verdict = apply_check(controller, store, job, log)
     as_built = PlantConfig.model_validate(cfg.get("plant", {}))
     sim = build_simulator(mesh, sim_cfg.material.params(), sim_cfg.integrator.params(),
                           moduli_scale=as_built.region_scale(mesh.region_names), mass_scale=as_built.mass_scale)
@@ -508,7 +547,7 @@ def make_control_run(store: ArtifactStore, job: Job, force: bool, log: Callable[
                         "guard_factor": guard.factor if guard else 1.0, "synthetic_reference": spec["kind"] == "physical",
                         "controller": cfg["controller"], "reference_spec": spec, "u_max": problem.u_max,
                         "weights": {"output": problem.weights.tolist(), "input": problem.input_weight,
-                                    "rate": problem.rate_weight}, **backed, **problem.notes,
+                                    "rate": problem.rate_weight}, **backed, **verdict, **problem.notes,
                         "plant": cfg.get("plant", {"name": "nominal"}),
                         "meta": {"mpc_setup_seconds": setup, "loop_seconds": time.perf_counter() - t0,
                                  "qp_iterations": qp.iterations, "qp_restarts": qp.restarts,

@@ -26,7 +26,7 @@ def job_steps(stage: str, config: dict) -> int:
     -------
     int
     """
-    if stage == "control":
+    if stage in ("check", "control"):
         return int(config["mpc"]["steps"])
     if stage == "simulate" and "recorded" not in config:
         return int(config["steps"])
@@ -42,10 +42,10 @@ def cost_kinds(stage: str, config: dict, upstream: dict[str, str]) -> list[tuple
     """
     mesh = upstream.get("mesh")
     kinds = [(stage,), (stage, mesh)]
-    if stage in ("control", "train"):
+    if stage in ("check", "control", "train"):
         spec = config.get("controller", config)
         kinds.append((stage, mesh, spec.get("method"), spec.get("r")))
-    if stage == "control":  # a reference of another kind drives the robot (and its refactoring) otherwise
+    if stage in ("check", "control"):  # a reference of another kind drives the robot (and its refactoring) otherwise
         kinds.append((*kinds[-1], config.get("reference", {}).get("kind")))
     return kinds[::-1]
 

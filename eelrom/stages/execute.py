@@ -32,7 +32,7 @@ class RunSummary:
 #: stage -> the function that makes one of its artifacts, ``(store, job, force, log) -> None``
 RUNNERS = {"mesh": make_mesh, "calibration": make_calibration, "simulate": make_trial, "pod": make_pod,
            "train": make_rom, "estimate": make_estimate, "estimate_table": make_estimate_table,
-           "control": make_control_run}
+           "check": make_control_run, "control": make_control_run}
 
 
 def execute_job(store_root: str, job: Job, force: bool, quiet: bool = True) -> str:
@@ -102,7 +102,8 @@ def run_stage(stage: str, plan: Plan, store: ArtifactStore, executor: Executor, 
     """Run one CLI stage; its upstream artifacts must exist (the error names the command that makes them)."""
     jobs = stage_jobs(plan, stage)
     labels = {"mesh": "mesh", "calibration": "calibration", "simulate": "trials", "pod": "POD bases",
-              "train": "ROMs", "estimate": "estimation", "estimate_table": "table", "control": "control runs"}
+              "train": "ROMs", "estimate": "estimation", "estimate_table": "table",
+              "check": "checks on the nominal robot", "control": "control runs"}
     if stage == "simulate":
         _require(store, mesh_jobs(plan))
     if stage in ("train", "control"):
@@ -113,8 +114,8 @@ def run_stage(stage: str, plan: Plan, store: ArtifactStore, executor: Executor, 
     out = []
     for name, group in jobs.items():
         if group or name == stage:
-            # `control --force` reruns the loops, not the ROMs they use
-            out.append(run_jobs(store, group, executor, force and (stage != "control" or name == "control"),
+            # `control --force` reruns the loops and checks, not the ROMs they use
+            out.append(run_jobs(store, group, executor, force and (stage != "control" or name in ("check", "control")),
                                 labels[name], quiet, plan.execution.order))
     return out
 

@@ -9,7 +9,7 @@ a trial the dataset lacks) are refused when the jobs are made, before any work s
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ..config import ControlConfig, EstimateConfig, Plan, artifact_key, canonical_json
@@ -21,7 +21,7 @@ from ..rom.methods import METHODS
 # A stage's number goes up when its results change for the same config, so older artifacts are not reused.
 # mesh 2: the general robot (fixed set, output axes, chamber inputs). mesh 3: spline faces by MeshAdapt. control 2: u_T (ROMs with D != 0) is penalized like every input. control 3: the robot as built, stabilized ROMs, back-off. estimate 2: records input_outside.
 SCHEMA = {"mesh": 3, "calibration": 1, "simulate": 1, "pod": 1, "train": 1, "estimate": 2, "estimate_table": 1,
-          "control": 3}
+          "check": 1, "control": 3}
 STAGE_ORDER = ("mesh", "simulate", "train", "estimate", "control", "report")
 
 
@@ -50,11 +50,13 @@ class EstimateJob(EstimateConfig):
 
 @dataclass(frozen=True)
 class Job:
-    """One artifact to make: where it goes, its config, and its upstream refs."""
+    """One artifact to make: where it goes, its config, and its upstream refs; a control run also
+    carries the job of its check (:func:`check_job`), which ``upstream["check"]`` names."""
 
     ref: ArtifactRef
     config: dict
     upstream: dict[str, ArtifactRef] = field(default_factory=dict)
+    check: "Job | None" = field(default=None, compare=False, repr=False)
 
 
 def _job(stage: str, config: dict, upstream: dict[str, ArtifactRef], command: str,
@@ -287,13 +289,15 @@ def feasible_steps(c: ControlConfig, trial_steps: int) -> int:
     return min(c.steps, trial_steps - c.horizon) if trial_steps > c.horizon else c.steps
 
 
-def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
+def control_experiments(plan: Plan, checks: dict | None = None) -> list[tuple[str, list[Job]]]:
     """(name, control runs) of each experiment of the plan; a run shared by experiments appears in each.
 
     A run's ``mpc`` settings hold the steps it runs: ``steps`` for bio and physical references,
-    :func:`feasible_steps` for feasible ones. A recorded dataset's robot is not in eelrom: its runs
-    are controllers to serve (``eelrom serve``) on its recorded feasible references, none to run, and
-    only when the plan names its controllers and references.
+    :func:`feasible_steps` for feasible ones. With ``control.check_threshold`` every run has its
+    controller's check run upstream (:func:`check_job`), which is added to ``checks`` (key: job).
+    A recorded dataset's robot is not in eelrom: its runs are controllers to serve (``eelrom serve``)
+    on its recorded feasible references, none to run, and only when the plan names its controllers
+    and references.
     """
     out = []
     recorded = bool(plan.simulate.recorded)
@@ -303,6 +307,8 @@ def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
     for name, c in plan.control.experiment_configs():
         mpc_cfg = c.model_dump(mode="json", exclude={"reference", "controllers", "feasible_trials", "bio", "physical",
                                                       "experiments", "feasible_steps", "plants", "u_max", "input_pairs"})
+        if mpc_cfg["check_threshold"] is None or recorded:  # no check: nothing of it in the runs' configs
+            del mpc_cfg["check_threshold"]
         if recorded:
             if c.reference != "feasible":
                 raise EelromError("a recorded plan's controllers track its recorded trials (control.reference: "
@@ -312,10 +318,17 @@ def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
         runs = []
         for spec in c.controllers:
             rj = rom_job(plan, spec.method, spec.r, list(spec.trials), {})
+            common = {"rom": rj.ref, **({} if recorded else {"mesh": mesh_jobs(plan)[0].ref}),
+                      "dataset": trial_job(plan, spec.trials[0]).ref,
+                      **{f"training{i}": trial_job(plan, t).ref for i, t in enumerate(spec.trials)}}
+            check = None
+            if "check_threshold" in mpc_cfg:
+                check = check_job(plan, spec.model_dump(mode="json"), feasible_cfg, common)
+                common["check"] = check.ref
+                if checks is not None:
+                    checks.setdefault(check.ref.key, check)
             for ref in reference_specs(c):
-                upstream = {"rom": rj.ref, **({} if recorded else {"mesh": mesh_jobs(plan)[0].ref}),
-                            "dataset": trial_job(plan, spec.trials[0]).ref,
-                            **{f"training{i}": trial_job(plan, t).ref for i, t in enumerate(spec.trials)}}
+                upstream = dict(common)
                 if ref["kind"] == "feasible":
                     _check_trials(plan, [ref["trial"]], "control.feasible_trials")
                     upstream["reference"] = trial_job(plan, ref["trial"]).ref
@@ -324,9 +337,24 @@ def control_experiments(plan: Plan) -> list[tuple[str, list[Job]]]:
                 for plant in c.plants:  # a nominal robot's run has no plant entry: its key is the study's
                     perturbed = plant.perturbation()
                     plant_cfg = {"plant": {"name": plant.name, **perturbed}} if perturbed else {}
-                    runs.append(_job("control", {**cfg, **plant_cfg}, upstream, "eelrom control"))
+                    runs.append(replace(_job("control", {**cfg, **plant_cfg}, upstream, "eelrom control"), check=check))
         out.append((name, runs))
     return out
+
+
+def check_job(plan: Plan, controller: dict, feasible_cfg: dict, upstream: dict) -> Job:
+    """A controller's check: the control run that tracks its ROM's first training trial on the nominal
+    robot, with the settings of ``feasible_cfg`` and no check of its own. ``upstream``: the run's ROM,
+    mesh, dataset and training trials.
+
+    Returns
+    -------
+    Job
+    """
+    trial = controller["trials"][0]
+    cfg = {"controller": controller, "reference": {"kind": "feasible", "trial": trial},
+           "mpc": {**feasible_cfg, "check_threshold": None}}
+    return _job("check", cfg, {**upstream, "reference": trial_job(plan, trial).ref}, "eelrom control")
 
 
 def describe_reference(ref: dict) -> str:
@@ -363,7 +391,7 @@ def describe_job(job: Job) -> str:
         return f"{c['method']} r={c['r']} on {','.join(map(str, c['trials']))}"
     if stage == "estimate":
         return f"its ROM on {len(c['test_trials'])} test trials"
-    if stage == "control":
+    if stage in ("check", "control"):
         s = c["controller"]
         plant = c.get("plant", {}).get("name", "nominal")
         return (f"{s['method']} r={s['r']} on {','.join(map(str, s['trials']))}, {describe_reference(c['reference'])}"
@@ -371,8 +399,9 @@ def describe_job(job: Job) -> str:
     return ""
 
 
-def control_jobs(plan: Plan) -> tuple[list[Job], list[Job], list[Job]]:
-    """(POD jobs, ROM jobs, control runs) of all the plan's control experiments, each artifact once.
+def control_jobs(plan: Plan) -> tuple[list[Job], list[Job], list[Job], list[Job]]:
+    """(POD jobs, ROM jobs, control runs, check runs) of all the plan's control experiments, each
+    artifact once. The check runs (:func:`check_job`) come before the runs that read them.
 
     The runs interleave the experiments (the first run of each, then the second, ...), and within an
     experiment every controller runs a reference before any runs the next one, so that a plan stopped
@@ -380,17 +409,18 @@ def control_jobs(plan: Plan) -> tuple[list[Job], list[Job], list[Job]]:
     """
     pods, roms, runs = {}, {}, {}
     if plan.simulate.recorded:
-        return [], [], []
+        return [], [], [], []
     for _, c in plan.control.experiment_configs():
         for spec in c.controllers:
             rj = rom_job(plan, spec.method, spec.r, list(spec.trials), pods)
             roms.setdefault(rj.ref.key, rj)
-    queues = [_reference_major(exp_runs) for _, exp_runs in control_experiments(plan)]
+    checks: dict[str, Job] = {}
+    queues = [_reference_major(exp_runs) for _, exp_runs in control_experiments(plan, checks)]
     for i in range(max(map(len, queues), default=0)):
         for q in queues:
             if i < len(q):
                 runs.setdefault(q[i].ref.key, q[i])
-    return list(pods.values()), list(roms.values()), list(runs.values())
+    return list(pods.values()), list(roms.values()), list(runs.values()), list(checks.values())
 
 
 def _reference_major(runs: list[Job]) -> list[Job]:
@@ -417,8 +447,8 @@ def stage_jobs(plan: Plan, stage: str) -> dict[str, list[Job]]:
                      {f"e{i}": j.ref for i, j in enumerate(est)}, "eelrom estimate")
         return {"estimate": est, "estimate_table": [table] if est else []}
     if stage == "control":
-        pods, roms, runs = control_jobs(plan)
-        return {"pod": pods, "train": roms, "control": runs}
+        pods, roms, runs, checks = control_jobs(plan)
+        return {"pod": pods, "train": roms, "check": checks, "control": runs}
     raise EelromError(f"stage '{stage}' is not available in this version of eelrom yet")
 
 
