@@ -63,3 +63,19 @@ def test_a_rom_from_another_dataset_is_refused(trained, tmp_path):
     with pytest.raises(EelromError, match="another dataset"):
         stages.execute_job(str(store.root), bad, force=False)
     assert not ArtifactStore(store.root).exists(bad.ref)
+
+
+def test_a_growing_schedule_keeps_its_trials_one_dataset():
+    """Scheduled trials are keyed by their own entry, so trials simulated before a schedule grew
+    belong to the dataset of those simulated after; any other simulate setting separates them."""
+    from types import SimpleNamespace
+
+    from eelrom.stages.train_estimate import _dataset_identity
+
+    def trial(n, schedule, steps=400):
+        cfg = {"steps": steps, "trial": n, "trials": {"amplitude_high": "auto", "schedule": schedule}}
+        return SimpleNamespace(config=cfg, attrs={"upstream": {"mesh": "m0"}})
+
+    a, b = [{"frequency": 1.0}], [{"frequency": 1.0}, {"frequency": 4.0}]
+    assert _dataset_identity(trial(1, a)) == _dataset_identity(trial(2, b))
+    assert _dataset_identity(trial(1, a)) != _dataset_identity(trial(2, b, steps=300))

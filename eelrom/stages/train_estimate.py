@@ -132,12 +132,14 @@ def make_estimate(store: ArtifactStore, job: Job, force: bool, log: Callable[[st
 
 def _dataset_identity(art: Artifact) -> str:
     """What makes trials of one dataset: the simulate config without the trial number (a recorded
-    trial: without its file), and its upstream keys."""
+    trial: without its file; a scheduled trial: without the schedule, whose entries are the trials'
+    own inputs, so that a schedule can grow), and its upstream keys."""
     from ..config import canonical_json
 
-    return canonical_json({"config": {k: (True if k == "recorded" else v) for k, v in art.config.items()
-                                      if k != "trial"},
-                           "upstream": art.attrs.get("upstream", {})})
+    cfg = {k: (True if k == "recorded" else v) for k, v in art.config.items() if k != "trial"}
+    if isinstance(cfg.get("trials"), dict) and cfg["trials"].get("schedule"):
+        cfg["trials"] = {**cfg["trials"], "schedule": True}
+    return canonical_json({"config": cfg, "upstream": art.attrs.get("upstream", {})})
 
 
 def training_trials(store: ArtifactStore, rom_art: Artifact) -> list[Artifact]:
