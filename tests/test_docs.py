@@ -168,6 +168,9 @@ def test_the_plain_pyzmq_client_block_closes_the_loop(served):
     applied = []
     scope = {"read_markers": lambda: [0.0], "set_pressures": applied.append}
     exec(compile(remote_block("def ask(", endpoint), str(REMOTE), "exec"), scope)
+    # the block leaves its socket open, as a script that exits may; a test process must close it, or
+    # collecting its context later waits forever on the socket's default (infinite) linger
+    scope["sock"].close(linger=0)
     assert len(applied) == 50 and applied[0] == pytest.approx([0.25, -0.25])
     assert server.stats.measurements == 50 and server.stats.errors == 0
 
@@ -189,7 +192,7 @@ def test_the_curve_block_connects_a_plain_pyzmq_plant_to_a_keyed_server(tmp_path
         sock = scope["sock"]
         sock.send(encode({"type": "hello"}))
         assert sock.poll(2000) and decode(sock.recv())["type"] == "hello"
-        sock.close()
+        sock.close(linger=0)
     finally:
         running.stop()
 
