@@ -299,8 +299,8 @@ def test_a_one_input_robot_runs_from_cad_to_a_tracking_controller(finger_parts, 
     plan = yaml.safe_load((finger_parts / "plan.yaml").read_text())
     plan["mesh"]["robot"] = "coarse.yaml"
     plan["simulate"]["steps"] = 80
-    plan["train"] = {"lopinf": {"r": [4], "trial_sets": [[3, 1]]}, "dmdc": {"r": [4], "trial_sets": [[3, 1]]},
-                     "era": {"r": [4], "trial_sets": [[3, 1]]}}
+    plan["train"] = {"lopinf": {"r": [4], "trial_sets": [[9]]}, "dmdc": {"r": [4], "trial_sets": [[9]]},
+                     "era": {"r": [4], "trial_sets": [[9]]}}
     plan["control"].update(horizon=20, feasible_trials=[5])
     (finger_parts / "coarse-plan.yaml").write_text(yaml.safe_dump(plan, sort_keys=False))
     store = tmp_path / "store"
@@ -316,7 +316,8 @@ def test_a_one_input_robot_runs_from_cad_to_a_tracking_controller(finger_parts, 
     assert trial.load("inputs").min() >= 0.0  # the schedule's offset keeps the chambers out of vacuum
     runs = {a.attrs["controller"]["method"]: a for a in (st.open(j.ref) for j in stages.control_jobs(p)[2])}
     assert runs["lopinf"].load("inputs").shape[0] == 1 and runs["lopinf"].load("inputs").min() >= -1e-12
-    assert runs["dmdc"].attrs["e_r"] < 0.2  # DMDc tracks the finger best (docs/robot-file.md)
+    # trained on the 4 Hz trial, every ROM tracks (zero input: e_r 1); on this coarse mesh LOpInf best
+    assert runs["lopinf"].attrs["e_r"] < 0.15 and max(a.attrs["e_r"] for a in runs.values()) < 0.3
     assert all(np.isfinite(a.attrs["e_r"]) and a.attrs["failures"] == 0 for a in runs.values())
     assert (tmp_path / "report" / "index.html").is_file()
     from eelrom.report.build import _point_names

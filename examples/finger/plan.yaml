@@ -18,17 +18,20 @@ simulate:
       - {frequency: 1.0, amplitude: [0.25], offset: [0.25]}
       - {frequency: 1.5, amplitude: [0.4], offset: [0.5]}
       - {frequency: 0.75, amplitude: [0.3], offset: [0.7]}
+      - {frequency: 4.0, amplitude: [0.5], offset: [0.5]}   # faster than the rest: it shows the inertia
 train:
-  lopinf: {r: [2, 4, 6, 8], trial_sets: [[3], [3, 1]]}
-  dmdc: {r: [2, 4, 6], trial_sets: [[3], [3, 1]], projection_rank: 100}
-  era: {r: [2, 4, 6], trial_sets: [[3], [3, 1]]}
+  lopinf: {r: [2, 4, 6, 8], trial_sets: [[3], [3, 1], [9], [9, 3]]}
+  dmdc: {r: [2, 4, 6], trial_sets: [[3], [3, 1], [9], [9, 3]], projection_rank: 100}
+  era: {r: [2, 4, 6], trial_sets: [[3], [3, 1], [9], [9, 3]]}
 control:
   reference: feasible
   feasible_trials: [5, 7]
   controllers:
-    - {method: lopinf, r: 4, trials: [3, 1]}     # the lowest held-out e_y of the sweep, open and closed loop
-    - {method: dmdc, r: 4, trials: [3, 1]}
-    - {method: era, r: 4, trials: [3, 1]}
+    # r = 4: the lowest held-out e_y of the sweep; trial 9: the training trial that tracked best on
+    # trials 2, 4, 6 and 8 (docs/design.md); trials 5 and 7 are the test references
+    - {method: lopinf, r: 4, trials: [9]}
+    - {method: dmdc, r: 4, trials: [9]}
+    - {method: era, r: 4, trials: [9]}
   horizon: 100
   tracked_axis: z
   # weights relative to the training outputs' spread and to u_max (control.weights: relative), as for the eel
