@@ -417,7 +417,8 @@ def _run_figures(plan, store, run, same: dict, first_ref: dict, fig_dir: Path, n
     plane, channels = centerline_plane(mesh, axis), input_channels(mesh)
     names = _point_names(plan, mesh)
     fg.timeseries_figure(t, ref, {c: a.load("outputs") for c, a in same.items()}, fig_dir / f"{name}_z.png",
-                         f"{axis} at {', '.join(names.values())}: reference {first_ref}", plane, names)
+                         f"{axis} at {', '.join(names.values())}: reference "
+                         + ", ".join(f"{k} {v}" for k, v in first_ref.items()), plane, names)
     data = store.open(run.upstream["dataset"])
     neutral = data.load("neutral_output")
     steps, freq = None, _reference_frequency(store, a0)
@@ -528,7 +529,7 @@ def _point_names(plan: Plan, mesh) -> dict[int, str]:
     if plan.mesh.robot is None:
         return dict(zip(points, ("head", "middle", "tail") if len(points) == 3 else ("head", "tail")))
     rest = mesh.nodes[mesh.output_nodes].mean(axis=1)
-    return {j: "at (" + ", ".join(f"{v:.0f}" for v in rest[j]) + ") mm" for j in points}
+    return {j: "(" + ", ".join(str(int(round(v))) for v in rest[j]) + ") mm" for j in points}
 
 
 def _table(head: list[str], rows: list[list]) -> str:

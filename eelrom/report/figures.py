@@ -199,7 +199,7 @@ def timeseries_figure(t, reference, runs: dict[str, np.ndarray], path: Path, tit
         ax.plot(t, reference[n * j + coord], "k", lw=1.5, label="reference")
         for lab, y in runs.items():
             ax.plot(t, y[n * j + coord], lw=1, color=COLORS.get(lab.split()[0], None), label=lab)
-        ax.set_title(f"point {j}" + (f" ({names[j]})" if j in names else ""))
+        ax.set_title(f"point {j}" + (f": {names[j]}" if j in names else ""))
         ax.set_xlabel("t (s)")
     axes = axes[0]
     axes[0].set_ylabel(f"{plane.names[1]} (mm, centered)")

@@ -56,8 +56,9 @@ def make_rom(store: ArtifactStore, job: Job, force: bool, log: Callable[[str], N
         raise EelromError(f"{method} r = {r} on trials {cfg.trials}: {exc}") from None
     seconds = time.perf_counter() - t0
     k = input_span(us).shape[1]
-    log(f"{method} r = {r} on trials {cfg.trials}: the training inputs span {k} input directions (of "
-        f"{us[0].shape[0]} channels); the ROM learns no response to inputs outside them")
+    if k < us[0].shape[0]:
+        log(f"{method} r = {r} on trials {cfg.trials}: the training inputs span {k} input directions (of "
+            f"{us[0].shape[0]} channels); the ROM learns no response to inputs outside them")
     write_rom(store, job, rom, force, {"train_seconds": seconds, "input_span_rank": k})
 
 
