@@ -33,10 +33,11 @@ from eelrom.parallel import Executor
 from eelrom.store import ArtifactStore
 
 TUNING_TRIALS = [13, 20, 37]
+PREDICTOR = ["control.observer_timing=predictor"]  # the estimate of step k from outputs up to k - 1
 STUDY = ["control.observer=luenberger", "control.weights=study", "control.disturbance_gain=0.0",
          "control.disturbance_model=constant", "control.max_spectral_radius=null", "control.back_off=false",
          "control.guard_window=0", "control.guard_start_factor=1", "control.check_threshold=null"]
-CANDIDATES = {
+CANDIDATES = {name: PREDICTOR + settings for name, settings in {
     "study": STUDY,
     "luenberger+constant-0.3": ["control.observer=luenberger", "control.disturbance_gain=0.3"],
     "luenberger+constant-0.5": ["control.observer=luenberger", "control.disturbance_gain=0.5"],
@@ -52,8 +53,9 @@ CANDIDATES = {
     "guard-start-10": ["control.guard_start_factor=10", "control.check_threshold=null"],
     "guard-start-100": ["control.guard_start_factor=100", "control.check_threshold=null"],
     "guard-start-auto": ["control.guard_start_factor=auto", "control.check_threshold=null"],
-    "defaults": [],  # guard-start-auto and the check before deployment (control.check_threshold)
-}
+    "predictor": [],  # guard-start-auto and the check before deployment (control.check_threshold)
+}.items()}
+CANDIDATES["defaults"] = []  # the same with the estimate of step k from outputs up to k (Kalman filter)
 
 
 def tuning_plan(controllers: str, candidate: list[str]):

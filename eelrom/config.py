@@ -571,8 +571,9 @@ class ControlConfig(Strict):
         "applied", description="u_{-1} of each MPC solve: the input applied last step (the paper's equations), "
         "or zero (the study's loop: the rate penalty then pulls the first input toward zero)")
     observer_timing: Literal["predictor", "current"] = Field(
-        "predictor", description="predictor: the estimate seeding step k uses outputs up to k-1; current: "
-        "x_k = A x_{k-1} + B u_{k-1} + L (y_k - C x_{k-1} - D u_{k-1}), the study's loop")
+        "current", description="predictor: the estimate seeding step k uses outputs up to k-1; current: "
+        "also y_k, by the Kalman filter's measurement update (observer kalman) or by the study's loop's "
+        "x_k = A x_{k-1} + B u_{k-1} + L (y_k - C x_{k-1} - D u_{k-1}) (observer luenberger)")
     weights: Literal["relative", "study"] = Field(
         "relative", description="relative: c_z = output_weight_relative / sigma^2 (sigma: RMS of the tracked "
         "coordinate over the ROM's training trials), c_u and c_du the relative weights over u_max^2, the same "

@@ -123,6 +123,7 @@ def test_feasible_loop_applies_the_mpcs_plans_from_the_observers_estimates(train
     plan0, store = trained
     plan = load_plan(TINY, ["simulate.steps=40", "simulate.run_trials=[40,17,36]", "control.experiments=[]",
                             "control.steps=30", "control.horizon=8", "control.observer=luenberger",
+                            "control.observer_timing=predictor",
                             "control.weights=study", "control.back_off=false", "control.guard_window=0"])
     with Executor(quiet=True) as ex:
         stages.run_stage("control", plan, store, ex, quiet=True)

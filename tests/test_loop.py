@@ -71,7 +71,7 @@ def test_a_diverging_plant_ends_the_run_as_a_result():
     assert np.isnan(tracking_error(ref[:, :11], log.outputs))
 
 
-@pytest.mark.parametrize("design", ["own", "kalman"])
+@pytest.mark.parametrize("design", ["own", "kalman", "kalman-current"])
 def test_disturbance_estimate_removes_the_offset_of_a_wrong_steady_state_gain(design):
     # the plant's input gain is 30% above the ROM's; the reference is the plant's own response to a
     # constant input (feasible for the plant). The study's loop keeps a steady error; the offset-free
@@ -87,12 +87,49 @@ def test_disturbance_estimate_removes_the_offset_of_a_wrong_steady_state_gain(de
     for on in (False, True):
         mpc = MPC(rom, horizon=horizon, output_weights=np.ones(40), input_weight=1e-3, rate_weight=1e-3, u_max=5.0)
         gain, dist = luenberger_gain(rom), OutputDisturbance(40, 0.2 if on and design == "own" else 0.0)
-        if on and design == "kalman":
-            gain = joint_kalman_gains(rom, dist, 0.1, 0.1, 1.0)[0]
+        timing, m = "predictor", None
+        if on and design.startswith("kalman"):
+            gain, _, m = joint_kalman_gains(rom, dist, 0.1, 0.1, 1.0)
+            timing = "current" if design == "kalman-current" else timing
         assert not on or joint_error_radius(rom, gain, dist) < 1
-        log = run_loop(LinearPlant(plant_model), Controller(mpc, gain, reference, disturbance=dist), steps)
+        log = run_loop(LinearPlant(plant_model), Controller(mpc, gain, reference, disturbance=dist,
+                                                            observer_timing=timing, filter_gain=m), steps)
         errors[on] = tracking_error(reference[:, late], log.outputs[:, late])
     assert errors[True] < 0.1 * errors[False] and errors[True] < 0.01, errors
+
+
+def test_the_kalman_filter_gain_is_the_riccati_recursions_limit_and_the_loop_applies_it():
+    """M of joint_kalman_gains equals the gain of the time-varying Kalman filter iterated to
+    convergence (the covariance recursion, independent of scipy's DARE); with current timing the
+    loop's estimates are the prediction corrected by M times y_k's residual, recomputed by hand."""
+    rom = plant_rom(4)
+    dist = OutputDisturbance(40, frequency=2.0, dt=0.01, decay=0.99)
+    l, k, m = joint_kalman_gains(rom, dist, 0.1, 0.05, 1.0)
+    r, nz = rom.r, dist.F.shape[0]
+    a = np.block([[rom.A, np.zeros((r, nz))], [np.zeros((nz, r)), dist.F]])
+    c = np.hstack([rom.C, dist.E])
+    q = np.zeros((r + nz, r + nz))
+    q[:r, :r], q[r:, r:] = 0.01 * rom.B @ rom.B.T, 0.05 ** 2 * np.eye(nz)
+    p = np.eye(r + nz)
+    for _ in range(3000):  # prior covariance: update by y, then predict
+        gain = p @ c.T @ np.linalg.inv(c @ p @ c.T + np.eye(40))
+        p = a @ (p - gain @ c @ p) @ a.T + q
+    assert np.allclose(m, gain, atol=1e-6) and np.allclose(np.vstack([l, k]), a @ m)
+
+    steps, horizon = 40, 10
+    t = np.arange(steps + horizon + 1) * 0.01
+    ref = rom.simulate(antagonistic_map(6) @ (0.3 * np.stack([np.sin(4 * np.pi * t + ph) for ph in (0, 1, 2)])))
+    mpc = MPC(rom, horizon=horizon, output_weights=np.ones(40), input_weight=1e-3, rate_weight=1e-3, u_max=0.5)
+    log = run_loop(LinearPlant(LinearROM(rom.A, 1.2 * rom.B, rom.C, rom.D, rom.dt), x0=0.1 * np.ones(6)),
+                   Controller(mpc, l, ref, disturbance=dist, observer_timing="current", filter_gain=m), steps)
+    xi, u_prev = np.zeros(r + nz), np.zeros(6)
+    for step in range(steps):
+        xi = a @ xi + np.concatenate([rom.B @ u_prev, np.zeros(nz)]) if step else xi
+        xi = xi + m @ (log.outputs[:, step] - c @ xi - rom.D @ u_prev)
+        assert np.allclose(log.estimates[:, step], xi[:r], atol=1e-10)
+        u_prev = log.inputs[:, step]
+    with pytest.raises(InvalidArgument, match="filter gain"):
+        Controller(mpc, l, ref, disturbance=dist, observer_timing="current")
 
 
 def test_an_estimator_pair_that_is_unstable_together_is_refused():

@@ -8,12 +8,15 @@ study (:func:`eelrom.control.loop.run_loop`) and ``eelrom serve`` step the same 
 
 Timing (``observer_timing``): ``"predictor"`` seeds step k with
 ``x^_k = A x^_{k-1} + B u_{k-1} + L (y_{k-1} - C x^_{k-1} - D u_{k-1})``, built from outputs up
-to ``k - 1``; ``"current"`` also uses ``y_k`` (the study's loop). With a ``disturbance``
-estimator (:mod:`eelrom.control.disturbance`: a constant, or a constant and a sinusoid) an
-output disturbance is estimated from the residual ``y_k - d^_k - C x^_k - D u_k``; the
-observer then works on ``y - d^`` and the MPC tracks ``y* - d^`` over its horizon (offset-free
-MPC, predictor timing only). With a ``guard`` (:mod:`eelrom.control.guard`) the controller
-backs off, or stops, when its measured tracking is worse than zero input.
+to ``k - 1``; ``"current"`` also uses ``y_k``: with a ``filter_gain`` M (a Kalman filter's
+measurement update) the prediction is corrected by ``M (y_k - C x^ - d^ - D u_{k-1})``, else
+by the study's loop's recursion (``x^_k = A x^_{k-1} + B u_{k-1} + L (y_k - C x^_{k-1} - D u_{k-1})``).
+With a ``disturbance`` estimator (:mod:`eelrom.control.disturbance`: a constant, or a constant
+and a sinusoid) an output disturbance ``d^`` is estimated beside the state from the same
+residual; the observer then works on ``y - d^`` and the MPC tracks ``y* - d^`` over its horizon
+(offset-free MPC; with current timing only through a filter gain). With a ``guard``
+(:mod:`eelrom.control.guard`) the controller backs off, or stops, when its measured tracking is
+worse than zero input.
 """
 
 from __future__ import annotations
@@ -44,6 +47,9 @@ class Controller:
     previous_input : ``"applied"`` (each solve's ``u_{-1}`` is the last applied input) or
         ``"zero"`` (the study's loop)
     observer_timing : ``"predictor"`` or ``"current"`` (above)
+    filter_gain : (r + p n, p) the measurement update of the state and of the disturbance's model
+        state (:func:`~eelrom.control.disturbance.joint_kalman_gains`' M), used with current
+        timing; None: the study's recursion with ``gain``
     guard : a :class:`~eelrom.control.guard.HarmGuard` watching the measurements; None: none
     backed_off : ``backed_off(factor)`` gives the MPC with input and rate weights ``factor`` times
         larger, which the guard switches to (needed with a guard)
@@ -75,14 +81,15 @@ class Controller:
 
     def __init__(self, mpc: MPC, gain: np.ndarray, reference: np.ndarray, *, neutral_output=None,
                  disturbance: OutputDisturbance | None = None, previous_input: str = "applied",
-                 observer_timing: str = "predictor", guard: HarmGuard | None = None,
-                 backed_off: Callable[[float], MPC] | None = None):
+                 observer_timing: str = "predictor", filter_gain: np.ndarray | None = None,
+                 guard: HarmGuard | None = None, backed_off: Callable[[float], MPC] | None = None):
         rom = mpc.rom
         if previous_input not in ("applied", "zero") or observer_timing not in ("predictor", "current"):
             raise InvalidArgument(f"previous_input {previous_input!r} / observer_timing {observer_timing!r} unknown")
         disturbance = disturbance or OutputDisturbance(rom.p)
-        if disturbance.active and observer_timing != "predictor":
-            raise InvalidArgument("the disturbance estimate needs observer_timing 'predictor'")
+        if disturbance.active and observer_timing == "current" and filter_gain is None:
+            raise InvalidArgument("a disturbance estimate with observer_timing 'current' needs a filter gain "
+                                  "(control.observer: kalman)")
         reference = np.asarray(reference, float)
         if reference.ndim != 2 or reference.shape[0] != rom.p or reference.shape[1] < 1:
             raise InvalidArgument(f"the reference must be (p, K) with p = {rom.p}, got {reference.shape}")
@@ -100,6 +107,10 @@ class Controller:
         self.guard, self._backed_off, self._nominal_mpc = guard, backed_off, mpc
         self.held = False
         self.current = observer_timing == "current"
+        self.filter_gain = None if filter_gain is None else np.asarray(filter_gain, float)
+        if self.filter_gain is not None and self.filter_gain.shape != (rom.r + len(disturbance.z), rom.p):
+            raise InvalidArgument(f"the filter gain must be (r + p n, p) = ({rom.r + len(disturbance.z)}, {rom.p}), "
+                                  f"got {self.filter_gain.shape}")
         self._a_lc, self._b_ld = rom.A - self.gain @ rom.C, rom.B - self.gain @ rom.D
         self.reset()
 
@@ -185,8 +196,18 @@ class Controller:
         """
         if not self.current:
             return self._seed.copy()
-        return self._a_lc @ self._seed + self._b_ld @ self._u_prev + self.gain @ (np.asarray(y, float)
-                                                                                   - self.neutral_output)
+        y = np.asarray(y, float) - self.neutral_output
+        if self.filter_gain is not None:
+            return self._filtered(y)[0]
+        return self._a_lc @ self._seed + self._b_ld @ self._u_prev + self.gain @ y
+
+    def _filtered(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The filter's correction by step k's centered outputs ``y`` (p,): the state (r,) and the
+        disturbance's model state (p n,) given outputs up to ``y_k``."""
+        rom, dist = self.rom, self.disturbance
+        residual = y - rom.C @ self._seed - dist.current - rom.D @ self._u_prev
+        correction = self.filter_gain @ residual
+        return self._seed + correction[:rom.r], dist.z + correction[rom.r:]
 
     def _watch(self, y: np.ndarray) -> None:
         """Give the guard step k's centered outputs; on harm, larger weights and a fresh disturbance."""
@@ -256,7 +277,9 @@ class Controller:
         rom, y = self.rom, y - self.neutral_output
         if not self.held:
             self._watch(y)
-        if self.current:  # the innovation of y_k against the previous estimate
+        if self.current and self.filter_gain is not None:  # the prediction corrected by y_k
+            self.estimate, self.disturbance.z = self._filtered(y)
+        elif self.current:  # the study's recursion: the innovation of y_k against the previous estimate
             prev = self._a_lc @ self._seed + self._b_ld @ self._u_prev if self._started else 0.0
             self.estimate = prev + self.gain @ y
         else:
@@ -270,11 +293,14 @@ class Controller:
                                   self._u_prev if self.previous_input == "applied" else np.zeros(rom.m))
             u = plan[:, 0].copy()
         self.last_solved = self.mpc.stats.failures == failures
-        if self.disturbance.active:
-            self.disturbance.update(y - d - rom.C @ self.estimate - rom.D @ u)
-        if self.current:
+        if self.current and self.filter_gain is not None:
+            self._seed = rom.A @ self.estimate + rom.B @ u
+            self.disturbance.predict()
+        elif self.current:
             self._seed = self.estimate
         else:
+            if self.disturbance.active:
+                self.disturbance.update(y - d - rom.C @ self.estimate - rom.D @ u)
             self._seed = self._a_lc @ self.estimate + self._b_ld @ u + self.gain @ (y - d)
         self._u_prev, self._started = u, True
         self.k += 1

@@ -15,8 +15,9 @@ outputs. On its own, each output's gain puts every eigenvalue of its error dynam
 ``1 - g`` (``g`` the disturbance gain; Ackermann's formula). Beside a state observer the two
 estimators share one residual, and their joint error dynamics can be unstable even when each
 alone is stable: :func:`joint_kalman_gains` designs both at once as one steady-state Kalman
-predictor of the augmented model, and :func:`joint_error_radius` measures any pair. The MPC
-predicts the disturbance over its horizon, ``d_{k+i} = E F^i z_k``, and tracks ``y* - d``.
+estimator of the augmented model (its predictor's gains, and its filter's gain, which also uses
+``y_k``), and :func:`joint_error_radius` measures any pair. The MPC predicts the disturbance
+over its horizon, ``d_{k+i} = E F^i z_k``, and tracks ``y* - d``.
 """
 
 from __future__ import annotations
@@ -153,6 +154,10 @@ class OutputDisturbance:
         if self.active:
             self.z = self.F @ self.z + self.K @ residual
 
+    def predict(self) -> None:
+        """One step of the model alone, ``z <- F z`` (after a filter's correction of ``z``)."""
+        self.z = self.F @ self.z
+
 
 def reference_frequency(reference: np.ndarray, dt: float, share: float = 0.5) -> float | None:
     """The frequency (Hz) that carries most of a reference's variation, when it carries at least
@@ -204,7 +209,7 @@ def joint_error_radius(rom, gain: np.ndarray, disturbance: OutputDisturbance) ->
 
 def joint_kalman_gains(rom, disturbance: OutputDisturbance, input_noise: float, disturbance_noise: float,
                        measurement_noise: float) -> tuple[np.ndarray, np.ndarray]:
-    """The steady-state Kalman predictor of the ROM augmented by ``disturbance``'s model.
+    """The steady-state Kalman predictor and filter of the ROM augmented by ``disturbance``'s model.
 
     Process noise enters the ROM through its inputs (covariance ``input_noise^2 B B^T``, in the
     inputs' units) and every disturbance state (``disturbance_noise^2 I``, outputs' units); the
@@ -212,16 +217,20 @@ def joint_kalman_gains(rom, disturbance: OutputDisturbance, input_noise: float, 
 
     Returns
     -------
-    (L (r, p), K (p n, p))
-        The state and disturbance gains on the shared residual; ``disturbance.K`` is set to K.
+    (L (r, p), K (p n, p), M (r + p n, p))
+        The predictor's state and disturbance gains on the shared residual (``disturbance.K`` is
+        set to K), and the filter's gain M: the estimate of ``[x_k; z_k]`` from outputs up to
+        ``y_k`` is the prediction plus M times ``y_k``'s residual (``[L; K] = [[A, 0], [0, F]] M``).
 
     Examples
     --------
     >>> from eelrom.rom import LinearROM
     >>> rom = LinearROM(A=[[0.9]], B=[[1.0]], C=[[1.0]], D=[[0.0]], dt=0.01)
     >>> dist = OutputDisturbance(1, 0.5)
-    >>> l, k = joint_kalman_gains(rom, dist, 0.1, 0.1, 1.0)
+    >>> l, k, m = joint_kalman_gains(rom, dist, 0.1, 0.1, 1.0)
     >>> joint_error_radius(rom, l, dist) < 1
+    True
+    >>> bool(np.allclose(np.vstack([l, k]), np.diag([0.9, 1.0]) @ m))
     True
     """
     from scipy.linalg import solve_discrete_are
@@ -237,6 +246,7 @@ def joint_kalman_gains(rom, disturbance: OutputDisturbance, input_noise: float, 
         p = solve_discrete_are(a.T, c.T, q, rr)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise InvalidArgument(f"the joint Kalman estimator does not exist for this ROM: {exc}") from None
-    gain = a @ p @ c.T @ np.linalg.inv(c @ p @ c.T + rr)
+    filter_gain = p @ c.T @ np.linalg.inv(c @ p @ c.T + rr)
+    gain = a @ filter_gain
     disturbance.K = gain[r:]
-    return gain[:r], gain[r:]
+    return gain[:r], gain[r:], filter_gain

@@ -173,7 +173,7 @@ class ControlProblem:
         fit = self.notes.get("training_e_y", 0.0)
         start = guard_start_factor(c, float("inf") if fit is None else fit)
         guard = HarmGuard(self.weights, steps, floor=floor, start_factor=start) if steps else None
-        gain, disturbance = self.estimator()
+        gain, disturbance, filter_gain = self.estimator()
         mpcs: dict[float, MPC] = {}  # one MPC per factor the guard switches to
 
         def backed_off(factor: float) -> MPC:
@@ -184,15 +184,16 @@ class ControlProblem:
         return Controller(backed_off(guard.factor if guard else 1.0), gain, self.reference,
                           neutral_output=neutral_output, disturbance=disturbance,
                           previous_input=c.previous_input, observer_timing=c.observer_timing,
+                          filter_gain=filter_gain if c.observer_timing == "current" else None,
                           guard=guard, backed_off=backed_off)
 
     def estimator(self):
         """The observer gain and the output-disturbance model of :attr:`settings`: the Luenberger gain beside
-        the disturbance's own gain, or both from one Kalman predictor.
+        the disturbance's own gain, or both from one Kalman estimator with its filter gain.
 
         Returns
         -------
-        (gain (r, p), OutputDisturbance)
+        (gain (r, p), OutputDisturbance, filter gain (r + p n, p) or None)
         """
         from ..control.disturbance import OutputDisturbance, joint_kalman_gains, reference_frequency
         from ..estimation import luenberger_gain
@@ -203,12 +204,12 @@ class ControlProblem:
             frequency = reference_frequency(self.reference[self.weights > 0], self.rom.dt)
         if c.observer == "luenberger":
             gain = luenberger_gain(self.rom, default_poles(self.rom.r, *c.poles))
-            return gain, OutputDisturbance(self.rom.p, c.disturbance_gain, frequency, self.rom.dt)
+            return gain, OutputDisturbance(self.rom.p, c.disturbance_gain, frequency, self.rom.dt), None
         noise = c.kalman
         disturbance = OutputDisturbance(self.rom.p, 0.0, frequency, self.rom.dt, decay=noise.decay)
-        gain = joint_kalman_gains(self.rom, disturbance, noise.input_noise * self.u_max,
-                                  noise.disturbance_noise, noise.measurement_noise)[0]
-        return gain, disturbance
+        gain, _, filter_gain = joint_kalman_gains(self.rom, disturbance, noise.input_noise * self.u_max,
+                                                  noise.disturbance_noise, noise.measurement_noise)
+        return gain, disturbance, filter_gain
 
     def backed_off_controller(self, neutral_output=None):
         """:meth:`controller`, with input and rate weights raised tenfold (at most four times) while the
