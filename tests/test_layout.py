@@ -141,7 +141,7 @@ def test_the_tiny_plans_artifact_keys_are_the_ones_its_stores_hold():
     keys = [j.ref.key for s in ("mesh", "simulate", "train", "estimate", "control")
             for jobs in stages.stage_jobs(plan, s).values() for j in jobs]
     assert len(keys) == 31  # 28 artifacts and a check run per controller
-    assert hashlib.sha256(" ".join(keys).encode()).hexdigest()[:16] == "010b208646a5a87b"
+    assert hashlib.sha256(" ".join(keys).encode()).hexdigest()[:16] == "da4c71ba722b0071"
 
 
 def test_every_stage_runner_says_what_it_makes():

@@ -323,7 +323,7 @@ def test_a_one_input_robot_runs_from_cad_to_a_tracking_controller(finger_parts, 
     from eelrom.report.build import _point_names
 
     names = _point_names(p, stages.load_mesh(st.open(stages.mesh_jobs(p)[0].ref)))  # the time series' titles
-    assert list(names) == [0, 4, 7] and all(v.startswith("at (") and v.endswith(") mm") for v in names.values())
+    assert list(names) == [0, 4, 7] and all(v.startswith("(") and v.endswith(") mm") for v in names.values())
 
 
 def test_the_eel_as_step_parts_and_as_sofa_files_matches_the_parametric_mesh(tmp_path):

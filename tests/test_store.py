@@ -213,9 +213,10 @@ def test_jobs_run_longest_first_by_the_stores_seconds_per_step(tmp_path):
     control("other-mesh", "lopinf", 1000, 400.0, mesh="m2")
     era, lopinf, dmdc = control("era", "era", 1000), control("lopinf", "lopinf", 500), control("dmdc", "dmdc", 600)
     model = CostModel(store, ["control"])
-    assert model.seconds(era) == pytest.approx(10.0, rel=1e-3) and model.seconds(lopinf) == pytest.approx(20.0, rel=1e-3)
+    # each recorded time is the writer's wall time since job_started: the seconds above plus the write
+    assert model.seconds(era) == pytest.approx(10.0, abs=0.2) and model.seconds(lopinf) == pytest.approx(20.0, abs=0.2)
     # dmdc has no run of its own: the median rate of runs on its mesh, (10 + 40) / 2 ms per step
-    assert model.seconds(dmdc) == pytest.approx(0.025 * 600, rel=1e-3)
+    assert model.seconds(dmdc) == pytest.approx(0.025 * 600, abs=0.2)
     assert [j.ref.key for j in model.order([era, lopinf, dmdc])] == ["lopinf", "dmdc", "era"]
     unmeasured = CostModel(ArtifactStore(tmp_path / "empty"), ["control"])
     assert [j.ref.key for j in unmeasured.order([lopinf, dmdc, era])] == ["era", "dmdc", "lopinf"]  # by steps
