@@ -208,7 +208,7 @@ def joint_error_radius(rom, gain: np.ndarray, disturbance: OutputDisturbance) ->
 
 
 def joint_kalman_gains(rom, disturbance: OutputDisturbance, input_noise: float, disturbance_noise: float,
-                       measurement_noise: float) -> tuple[np.ndarray, np.ndarray]:
+                       measurement_noise: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The steady-state Kalman predictor and filter of the ROM augmented by ``disturbance``'s model.
 
     Process noise enters the ROM through its inputs (covariance ``input_noise^2 B B^T``, in the

@@ -184,8 +184,7 @@ class ControlProblem:
         return Controller(backed_off(guard.factor if guard else 1.0), gain, self.reference,
                           neutral_output=neutral_output, disturbance=disturbance,
                           previous_input=c.previous_input, observer_timing=c.observer_timing,
-                          filter_gain=filter_gain if c.observer_timing == "current" else None,
-                          guard=guard, backed_off=backed_off)
+                          filter_gain=filter_gain, guard=guard, backed_off=backed_off)
 
     def estimator(self):
         """The observer gain and the output-disturbance model of :attr:`settings`: the Luenberger gain beside
